@@ -1,0 +1,422 @@
+"""The crutch-gait MuJoCo model: loading, variants and parameters.
+
+``mjcf/crutch_gait.xml`` is the single source of truth for the body and every
+force-law parameter.  :func:`load_model` compiles it, after editing it with
+``mujoco.MjSpec`` for the SCI level, the body size, the crutch length, the
+ground and the contact model.  :func:`model_parameters` reads every parameter
+back from a *compiled* model; the CasADi side and the solution files use it.
+
+Units: SI (m, kg, s, N, N m) and radians unless a name says ``_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from . import plugins
+
+JOINTS = ("root_x", "root_z", "trunk", "hip", "shoulder")
+MUSCLES = ("iliopsoas", "glutei", "hamstrings", "rectus_femoris")
+SHOULDER_ACTUATORS = ("shoulder_flexors", "shoulder_extensors")
+ACTUATORS = MUSCLES + SHOULDER_ACTUATORS
+SITES = ("foot", "crutch_tip")
+CONTACT_INSTANCE = "ground_contact"
+PASSIVE_INSTANCE = "joint_passive"
+REFERENCE_MASS = 75.0     # kg, the body of the MJCF (Winter's tables)
+REFERENCE_HEIGHT = 1.80   # m
+SCI_LEVELS = ("low", "high")
+CONTACT_MODES = ("plugin", "native", "none")
+
+
+def mjcf_path() -> Path:
+    """Path of the packaged ``crutch_gait.xml``."""
+    return Path(str(resources.files("crutchgait_mjcf").joinpath("crutch_gait.xml")))
+
+
+# ----------------------------------------------------------------------------- checks
+
+def _positive(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+def hip_strengths(sci: str = "low", hip_strength=None) -> dict[str, float]:
+    """Active-force fraction (0..1) of each hip muscle for an SCI level.
+
+    ``sci="low"`` (injury below L3): all hip muscles, strength 1 unless
+    ``hip_strength`` says otherwise (one fraction for the group, a sequence of
+    four in MUSCLES order, or a ``{muscle: fraction}`` mapping; unnamed muscles
+    keep 1).  ``sci="high"`` (above L1): no hip muscle control, all 0.
+    """
+    if sci not in SCI_LEVELS:
+        raise ValueError(f"sci must be one of {SCI_LEVELS}, got {sci!r}")
+    if sci == "high":
+        if hip_strength is not None and np.any(np.asarray(
+                list(hip_strength.values()) if isinstance(hip_strength, Mapping)
+                else hip_strength, dtype=float) != 0):
+            raise ValueError("hip_strength: sci='high' means no hip muscle control; "
+                             "use sci='low' with hip_strength for partial impairment")
+        return {m: 0.0 for m in MUSCLES}
+    if hip_strength is None:
+        values = {m: 1.0 for m in MUSCLES}
+    elif isinstance(hip_strength, Mapping):
+        unknown = set(hip_strength) - set(MUSCLES)
+        if unknown:
+            raise ValueError(f"hip_strength: unknown muscles {sorted(unknown)}; "
+                             f"known: {MUSCLES}")
+        values = {m: float(hip_strength.get(m, 1.0)) for m in MUSCLES}
+    elif isinstance(hip_strength, Sequence) or isinstance(hip_strength, np.ndarray):
+        arr = np.asarray(hip_strength, dtype=float).ravel()
+        if arr.size != len(MUSCLES):
+            raise ValueError(f"hip_strength: give one fraction or {len(MUSCLES)} "
+                             f"(one per muscle {MUSCLES}), got {arr.size}")
+        values = dict(zip(MUSCLES, arr.tolist()))
+    else:
+        try:
+            s = float(hip_strength)
+        except (TypeError, ValueError):
+            raise ValueError(f"hip_strength must be a number in [0, 1], got "
+                             f"{hip_strength!r}") from None
+        values = {m: s for m in MUSCLES}
+    for m, s in values.items():
+        if not (math.isfinite(s) and 0.0 <= s <= 1.0):
+            raise ValueError(f"hip_strength for {m} must be in [0, 1], got {s}")
+    return values
+
+
+def _ground_config(ground) -> tuple[str, str]:
+    """(ground_x, ground_z) config strings for a flat height or a profile."""
+    if ground is None:
+        return "", "0"
+    if np.isscalar(ground):
+        z = float(ground)
+        if not math.isfinite(z):
+            raise ValueError(f"ground must be finite, got {ground!r}")
+        return "", repr(z)
+    try:
+        xs, zs = (np.asarray(a, dtype=float).ravel() for a in ground)
+    except (TypeError, ValueError):
+        raise ValueError("ground must be a height (m) or a pair (x_breakpoints, "
+                         "heights)") from None
+    if xs.size != zs.size or xs.size < 2 or xs.size > 64:
+        raise ValueError("ground: give 2 to 64 breakpoints and as many heights")
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(zs))):
+        raise ValueError("ground: breakpoints and heights must be finite")
+    if np.any(np.diff(xs) <= 0):
+        raise ValueError("ground: x breakpoints must increase strictly")
+    return " ".join(map(repr, xs.tolist())), " ".join(map(repr, zs.tolist()))
+
+
+# ----------------------------------------------------------------------------- editing
+
+def _scale_body(spec: mujoco.MjSpec, s_len: float, s_mass: float) -> None:
+    """Scale lengths by s_len and masses by s_mass (inertias by s_mass*s_len^2)."""
+    for body in spec.bodies:
+        if body.name == "world":
+            continue
+        body.pos = np.asarray(body.pos) * s_len
+        body.ipos = np.asarray(body.ipos) * s_len
+        body.mass = body.mass * s_mass
+        body.inertia = np.asarray(body.inertia) * s_mass * s_len**2
+    for geom in spec.geoms:
+        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        geom.pos = np.asarray(geom.pos) * s_len
+        geom.fromto = np.asarray(geom.fromto) * s_len
+        geom.size = np.asarray(geom.size) * s_len
+    for site in spec.sites:
+        site.pos = np.asarray(site.pos) * s_len
+    for joint in spec.joints:
+        joint.pos = np.asarray(joint.pos) * s_len
+        if joint.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            joint.ref = joint.ref * s_len
+    for cam in spec.cameras:
+        cam.pos = np.asarray(cam.pos) * s_len
+    slides = [i for i, name in enumerate(JOINTS) if name.startswith("root_")]
+    for key in spec.keys:
+        qpos = np.asarray(key.qpos, dtype=float)
+        qpos[slides] *= s_len
+        key.qpos = qpos
+
+
+def _set_crutch_length(spec: mujoco.MjSpec, length: float) -> None:
+    """Move the crutch tip to `length` m from the shoulder (mass properties kept)."""
+    spec.site("crutch_tip").pos = [0.0, 0.0, -length]
+    crutch = spec.geom("crutch")
+    fromto = np.asarray(crutch.fromto, dtype=float)
+    fromto[5] = -(length - 0.02)
+    crutch.fromto = fromto
+    spec.geom("tip_geom").pos = [0.0, 0.0, -(length - 0.01)]
+
+
+def _set_contact_mode(spec: mujoco.MjSpec, mode: str) -> None:
+    if mode not in CONTACT_MODES:
+        raise ValueError(f"contact must be one of {CONTACT_MODES}, got {mode!r}")
+    if mode == "plugin":
+        return
+    contact = _spec_plugin(spec, CONTACT_INSTANCE)
+    cfg = dict(contact.config)
+    n = len(cfg["sites"].split())
+    cfg["stiffness"] = " ".join(["0"] * n)
+    cfg["offground_stiffness"] = " ".join(["0"] * n)
+    contact.config = cfg
+    if mode == "native":
+        for name in ("floor", "foot_geom", "tip_geom"):
+            g = spec.geom(name)
+            g.contype, g.conaffinity = 1, 1
+
+
+def _spec_plugin(spec: mujoco.MjSpec, name: str):
+    for p in spec.plugins:
+        if p.name == name:
+            return p
+    raise ValueError(f"the MJCF has no plugin instance named {name!r}")
+
+
+def load_spec(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS,
+              height: float = REFERENCE_HEIGHT, crutch_length: float | None = None,
+              contact: str = "plugin", ground=None,
+              xml_path: str | Path | None = None) -> mujoco.MjSpec:
+    """The edited (uncompiled) MjSpec of the model; arguments as :func:`load_model`."""
+    strengths = hip_strengths(sci, hip_strength)
+    mass = _positive("mass", mass)
+    height = _positive("height", height)
+    if crutch_length is not None:
+        crutch_length = _positive("crutch_length", crutch_length)
+    ground_x, ground_z = _ground_config(ground)
+    plugins.load()
+    path = Path(xml_path) if xml_path is not None else mjcf_path()
+    if not path.exists():
+        raise FileNotFoundError(f"MJCF file {path} does not exist")
+    spec = mujoco.MjSpec.from_file(str(path))
+    s_len, s_mass = height / REFERENCE_HEIGHT, mass / REFERENCE_MASS
+    if s_len != 1.0 or s_mass != 1.0:
+        _scale_body(spec, s_len, s_mass)
+    if crutch_length is not None:
+        shoulder_height = float(np.asarray(spec.site("shoulder").pos)[2]
+                                + abs(float(np.asarray(spec.site("foot").pos)[2])))
+        if not 0.3 * shoulder_height < crutch_length < 1.5 * shoulder_height:
+            raise ValueError(f"crutch_length {crutch_length} m is implausible for a "
+                             f"shoulder height of {shoulder_height:.3f} m")
+        _set_crutch_length(spec, crutch_length)
+    for act in spec.actuators:
+        if act.name in strengths and act.plugin.active:
+            cfg = dict(act.plugin.config)
+            cfg["strength"] = repr(strengths[act.name])
+            act.plugin.config = cfg
+    if ground_x or ground_z != "0":
+        contact_plugin = _spec_plugin(spec, CONTACT_INSTANCE)
+        cfg = dict(contact_plugin.config)
+        cfg["ground_x"], cfg["ground_z"] = ground_x, ground_z
+        contact_plugin.config = cfg
+    _set_contact_mode(spec, contact)
+    return spec
+
+
+def load_model(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS,
+               height: float = REFERENCE_HEIGHT, crutch_length: float | None = None,
+               contact: str = "plugin", ground=None,
+               xml_path: str | Path | None = None) -> mujoco.MjModel:
+    """Compile the crutch-gait model.
+
+    Args:
+        sci: ``"low"`` (below L3: all hip muscles) or ``"high"`` (above L1: no
+            active hip muscle force).
+        hip_strength: partial impairment for ``sci="low"``: a fraction 0..1 of the
+            active hip muscle force, for the group or per muscle (sequence in
+            :data:`MUSCLES` order or a mapping).  Passive muscle forces stay.
+        mass, height: body mass (kg) and height (m); segment masses scale with
+            mass/75, lengths and centres of mass with height/1.8, inertias with
+            both (MODEL.md sec. 1).  Muscle and contact parameters are not scaled.
+        crutch_length: shoulder-to-tip length of the arm+crutch segment (m);
+            default 1.42 m x height/1.8.  Only the tip moves; the segment's mass
+            properties are kept.
+        contact: ``"plugin"`` (the spring-damper law, default), ``"native"``
+            (MuJoCo's own contacts at the foot and tip spheres, for robustness
+            checks) or ``"none"`` (no ground forces at all).
+        ground: ground height (m), or ``(x_breakpoints, heights)`` of a piecewise
+            linear profile (steps, slopes) for the contact plugin.
+        xml_path: another MJCF file to start from (default: the packaged one).
+
+    Returns:
+        mujoco.MjModel with qpos = [root_x, root_z, trunk, hip, shoulder].
+
+    Raises:
+        ValueError: an argument is invalid (the message names it).
+        crutchenv.plugins.PluginError: the plugin library cannot be built/loaded.
+    """
+    spec = load_spec(sci, hip_strength, mass, height, crutch_length, contact, ground,
+                     xml_path)
+    return spec.compile()
+
+
+# ----------------------------------------------------------------------------- reading
+
+def plugin_config(model: mujoco.MjModel, instance: int) -> dict[str, str]:
+    """The ``{key: value}`` config strings of plugin instance ``instance``.
+
+    Values are stored in ``model.plugin_attr`` null-separated, in the order of
+    the plugin's declared attribute names (as the plugin registered them).
+    """
+    start = model.plugin_attradr[instance]
+    end = (model.plugin_attradr[instance + 1] if instance + 1 < model.nplugin
+           else len(model.plugin_attr))
+    raw = bytes(model.plugin_attr[start:end]).split(b"\0")
+    keys = _plugin_attribute_names(model, instance)
+    return {k: raw[i].decode() for i, k in enumerate(keys)}
+
+
+_ATTRIBUTES = {
+    "crutchgait.muscle": ("fmax", "lceopt", "width", "peeslack", "seeslack", "l0", "vmax",
+                          "arel", "gmax", "kpee", "damping", "strength", "tact", "tdeact"),
+    "crutchgait.shoulder": ("coef", "angle_range_deg", "velocity_max_deg",
+                            "smooth_angle_deg", "smooth_velocity_deg", "smooth_torque",
+                            "sign", "strength", "tact", "tdeact"),
+    "crutchgait.contact": ("sites", "stiffness", "damping", "friction", "v0",
+                           "offground_stiffness", "ground_x", "ground_z"),
+    "crutchgait.joint_passive": ("joints", "k1", "b", "k2", "qmin_deg", "qmax_deg"),
+}
+
+
+def _plugin_attribute_names(model: mujoco.MjModel, instance: int) -> tuple[str, ...]:
+    return _ATTRIBUTES[_plugin_name(model, instance)]
+
+
+def _plugin_name(model: mujoco.MjModel, instance: int) -> str:
+    """Registered plugin name of an instance.
+
+    The Python bindings do not expose the plugin registry, but each crutchgait
+    plugin declares a distinct number of attributes, and a compiled model
+    stores exactly one null-terminated value per declared attribute.
+    """
+    start = model.plugin_attradr[instance]
+    end = (model.plugin_attradr[instance + 1] if instance + 1 < model.nplugin
+           else len(model.plugin_attr))
+    count = bytes(model.plugin_attr[start:end]).count(b"\0")
+    for name, attrs in _ATTRIBUTES.items():
+        if len(attrs) == count:
+            return name
+    raise ValueError(f"plugin instance {instance} is not a crutchgait plugin")
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(v) for v in text.replace(",", " ").split()]
+
+
+def _instance_by_name(model: mujoco.MjModel, name: str) -> int:
+    idx = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, name)
+    if idx < 0:
+        raise ValueError(f"the model has no plugin instance {name!r}")
+    return idx
+
+
+def actuator_parameters(model: mujoco.MjModel, name: str) -> dict:
+    """Parameters of actuator ``name``: its plugin config as numbers, plus
+    ``plugin``, ``joint`` and ``gear`` (the moment arm, m, for a muscle)."""
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+    if i < 0:
+        raise ValueError(f"the model has no actuator {name!r}")
+    inst = int(model.actuator_plugin[i])
+    if inst < 0:
+        raise ValueError(f"actuator {name!r} is not a crutchgait plugin actuator")
+    params: dict = {"plugin": _plugin_name(model, inst),
+                    "joint": mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT,
+                                               int(model.actuator_trnid[i, 0])),
+                    "gear": float(model.actuator_gear[i, 0])}
+    for key, text in plugin_config(model, inst).items():
+        vals = _numbers(text)
+        params[key] = vals[0] if len(vals) == 1 else vals
+    return params
+
+
+def contact_parameters(model: mujoco.MjModel) -> dict:
+    """The contact plugin's parameters, one list entry per site."""
+    cfg = plugin_config(model, _instance_by_name(model, CONTACT_INSTANCE))
+    sites = cfg["sites"].split()
+    out: dict = {"sites": sites}
+    for key in ("stiffness", "damping", "friction", "v0", "offground_stiffness"):
+        vals = _numbers(cfg[key])
+        out[key] = vals * len(sites) if len(vals) == 1 else vals
+    out["ground_x"] = _numbers(cfg["ground_x"])
+    out["ground_z"] = _numbers(cfg["ground_z"])
+    return out
+
+
+def joint_passive_parameters(model: mujoco.MjModel) -> dict:
+    """The passive joint moment plugin's parameters (lists, one per joint)."""
+    cfg = plugin_config(model, _instance_by_name(model, PASSIVE_INSTANCE))
+    out: dict = {"joints": cfg["joints"].split()}
+    for key in ("k1", "b", "k2", "qmin_deg", "qmax_deg"):
+        out[key] = _numbers(cfg[key])
+    return out
+
+
+def model_parameters(model: mujoco.MjModel) -> dict:
+    """Every parameter of a compiled model as a JSON-serializable dict.
+
+    Enough to tell whether two models are the same (solution files store it):
+    gravity, bodies (mass, centre of mass, inertia, position), joints, sites,
+    actuators and the contact and passive plugins.
+    """
+    def name(obj, i):
+        return mujoco.mj_id2name(model, obj, i)
+
+    bodies = {}
+    for b in range(1, model.nbody):
+        bodies[name(mujoco.mjtObj.mjOBJ_BODY, b)] = {
+            "parent": name(mujoco.mjtObj.mjOBJ_BODY, int(model.body_parentid[b])),
+            "mass": float(model.body_mass[b]),
+            "pos": model.body_pos[b].tolist(),
+            "quat": model.body_quat[b].tolist(),
+            "ipos": model.body_ipos[b].tolist(),
+            "iquat": model.body_iquat[b].tolist(),
+            "inertia": model.body_inertia[b].tolist(),
+        }
+    joints = {name(mujoco.mjtObj.mjOBJ_JOINT, j): {
+        "type": int(model.jnt_type[j]), "axis": model.jnt_axis[j].tolist(),
+        "pos": model.jnt_pos[j].tolist(), "qpos0": float(model.qpos0[model.jnt_qposadr[j]]),
+        "armature": float(model.dof_armature[model.jnt_dofadr[j]]),
+        "damping": float(model.dof_damping[model.jnt_dofadr[j]]),
+    } for j in range(model.njnt)}
+    sites = {name(mujoco.mjtObj.mjOBJ_SITE, s): {
+        "body": name(mujoco.mjtObj.mjOBJ_BODY, int(model.site_bodyid[s])),
+        "pos": model.site_pos[s].tolist()} for s in range(model.nsite)}
+    actuators = {name(mujoco.mjtObj.mjOBJ_ACTUATOR, i):
+                 actuator_parameters(model, name(mujoco.mjtObj.mjOBJ_ACTUATOR, i))
+                 for i in range(model.nu)}
+    native = bool(model.geom_contype.any() or model.geom_conaffinity.any())
+    return {
+        "gravity": model.opt.gravity.tolist(),
+        "bodies": bodies, "joints": joints, "sites": sites, "actuators": actuators,
+        "contact": contact_parameters(model),
+        "native_contact": native,
+        "joint_passive": joint_passive_parameters(model),
+    }
+
+
+def plugin_outputs(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+    """What the passive plugins computed at the last evaluation (call
+    ``mj_forward`` first): ``grf_<site>`` = [Fx, Fy] (N) and ``height_<site>``
+    (m) per contact site, and ``passive_<joint>`` moments (N m)."""
+    out: dict[str, np.ndarray] = {}
+    inst = _instance_by_name(model, CONTACT_INSTANCE)
+    state = data.plugin_state[model.plugin_stateadr[inst]:]
+    for k, site in enumerate(contact_parameters(model)["sites"]):
+        out[f"grf_{site}"] = np.array(state[3 * k:3 * k + 2])
+        out[f"height_{site}"] = np.array(state[3 * k + 2])
+    inst = _instance_by_name(model, PASSIVE_INSTANCE)
+    state = data.plugin_state[model.plugin_stateadr[inst]:]
+    for k, joint in enumerate(joint_passive_parameters(model)["joints"]):
+        out[f"passive_{joint}"] = np.array(state[k])
+    return out
