@@ -13,6 +13,22 @@ import os
 if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+# A broken MUJOCO_GL (unknown value, missing libEGL/libOSMesa) makes `import
+# mujoco` itself fail.  Import it with rendering disabled instead, so that
+# simulation and optimization still work; crutchenv.render and `crutchgait
+# doctor` report GL_IMPORT_ERROR with the fix.
+GL_IMPORT_ERROR = None
+try:
+    import mujoco  # noqa: E402,F401
+except (RuntimeError, AttributeError, OSError) as _exc:
+    GL_IMPORT_ERROR = f"{type(_exc).__name__}: {_exc}"
+    _requested = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: E402,F401
+    finally:
+        os.environ["MUJOCO_GL"] = _requested
+
 from . import plugins  # noqa: E402
 from .model import (ACTUATORS, JOINTS, MUSCLES, SITES, load_model, load_spec,
                     model_parameters, mjcf_path, plugin_outputs)
@@ -22,3 +38,4 @@ plugins.load()
 __all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
            "model_parameters", "mjcf_path", "plugin_outputs", "plugins"]
 __version__ = "0.1.0"
+from .env import register_envs as _register_envs; _register_envs()  # noqa: E402,E702

@@ -41,6 +41,15 @@ def mjcf_path() -> Path:
 
 # ----------------------------------------------------------------------------- checks
 
+def _as_floats(name: str, value) -> np.ndarray:
+    """``value`` as a flat float array; ValueError naming ``name`` if not numeric."""
+    try:
+        return np.asarray(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number (or numbers) in [0, 1], got "
+                         f"{value!r}") from None
+
+
 def _positive(name: str, value) -> float:
     try:
         v = float(value)
@@ -62,9 +71,9 @@ def hip_strengths(sci: str = "low", hip_strength=None) -> dict[str, float]:
     if sci not in SCI_LEVELS:
         raise ValueError(f"sci must be one of {SCI_LEVELS}, got {sci!r}")
     if sci == "high":
-        if hip_strength is not None and np.any(np.asarray(
-                list(hip_strength.values()) if isinstance(hip_strength, Mapping)
-                else hip_strength, dtype=float) != 0):
+        if hip_strength is not None and np.any(_as_floats(
+                "hip_strength", list(hip_strength.values())
+                if isinstance(hip_strength, Mapping) else hip_strength) != 0):
             raise ValueError("hip_strength: sci='high' means no hip muscle control; "
                              "use sci='low' with hip_strength for partial impairment")
         return {m: 0.0 for m in MUSCLES}
@@ -75,9 +84,11 @@ def hip_strengths(sci: str = "low", hip_strength=None) -> dict[str, float]:
         if unknown:
             raise ValueError(f"hip_strength: unknown muscles {sorted(unknown)}; "
                              f"known: {MUSCLES}")
-        values = {m: float(hip_strength.get(m, 1.0)) for m in MUSCLES}
-    elif isinstance(hip_strength, Sequence) or isinstance(hip_strength, np.ndarray):
-        arr = np.asarray(hip_strength, dtype=float).ravel()
+        values = {m: float(_as_floats(f"hip_strength[{m!r}]", hip_strength.get(m, 1.0))[0])
+                  for m in MUSCLES}
+    elif (isinstance(hip_strength, Sequence) and not isinstance(hip_strength, (str, bytes))
+          or isinstance(hip_strength, np.ndarray)):
+        arr = _as_floats("hip_strength", hip_strength)
         if arr.size != len(MUSCLES):
             raise ValueError(f"hip_strength: give one fraction or {len(MUSCLES)} "
                              f"(one per muscle {MUSCLES}), got {arr.size}")
@@ -100,7 +111,11 @@ def _ground_config(ground) -> tuple[str, str]:
     if ground is None:
         return "", "0"
     if np.isscalar(ground):
-        z = float(ground)
+        try:
+            z = float(ground)
+        except (TypeError, ValueError):
+            raise ValueError(f"ground must be a height (m) or a pair (x_breakpoints, "
+                             f"heights), got {ground!r}") from None
         if not math.isfinite(z):
             raise ValueError(f"ground must be finite, got {ground!r}")
         return "", repr(z)

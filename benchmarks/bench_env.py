@@ -1,0 +1,106 @@
+"""Benchmark: environment steps per second of CrutchGait-v0 against Walker2d-v5.
+
+Both environments come from ``gymnasium.make`` (with its default wrappers) and
+take random actions (``action_space.sample()``, seeded), resetting on
+termination or truncation; the sampling time is included, as for any agent.
+To be fair on a shared machine, they run interleaved in rounds (default 5
+rounds of 2,000 steps each: 10,000 steps per environment).  A third row runs
+CrutchGait-v0 at Walker2d's control period (``frame_skip=8``, dt 8 ms) for a
+like-for-like comparison.  Also printed: the simulated time per wall second
+and the raw simulation speed of the crutch-gait model (``mj_step`` alone, RK4
+at 1 ms, random excitations held for one control step).  Target:
+CrutchGait-v0 at least as many steps per second as Walker2d-v5.
+
+    python benchmarks/bench_env.py [--steps 10000] [--rounds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
+
+# (label, id, make kwargs): the default CrutchGait-v0 (100 Hz control), Walker2d-v5
+# (125 Hz) and CrutchGait-v0 at Walker's control period (frame_skip 8: dt 0.008 s)
+ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}),
+        ("Walker2d-v5", "Walker2d-v5", {}),
+        ("CrutchGait fs=8", "CrutchGait-v0", {"frame_skip": 8}))
+
+
+def run_steps(env: gym.Env, n: int) -> float:
+    """Wall time (s) of n random steps, resetting on episode end."""
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return time.perf_counter() - t0
+
+
+def raw_simulation_speed(n_control: int, frame_skip: int = 10) -> float:
+    """Simulated seconds per wall second of mj_step alone on the crutch-gait model."""
+    m = crutchenv.load_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    rng = np.random.default_rng(0)
+    ctrls = rng.uniform(0.0, 1.0, (n_control, m.nu))
+    t0 = time.perf_counter()
+    for u in ctrls:
+        d.ctrl[:] = u
+        mujoco.mj_step(m, d, nstep=frame_skip)
+        if not 0.5 < d.qpos[1] < 1.5:
+            mujoco.mj_resetDataKeyframe(m, d, 0)
+    wall = time.perf_counter() - t0
+    return n_control * frame_skip * m.opt.timestep / wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=10_000, help="steps per environment")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    args = parser.parse_args()
+    per_round = max(1, args.steps // args.rounds)
+
+    envs = {label: gym.make(env_id, **kw) for label, env_id, kw in ENVS}
+    for k, env in enumerate(envs.values()):
+        env.reset(seed=k)
+        env.action_space.seed(k)
+        run_steps(env, 200)                      # warm-up
+    wall = {name: [] for name in envs}
+    for _ in range(args.rounds):
+        for name, env in envs.items():
+            wall[name].append(run_steps(env, per_round))
+
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}, "
+          f"gymnasium {gym.__version__}; {args.rounds} x {per_round} steps each")
+    print(f"{'environment':<16} {'steps/s':>9} {'best round':>11} {'dt (s)':>7} "
+          f"{'sim s / wall s':>15}")
+    rate = {}
+    for name, env in envs.items():
+        total = sum(wall[name])
+        rate[name] = args.rounds * per_round / total
+        best = per_round / min(wall[name])
+        dt = env.unwrapped.dt
+        print(f"{name:<16} {rate[name]:>9.0f} {best:>11.0f} {dt:>7.3f} "
+              f"{rate[name] * dt:>15.1f}")
+    raw = raw_simulation_speed(per_round)
+    print(f"raw mj_step of the crutch-gait model (RK4, 1 ms): {raw:.1f} simulated s "
+          f"per wall s")
+    for label in (ENVS[0][0], ENVS[2][0]):
+        ratio = rate[label] / rate["Walker2d-v5"]
+        verdict = "meets" if ratio >= 1.0 else "misses"
+        print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target >= 1)")
+    for env in envs.values():
+        env.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""Predict a periodic swing-through crutch gait by optimal control (CasADi + IPOPT).
+
+The cycle starts at crutch strike and has four phases (double support, crutch
+stance, double support, foot stance; `--phases paper` for the publication's two).
+The cost is the mean of sum(a^p) over the cycle.  Progress goes to stderr, a
+summary to stdout.  Exit code 0 only for a converged solve; a failed solve never
+overwrites an existing output file (it is kept as <output>.failed.npz instead).
+
+Examples:
+    crutchgait optimize --sci low --speed 0.6 -o solutions/low.npz
+    crutchgait optimize --sci high -o solutions/high.npz
+    crutchgait optimize --hip-strength 0.5 --guess solutions/low.npz -o solutions/half.npz
+    crutchgait optimize --speed 0.7 --guess solutions/low.npz --method hermite-simpson
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _strength(text: str):
+    parts = [float(p) for p in text.split(",")]
+    return parts[0] if len(parts) == 1 else parts
+
+
+def _slip(text: str):
+    return None if text.lower() == "none" else float(text)
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """Model options shared by the commands that build a model."""
+    g = parser.add_argument_group("model")
+    g.add_argument("--sci", choices=["low", "high"], default="low",
+                   help="low: injury below L3, all hip muscles; high: above L1, no hip "
+                        "muscle control (default: low)")
+    g.add_argument("--hip-strength", type=_strength, default=None, metavar="S[,S,S,S]",
+                   help="active hip-muscle strength fraction 0..1, one for the group or four "
+                        "(iliopsoas,glutei,hamstrings,rectus_femoris); with --sci low")
+    g.add_argument("--mass", type=float, default=75.0, help="body mass, kg (default 75)")
+    g.add_argument("--height", type=float, default=1.80, help="body height, m (default 1.80)")
+    g.add_argument("--crutch-length", type=float, default=None, metavar="M",
+                   help="shoulder-to-tip length, m (default 1.42 x height/1.8)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    g = parser.add_argument_group("problem")
+    g.add_argument("--speed", type=float, default=0.6, help="mean forward speed, m/s "
+                   "(default 0.6, where both reference cases have a gait)")
+    g.add_argument("--p", type=int, choices=[2, 3], default=2,
+                   help="cost exponent: 2 effort (default), 3 fatigue")
+    g.add_argument("--nodes", type=int, default=100, help="mesh intervals over the cycle "
+                   "(default 100)")
+    g.add_argument("--method", choices=["trapezoidal", "hermite-simpson"],
+                   default="trapezoidal", help="transcription (default trapezoidal)")
+    g.add_argument("--phases", choices=["swing-through", "paper"], default="swing-through",
+                   help="phase sequence: 4 phases with double support (default) or the "
+                        "paper's 2 phases")
+    g.add_argument("--max-slip", type=_slip, default=0.05, metavar="V",
+                   help="largest horizontal speed of a contact point in stance, m/s, or "
+                        "'none' (default 0.05)")
+    s = parser.add_argument_group("solver")
+    s.add_argument("--guess", type=Path, default=None, metavar="NPZ",
+                   help="warm-start from a saved solution (any speed, mesh or method)")
+    s.add_argument("--tol", type=float, default=1e-6, help="IPOPT tolerance (default 1e-6)")
+    s.add_argument("--max-iter", type=int, default=3000, help="IPOPT iterations per stage")
+    s.add_argument("--print-every", type=int, default=25, metavar="K",
+                   help="progress line every K iterations (0: quiet)")
+    o = parser.add_argument_group("output")
+    o.add_argument("-o", "--output", type=Path, default=None, metavar="NPZ",
+                   help="solution file (default solutions/<sci>.npz)")
+    o.add_argument("--csv", type=Path, default=None, help="also write the nodes as CSV")
+    o.add_argument("--sto", type=Path, default=None,
+                   help="also write an OpenSim .sto/.mot motion table")
+
+
+def options_from_args(args):
+    """SolveOptions from parsed arguments."""
+    from optimize.solve import SolveOptions
+    return SolveOptions(sci=args.sci, hip_strength=args.hip_strength, mass=args.mass,
+                        height=args.height, crutch_length=args.crutch_length,
+                        speed=args.speed, p=args.p, nodes=args.nodes, method=args.method,
+                        phases=args.phases, max_slip=args.max_slip, tol=args.tol,
+                        max_iter=args.max_iter)
+
+
+def print_summary(solution) -> None:
+    """The one-screen summary of a solve."""
+    d = solution.diagnostics
+    rows = [
+        ("status", solution.status),
+        ("objective J", f"{solution.objective:.4f}"),
+        ("speed", f"{solution.speed:.3f} m/s"),
+        ("cycle time", f"{solution.cycle_time:.3f} s"),
+        ("stride length", f"{solution.stride_length:.3f} m"),
+        ("crutch-stance fraction", f"{solution.crutch_stance_fraction:.3f}"),
+        ("phase durations", ", ".join(f"{n} {t:.3f} s" for n, t in
+                                      zip(solution.phase_names, solution.phase_durations))),
+        ("constraint violation", f"{d.get('constraint_violation', float('nan')):.1e}"),
+        ("iterations", str(solution.iterations)),
+        ("solve time", f"{solution.solve_time:.1f} s"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+
+
+def run(args) -> int:
+    from crutchenv.solution import Solution
+    from optimize.solve import Optimizer
+
+    options = options_from_args(args)
+    output = args.output or Path("solutions") / f"{args.sci}.npz"
+    if output.suffix != ".npz":
+        raise ValueError(f"--output must end in .npz, got {output}")
+    guess = Solution.load(args.guess) if args.guess else None
+    optimizer = Optimizer(print_every=args.print_every)
+    start = "warm start from " + str(args.guess) if guess else "key-pose guess"
+    print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
+          f"nodes={options.nodes} {options.method}, {start}", flush=True)
+    solution = optimizer.solve(options, guess=guess)
+    print_summary(solution)
+    if not solution.success:
+        failed = output.with_name(output.stem + ".failed.npz")
+        solution.save(failed)
+        print(f"crutchgait optimize: the solve did not converge ({solution.status}); "
+              f"{output} was not written, the last iterate is in {failed}. Try a warm start "
+              f"from a neighbouring solution (--guess), a speed closer to 0.6 m/s, or more "
+              f"--max-iter.")
+        return 1
+    solution.save(output)
+    print(f"wrote {output}")
+    if args.csv:
+        print(f"wrote {solution.to_csv(args.csv)}")
+    if args.sto:
+        print(f"wrote {solution.to_sto(args.sto)}")
+    return 0

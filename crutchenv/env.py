@@ -1,0 +1,678 @@
+r"""``CrutchGait-v0``: the swing-through crutch gait as a Gymnasium MuJoCo environment.
+
+## Description
+A planar 3-segment body (trunk, both legs locked in KAFOs, both arms with both
+crutches; 5 degrees of freedom) walks with a swing-through crutch gait: the
+crutches strike ahead, the body swings through between them, the feet land,
+the crutches swing forward.  Four Hill-type hip muscle groups and two lumped
+shoulder torque generators (all with first-order activation dynamics) drive it;
+the ground forces come from the nonlinear spring-damper contact law at the foot
+and the crutch tip (see ``MODEL.md``).  The model is ``crutchenv.load_model``'s,
+with its C plugins, so the environment is exactly the model the optimizer
+predicts gaits for.  The goal is to walk forward at a target speed with little
+muscle effort without falling.
+
+An optimized gait (a :class:`crutchenv.solution.Solution`) can be the
+*reference*: the episode then starts at its crutch strike, the observation
+carries the gait phase, and an optional reward term tracks it.
+
+## Action Space
+``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
+Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
+``u`` in [0, 1]); NaN or infinite actions raise ``ValueError``.
+
+| Num | Action (excitation, 0..1)            | Actuator name        | Joint    | Acts              |
+|-----|--------------------------------------|----------------------|----------|-------------------|
+| 0   | iliopsoas                            | iliopsoas            | hip      | flexes the hip    |
+| 1   | glutei                               | glutei               | hip      | extends the hip   |
+| 2   | hamstrings                           | hamstrings           | hip      | extends the hip   |
+| 3   | rectus femoris                       | rectus_femoris       | hip      | flexes the hip    |
+| 4   | shoulder flexors                     | shoulder_flexors     | shoulder | flexes (arms fwd) |
+| 5   | shoulder extensors                   | shoulder_extensors   | shoulder | extends           |
+
+Excitations are held for ``frame_skip`` simulation steps (default 10 x 1 ms:
+100 Hz control).
+
+## Observation Space
+``Box(-inf, inf, (15,), float64)``, or ``(17,)`` with a reference gait.  The
+forward position ``root_x`` is excluded (it is in ``info["x_position"]``).
+Velocities are not clipped.
+
+| Num   | Observation                                   | Name        | Unit        |
+|-------|-----------------------------------------------|-------------|-------------|
+| 0     | hip height above z = 0 (world)                | root_z      | m           |
+| 1     | trunk angle from vertical, + leans backward   | trunk       | rad         |
+| 2     | hip angle, legs relative to trunk, + flexion  | hip         | rad         |
+| 3     | shoulder angle, arms rel. trunk, + flexion    | shoulder    | rad         |
+| 4-8   | velocities of root_x, root_z, trunk, hip, shoulder | qvel   | m/s, rad/s  |
+| 9-14  | activations, in action order                  | act         | 0..1        |
+| 15-16 | gait phase: sin, cos of 2 pi t / T_cycle (only with a reference) | phase | - |
+
+``t`` is the gait time: 0 at the reference's crutch strike (the default
+start), ``T_cycle`` the reference's cycle time.  ``env.observation_structure``
+gives the sizes of the parts.
+
+## Rewards
+``reward = forward_reward + healthy_reward - effort_cost - tracking_cost``:
+
+- *forward_reward* = ``forward_reward_weight * (1 - ((v - v*) / v*)^2)`` with
+  ``v`` the mean forward hip velocity over the step, ``(x_after - x_before)/dt``,
+  and ``v*`` = ``target_speed``: the weight at the target speed, 0 standing
+  still or at twice the target, negative beyond (it discourages lunging falls).
+- *healthy_reward* = ``healthy_reward`` on every step on which the body is
+  healthy (see Termination), else 0.
+- *effort_cost* = ``effort_weight * sum_i a_i^p`` with the activations ``a``
+  after the step and ``p = effort_exponent`` (2: effort, 3: fatigue): the
+  integrand of the optimizer's objective (``MODEL.md`` sec. 8).
+- *tracking_cost* = ``tracking_weight * sum((q - q_ref(t))^2)`` over
+  ``q = [root_z, trunk, hip, shoulder]`` (m, rad) and the reference at the gait
+  time ``t``; 0 without a reference or with ``tracking_weight = 0`` (default).
+
+``info`` holds the terms (``reward_forward``, ``reward_survive``,
+``reward_effort`` and ``reward_tracking``, the latter two negative or 0).
+A non-finite state gives reward 0.
+
+## Starting State
+With a reference gait: its first node, the crutch strike ``x[0]`` = (qpos,
+qvel, act), activations included (``reset(options={"phase": f})`` starts at
+phase ``f`` of the cycle instead).  Without one: the MJCF keyframe ``stand``
+(crutch tips and feet on the ground, zero velocity, zero activation).  Then
+``U(-reset_noise_scale, reset_noise_scale)`` noise is added to qpos and qvel
+(not to the activations), from the generator seeded by ``reset(seed=...)``.
+The hip height is raised by the ground height at the hip's x (a raised flat
+ground starts on it).  ``reset(options={"state": x})`` starts at the exact
+16-vector ``x = [qpos, qvel, act]``.
+
+## Episode End
+### Termination
+The episode terminates when the body is unhealthy (if
+``terminate_when_unhealthy``, the default), that is when
+
+1. the trunk angle (qpos[2], rad) leaves ``healthy_trunk_range``
+   (default (-1.2, 0.7): about 69 deg forward to 40 deg backward), or
+2. the hip height above the ground under the hip leaves
+   ``healthy_hip_height_range`` (default (0.6, 1.3) m x body_height / 1.8);
+
+and always when the state diverged: a qpos, qvel or act entry NaN, infinite or
+beyond 1e10, or MuJoCo flagged a diverging acceleration (MuJoCo's automatic
+reset is disabled so that a diverging simulation is reported, not silently
+restarted; the observation and info are then made finite with ``nan_to_num``,
+``info["finite"]`` is False and the reward is 0).
+
+### Truncation
+``gymnasium.make("CrutchGait-v0")`` truncates after 1000 steps (10 s at the
+default 100 Hz control).
+
+## Arguments
+``gymnasium.make("CrutchGait-v0", sci="high", reference="gait.npz", ...)`` after
+``import crutchenv`` (which registers the environment), or
+``gymnasium.make("crutchenv:CrutchGait-v0", ...)`` without it.
+
+| Parameter                  | Type          | Default      | Description |
+|----------------------------|---------------|--------------|-------------|
+| `sci`                      | str           | `"low"`      | SCI level: `"low"` (all hip muscles) or `"high"` (no active hip muscle force) |
+| `hip_strength`             | float/seq/map | `None`       | partial hip muscle strength 0..1 (group, per muscle); see `load_model` |
+| `mass`                     | float         | `75`         | body mass, kg (segments scale) |
+| `body_height`              | float         | `1.8`        | body height, m (`load_model`'s `height`; not the image height) |
+| `crutch_length`            | float         | `None`       | shoulder-to-tip length, m (default 1.42 x body_height / 1.8) |
+| `ground`                   | float/profile | `None`       | ground height (m) or `(x_breakpoints, heights)`; see `crutchenv.perturb` |
+| `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the packaged default gait for `sci` if one exists, else the keyframe) or `"stand"` (the keyframe) |
+| `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
+| `frame_skip`               | int           | `10`         | simulation steps (1 ms) per control step |
+| `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
+| `forward_reward_weight`    | float         | `1`          | weight of the forward term |
+| `effort_weight`            | float         | `1`          | weight of the effort term |
+| `effort_exponent`          | float         | `2`          | exponent p of the effort term |
+| `healthy_reward`           | float         | `1`          | reward per healthy step |
+| `tracking_weight`          | float         | `0`          | weight of the reference-tracking term (1/m^2, 1/rad^2) |
+| `terminate_when_unhealthy` | bool          | `True`       | terminate when unhealthy |
+| `healthy_trunk_range`      | (float, float)| `(-1.2, 0.7)`| healthy trunk angles, rad |
+| `healthy_hip_height_range` | (float, float)| `None`       | healthy hip heights above ground, m; default (0.6, 1.3) x body_height / 1.8 |
+| `reset_noise_scale`        | float         | `5e-3`       | half-width of the uniform reset noise (m, rad, m/s, rad/s) |
+| `pushes`                   | seq of Push   | `()`         | pushes applied in every episode (`crutchenv.perturb.Push`) |
+| `render_mode`              | str           | `None`       | `"rgb_array"` (headless via EGL), `"depth_array"`, `"rgbd_tuple"`, `"human"` (needs a display) |
+| `render_width`, `render_height` | int      | `640`, `480` | image size, pixels |
+| `camera_name`              | str           | `"side"`     | camera (the model's side view follows the body) |
+
+## Info
+``x_position`` (m), ``x_velocity`` (m/s), ``hip_height`` (m above the
+ground), ``trunk_angle`` (rad), the reward terms, ``grf_foot`` and
+``grf_crutch_tip`` ([Fx, Fz] ground reaction force on the body, N, from the
+contact plugin: zero with ``contact="native"`` or ``"none"``),
+``height_foot`` and ``height_crutch_tip`` (contact heights above the ground,
+m, negative in contact), ``activations`` (6), ``time`` (s since reset),
+``phase`` (gait phase 0..1, None without a reference) and ``finite`` (False
+when the state diverged).
+
+## Version History
+* v0: initial version.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import utils
+from gymnasium.envs.mujoco import MujocoEnv
+from gymnasium.spaces import Box
+
+from . import model as _model
+from .perturb import Push, ground_height, resolve_push
+from .solution import Solution, SolutionError
+
+ENV_ID = "CrutchGait-v0"
+MAX_EPISODE_STEPS = 1000
+DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
+DATA_DIR = Path(__file__).resolve().parent / "data"
+NQ, NV, NA = 5, 5, 6
+
+_BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
+
+
+def default_reference_path(sci: str = "low") -> Path | None:
+    """The packaged default reference gait for an SCI level, if one is shipped:
+    ``crutchenv/data/reference_<sci>.npz``; else None."""
+    path = DATA_DIR / f"reference_{sci}.npz"
+    return path if path.is_file() else None
+
+
+def load_reference(reference, sci: str = "low") -> Solution | None:
+    """A reference gait from the ``reference`` argument of :class:`CrutchGaitEnv`:
+    a Solution, a path to a solution ``.npz``, ``None`` (the packaged default
+    for ``sci`` if there is one) or ``"stand"`` (no reference: the keyframe)."""
+    if isinstance(reference, str) and reference == "stand":
+        return None
+    if reference is None:
+        path = default_reference_path(sci)
+        return Solution.load(path) if path is not None else None
+    if isinstance(reference, Solution):
+        return reference
+    if isinstance(reference, (str, os.PathLike)):
+        return Solution.load(reference)
+    raise ValueError(f"reference must be a Solution, a path to a solution .npz, None or "
+                     f"'stand', got {type(reference).__name__}")
+
+
+def _finite(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _range(name: str, value) -> tuple[float, float]:
+    try:
+        lo, hi = (_finite(name, v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from None
+    if not lo < hi:
+        raise ValueError(f"{name} must have low < high, got {value!r}")
+    return lo, hi
+
+
+class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+
+    def __init__(
+        self,
+        sci: str = "low",
+        hip_strength=None,
+        mass: float = _model.REFERENCE_MASS,
+        body_height: float = _model.REFERENCE_HEIGHT,
+        crutch_length: float | None = None,
+        ground=None,
+        contact: str = "plugin",
+        reference=None,
+        check_reference_model: bool = False,
+        frame_skip: int = 10,
+        target_speed: float | None = None,
+        forward_reward_weight: float = 1.0,
+        effort_weight: float = 1.0,
+        effort_exponent: float = 2.0,
+        healthy_reward: float = 1.0,
+        tracking_weight: float = 0.0,
+        terminate_when_unhealthy: bool = True,
+        healthy_trunk_range: tuple[float, float] = (-1.2, 0.7),
+        healthy_hip_height_range: tuple[float, float] | None = None,
+        reset_noise_scale: float = 5e-3,
+        pushes=(),
+        render_mode: str | None = None,
+        render_width: int = 640,
+        render_height: int = 480,
+        camera_name: str | None = "side",
+    ):
+        utils.EzPickle.__init__(
+            self, sci, hip_strength, mass, body_height, crutch_length, ground, contact,
+            reference, check_reference_model, frame_skip, target_speed,
+            forward_reward_weight, effort_weight, effort_exponent, healthy_reward,
+            tracking_weight, terminate_when_unhealthy, healthy_trunk_range,
+            healthy_hip_height_range, reset_noise_scale, pushes, render_mode,
+            render_width, render_height, camera_name)
+        if int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be a whole number >= 1, got {frame_skip!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} "
+                             f"or None, got {render_mode!r}")
+        self._model_kwargs = dict(sci=sci, hip_strength=hip_strength, mass=mass,
+                                  height=body_height, crutch_length=crutch_length,
+                                  contact=contact, ground=ground)
+        self._reference = load_reference(reference, sci)
+        self._forward_reward_weight = _finite("forward_reward_weight", forward_reward_weight)
+        self._effort_weight = _finite("effort_weight", effort_weight)
+        self._effort_exponent = _finite("effort_exponent", effort_exponent)
+        if self._effort_exponent <= 0:
+            raise ValueError(f"effort_exponent must be > 0, got {effort_exponent!r}")
+        self._healthy_reward = _finite("healthy_reward", healthy_reward)
+        self._tracking_weight = _finite("tracking_weight", tracking_weight)
+        self._terminate_when_unhealthy = bool(terminate_when_unhealthy)
+        self._healthy_trunk_range = _range("healthy_trunk_range", healthy_trunk_range)
+        s_len = _model._positive("body_height", body_height) / _model.REFERENCE_HEIGHT
+        self._healthy_hip_height_range = (
+            (0.6 * s_len, 1.3 * s_len) if healthy_hip_height_range is None
+            else _range("healthy_hip_height_range", healthy_hip_height_range))
+        self._reset_noise_scale = _finite("reset_noise_scale", reset_noise_scale)
+        if self._reset_noise_scale < 0:
+            raise ValueError(f"reset_noise_scale must be >= 0, got {reset_noise_scale!r}")
+        if target_speed is None:
+            target_speed = self._reference.speed if self._reference is not None else DEFAULT_SPEED
+        self._target_speed = _finite("target_speed", target_speed)
+        if self._target_speed <= 0:
+            raise ValueError(f"target_speed must be > 0 m/s, got {target_speed!r}")
+        self.body_height, self.mass = float(body_height), float(mass)
+
+        MujocoEnv.__init__(self, str(_model.mjcf_path()), int(frame_skip),
+                           observation_space=None, render_mode=render_mode,
+                           width=int(render_width), height=int(render_height),
+                           camera_name=camera_name)
+        self.metadata = {"render_modes": list(CrutchGaitEnv.metadata["render_modes"]),
+                         "render_fps": int(np.round(1.0 / self.dt))}
+        self._setup_model_constants()
+        if check_reference_model and self._reference is not None:
+            self._reference.check_model(_model.model_parameters(self.model))
+        n_phase = 2 if self._reference is not None else 0
+        self.observation_structure = {"skipped_qpos": 1, "qpos": NQ - 1, "qvel": NV,
+                                      "act": NA, "phase": n_phase}
+        self.observation_space = Box(low=-np.inf, high=np.inf,
+                                     shape=(NQ - 1 + NV + NA + n_phase,), dtype=np.float64)
+        self._default_pushes = self._check_pushes(pushes)
+        self._schedule: list[tuple[int, int, int, np.ndarray]] = []
+        self._substep = 0
+        self._t0 = 0.0
+        self.pushes: tuple[Push, ...] = ()
+
+    # ------------------------------------------------------------------ model
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """The model from :func:`crutchenv.load_model` (plugins, MjSpec edits),
+        with MuJoCo's automatic reset on divergence disabled."""
+        model = _model.load_model(**self._model_kwargs)
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    def _setup_model_constants(self) -> None:
+        """Cache what every step needs: plugin-state addresses, ground, start."""
+        m = self.model
+        if m.nq != NQ or m.nv != NV or m.na != NA or m.nu != NA:
+            raise ValueError(f"CrutchGaitEnv needs the 5-DOF, 6-actuator crutch-gait model, "
+                             f"got nq={m.nq} nv={m.nv} na={m.na} nu={m.nu}")
+        contact = _model.contact_parameters(m)
+        inst = _model._instance_by_name(m, _model.CONTACT_INSTANCE)
+        adr = int(m.plugin_stateadr[inst])
+        self._contact_adr = {s: adr + 3 * k for k, s in enumerate(contact["sites"])}
+        self.ground_x = np.asarray(contact["ground_x"], dtype=float)
+        self.ground_z = np.asarray(contact["ground_z"], dtype=float)
+        self._flat_ground = float(self.ground_z[0]) if self.ground_x.size == 0 else None
+        self.total_mass = float(np.sum(m.body_mass))
+        key = m.key("stand")
+        self._stand_state = np.concatenate([key.qpos, np.zeros(NV), np.zeros(NA)])
+        if self._reference is not None:
+            ref = self._reference
+            self._ref_t = ref.t
+            self._ref_x = ref.x
+            self._ref_u = ref.u
+            self._cycle_time = ref.cycle_time
+            self._stride = ref.stride_length
+        else:
+            self._cycle_time = None
+
+    # ------------------------------------------------------------------ reference
+
+    @property
+    def reference(self) -> Solution | None:
+        """The reference gait, or None (keyframe start, no phase)."""
+        return self._reference
+
+    @property
+    def cycle_time(self) -> float | None:
+        """The reference gait's cycle time (s), or None."""
+        return self._cycle_time
+
+    @property
+    def target_speed(self) -> float:
+        """v* of the forward reward (m/s)."""
+        return self._target_speed
+
+    @property
+    def gait_time(self) -> float:
+        """Time on the reference gait's clock (s): the start phase times the cycle
+        time plus the time since the reset."""
+        return self._t0 + float(self.data.time)
+
+    @property
+    def phase(self) -> float | None:
+        """Gait phase 0..1 (0 = crutch strike), or None without a reference."""
+        if self._cycle_time is None:
+            return None
+        return (self.gait_time / self._cycle_time) % 1.0
+
+    def _ref_index(self, t: float) -> tuple[int, int, float, float]:
+        """(cycle number, left node, weight, in-cycle time) for gait time t."""
+        T = self._cycle_time
+        n_cycle = math.floor(t / T)
+        tc = t - n_cycle * T
+        j = int(np.clip(np.searchsorted(self._ref_t, tc, side="right") - 1,
+                        0, len(self._ref_t) - 2))
+        t0, t1 = self._ref_t[j], self._ref_t[j + 1]
+        return n_cycle, j, min(1.0, max(0.0, (tc - t0) / (t1 - t0))), tc
+
+    def reference_state(self, t: float) -> np.ndarray | None:
+        """Reference state [qpos, qvel, act] (16,) at gait time ``t`` (s), linear
+        between nodes; root_x continues over cycles (+ one stride per cycle).
+        None without a reference."""
+        if self._reference is None:
+            return None
+        n_cycle, j, w, _ = self._ref_index(float(t))
+        x = (1.0 - w) * self._ref_x[j] + w * self._ref_x[j + 1]
+        x[0] += n_cycle * self._stride
+        return x
+
+    def reference_control(self, t: float) -> np.ndarray | None:
+        """Reference excitations (6,) at gait time ``t`` (s), or None."""
+        if self._reference is None:
+            return None
+        _, j, w, _ = self._ref_index(float(t))
+        return (1.0 - w) * self._ref_u[j] + w * self._ref_u[j + 1]
+
+    # ------------------------------------------------------------------ pushes
+
+    def _check_pushes(self, pushes) -> tuple[Push, ...]:
+        if pushes is None:
+            return ()
+        if isinstance(pushes, Push):
+            pushes = (pushes,)
+        out = []
+        for p in pushes:
+            if isinstance(p, dict):
+                p = Push(**p)
+            if not isinstance(p, Push):
+                raise ValueError(f"pushes must be Push objects (crutchenv.perturb.Push) "
+                                 f"or dicts of their fields, got {type(p).__name__}")
+            if mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, p.body) < 1:
+                raise ValueError(f"Push.body {p.body!r} is not a body of the model "
+                                 f"(trunk, legs, arms)")
+            if p.phase is not None and self._cycle_time is None:
+                raise ValueError("Push(phase=...) needs a reference gait; use Push(time=...)")
+            out.append(p)
+        return tuple(out)
+
+    def set_pushes(self, pushes) -> None:
+        """Schedule ``pushes`` (Push objects, or dicts of their fields) for the
+        current episode, timed from its reset; replaces any scheduled before."""
+        pushes = self._check_pushes(pushes)
+        h = float(self.model.opt.timestep)
+        start_phase = self._t0 / self._cycle_time if self._cycle_time else 0.0
+        sched = []
+        for p in pushes:
+            first, end, force = resolve_push(p, h, self._cycle_time, start_phase)
+            body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, p.body)
+            sched.append((first, end, body, force))
+        self._schedule = sched
+        self.pushes = pushes
+
+    def _forces_at(self, k: int) -> dict[int, np.ndarray]:
+        """{body: total push force} active at simulation step k."""
+        out: dict[int, np.ndarray] = {}
+        for first, end, body, force in self._schedule:
+            if first <= k < end:
+                out[body] = out.get(body, 0.0) + force
+        return out
+
+    # ------------------------------------------------------------------ simulation
+
+    def check_action(self, action) -> np.ndarray:
+        """The action as float64 (6,), clipped to 0..1; ValueError if it has the
+        wrong shape or is not finite."""
+        a = np.array(action, dtype=np.float64)
+        if a.shape != (NA,):
+            raise ValueError(f"action must have shape ({NA},) (one excitation per "
+                             f"actuator), got {a.shape}")
+        if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
+            raise ValueError(f"action must be finite (excitations 0..1), got {a.tolist()}")
+        np.maximum(a, 0.0, out=a)
+        return np.minimum(a, 1.0, out=a)
+
+    def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
+        """Hold ``ctrl`` for ``n_frames`` steps, applying scheduled pushes, then
+        ``mj_forward`` so that forces and sites belong to the returned state."""
+        m, d = self.model, self.data
+        d.ctrl[:] = ctrl
+        k0, k1 = self._substep, self._substep + n_frames
+        active = [s for s in self._schedule if s[0] < k1 and s[1] > k0]
+        if not active:
+            mujoco.mj_step(m, d, nstep=n_frames)
+        else:
+            cuts = sorted({k0, k1} | {c for s in active for c in s[:2] if k0 < c < k1})
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                d.xfrc_applied[:] = 0.0
+                for body, force in self._forces_at(a).items():
+                    d.xfrc_applied[body, :3] = force
+                mujoco.mj_step(m, d, nstep=b - a)
+            d.xfrc_applied[:] = 0.0
+        self._substep = k1
+        mujoco.mj_forward(m, d)
+
+    def _state_is_finite(self, obs: np.ndarray | None = None) -> bool:
+        """True if the state is finite and not diverging: every qpos, qvel and act
+        below 1e10 in magnitude (MuJoCo's own divergence bound), and no diverging
+        acceleration flagged by MuJoCo since the reset.  ``obs``: the current
+        observation, if computed already (it holds all of them except root_x)."""
+        if obs is None:
+            obs = self._obs_parts()
+        return (float(obs.dot(obs)) < 1e20 and abs(float(self.data.qpos[0])) < 1e10
+                and not self.data.warning[_BADQACC].number)
+
+    def ground_height(self, x):
+        """Ground height (m) at horizontal position(s) x (m), as the contact law sees it."""
+        if self._flat_ground is not None and isinstance(x, float):
+            return self._flat_ground
+        return ground_height(self.ground_x, self.ground_z, x)
+
+    @property
+    def hip_height(self) -> float:
+        """Hip height above the ground under the hip (m)."""
+        return float(self.data.qpos[1]) - self.ground_height(float(self.data.qpos[0]))
+
+    @property
+    def is_healthy(self) -> bool:
+        """Trunk angle and hip height inside their healthy ranges."""
+        trunk = float(self.data.qpos[2])
+        z = self.hip_height
+        lo, hi = self._healthy_trunk_range
+        zlo, zhi = self._healthy_hip_height_range
+        return lo < trunk < hi and zlo < z < zhi
+
+    def full_state(self) -> np.ndarray:
+        """The state [qpos, qvel, act] (16,), a copy (the Solution layout)."""
+        d = self.data
+        return np.concatenate([d.qpos, d.qvel, d.act])
+
+    def com_velocity(self) -> np.ndarray:
+        """Whole-body centre-of-mass velocity [vx, vz] (m/s)."""
+        mujoco.mj_subtreeVel(self.model, self.data)
+        v = self.data.subtree_linvel[1]
+        return np.array([v[0], v[2]])
+
+    def contact_outputs(self) -> dict[str, np.ndarray | float]:
+        """``grf_<site>`` = [Fx, Fz] (N, on the body) and ``height_<site>`` (m) of
+        the foot and the crutch tip at the current state (as ``plugin_outputs``)."""
+        st = self.data.plugin_state
+        out: dict = {}
+        for site, a in self._contact_adr.items():
+            out[f"grf_{site}"] = st[a:a + 2].copy()
+            out[f"height_{site}"] = float(st[a + 2])
+        return out
+
+    # ------------------------------------------------------------------ gym API
+
+    def _obs_parts(self) -> np.ndarray:
+        """The observation, not yet made finite."""
+        d = self.data
+        parts = [d.qpos[1:], d.qvel, d.act]
+        if self._cycle_time is not None:
+            angle = 2.0 * math.pi * self.gait_time / self._cycle_time
+            parts.append((math.sin(angle), math.cos(angle)))
+        return np.concatenate(parts)
+
+    def _get_obs(self) -> np.ndarray:
+        """The observation; NaN/inf entries (a diverged state) become 0/+-1e10."""
+        obs = self._obs_parts()
+        if not math.isfinite(float(obs.sum())):
+            obs = np.nan_to_num(obs, nan=0.0, posinf=1e10, neginf=-1e10)
+        return obs
+
+    def _get_rew(self, x_velocity: float, healthy: bool) -> tuple[float, dict]:
+        v = self._target_speed
+        forward = self._forward_reward_weight * (1.0 - ((x_velocity - v) / v) ** 2)
+        survive = self._healthy_reward if healthy else 0.0
+        act = self.data.act
+        p = self._effort_exponent
+        effort = self._effort_weight * float(
+            np.dot(act, act) if p == 2.0 else np.sum(np.abs(act) ** p))
+        tracking = 0.0
+        if self._tracking_weight and self._reference is not None:
+            err = self.data.qpos[1:] - self.reference_state(self.gait_time)[1:NQ]
+            tracking = self._tracking_weight * float(np.dot(err, err))
+        reward = forward + survive - effort - tracking
+        return reward, {"reward_forward": forward, "reward_survive": survive,
+                        "reward_effort": -effort, "reward_tracking": -tracking}
+
+    def _get_info(self, x_velocity: float, finite: bool) -> dict:
+        d = self.data
+        info = {"x_position": float(d.qpos[0]), "x_velocity": x_velocity,
+                "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
+                "time": float(d.time), "phase": self.phase,
+                "activations": d.act.copy(), "finite": finite}
+        info.update(self.contact_outputs())
+        return info
+
+    def step(self, action):
+        ctrl = self.check_action(action)
+        x_before = float(self.data.qpos[0])
+        self._step_mujoco_simulation(ctrl, self.frame_skip)
+        obs = self._obs_parts()
+        finite = self._state_is_finite(obs)
+        if not finite:
+            obs = np.nan_to_num(obs, nan=0.0, posinf=1e10, neginf=-1e10)
+        if finite:
+            x_velocity = (float(self.data.qpos[0]) - x_before) / self.dt
+            healthy = self.is_healthy
+            reward, terms = self._get_rew(x_velocity, healthy)
+        else:
+            x_velocity, healthy, reward = 0.0, False, 0.0
+            terms = dict.fromkeys(("reward_forward", "reward_survive", "reward_effort",
+                                   "reward_tracking"), 0.0)
+        terminated = (not finite) or (self._terminate_when_unhealthy and not healthy)
+        info = self._get_info(x_velocity, finite)
+        info.update(terms)
+        if not finite:
+            info = {k: (np.nan_to_num(v) if isinstance(v, (float, np.ndarray)) else v)
+                    for k, v in info.items()}
+        if self.render_mode == "human":
+            self.render()
+        # truncation is the TimeLimit wrapper's (max_episode_steps at registration)
+        return obs, float(reward), bool(terminated), False, info
+
+    def _start_state(self, options: dict) -> np.ndarray:
+        """The 16-vector to reset to (noise added here, except for options['state'])."""
+        phase = options.get("phase", 0.0)
+        phase = _finite("options['phase']", phase) % 1.0 if phase is not None else 0.0
+        if phase and self._reference is None:
+            raise ValueError("reset(options={'phase': ...}) needs a reference gait")
+        self._t0 = phase * self._cycle_time if self._reference is not None else 0.0
+        if options.get("state") is not None:
+            x = np.array(options["state"], dtype=float).ravel()
+            if x.shape != (NQ + NV + NA,) or not np.isfinite(x).all():
+                raise ValueError("reset(options={'state': x}) needs a finite 16-vector "
+                                 "[qpos, qvel, act]")
+            return x
+        x = (self.reference_state(self._t0) if self._reference is not None
+             else self._stand_state.copy())
+        x[1] += self.ground_height(float(x[0]))
+        s = self._reset_noise_scale
+        x[:NQ] += self.np_random.uniform(low=-s, high=s, size=NQ)
+        x[NQ:NQ + NV] += self.np_random.uniform(low=-s, high=s, size=NV)
+        return x
+
+    def _set_full_state(self, x: np.ndarray) -> None:
+        """Set qpos, qvel and act (clipped to 0..1) and recompute (mj_forward)."""
+        d = self.data
+        d.qpos[:] = x[:NQ]
+        d.qvel[:] = x[NQ:NQ + NV]
+        d.act[:] = np.clip(x[NQ + NV:], 0.0, 1.0)
+        mujoco.mj_forward(self.model, d)
+
+    def reset_model(self) -> np.ndarray:
+        """Reset to the start state with noise (see Starting State); the
+        observation."""
+        self._set_full_state(self._start_state({}))
+        return self._get_obs()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Reset; ``options`` may hold ``pushes`` (this episode's pushes instead of
+        the constructor's), ``phase`` (start at that phase of the reference) and
+        ``state`` (start at that exact [qpos, qvel, act])."""
+        gymnasium.Env.reset(self, seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"pushes", "phase", "state"}
+        if unknown:
+            raise ValueError(f"reset options {sorted(unknown)} are unknown; known: "
+                             f"'pushes', 'phase', 'state'")
+        mujoco.mj_resetData(self.model, self.data)
+        self._substep = 0
+        self._set_full_state(self._start_state(options))
+        self.set_pushes(options.get("pushes", self._default_pushes))
+        obs = self._get_obs()
+        info = self._get_reset_info()
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _get_reset_info(self) -> dict:
+        return self._get_info(0.0, self._state_is_finite())
+
+
+CrutchGaitEnv.__doc__ = __doc__
+
+
+def register_envs() -> None:
+    """Register ``CrutchGait-v0`` with Gymnasium (idempotent): entry point
+    ``crutchenv.env:CrutchGaitEnv``, 1000 steps per episode (10 s at 100 Hz)."""
+    if ENV_ID in gymnasium.registry:
+        return
+    gymnasium.register(id=ENV_ID, entry_point="crutchenv.env:CrutchGaitEnv",
+                       max_episode_steps=MAX_EPISODE_STEPS)
+
+
+__all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
+           "default_reference_path", "SolutionError"]

@@ -1,0 +1,290 @@
+"""The predictive optimal control problem of the swing-through gait (MODEL.md sec. 8).
+
+One periodic gait cycle, starting at crutch strike, is transcribed by direct
+collocation (trapezoidal, the reference method, or Hermite-Simpson) on a mesh
+shared among the phases of :mod:`optimize.phases`, with free phase durations.
+
+Decision variables (all scaled, see ``SCALES``): states x = [q, qd, a] and
+excitations u at the nodes, accelerations qdd at the nodes (implicit dynamics:
+``M(q) qdd + c(q, qd) = tau(x)`` is a constraint, MODEL.md sec. 9), the same
+at interval midpoints for Hermite-Simpson, and the phase durations.
+
+Constraints: collocation defects; the dynamics residual (force rows divided by
+body weight, moment rows by 0.5 m x body weight); contact heights by phase
+(divided by 0.01 m); crutch strike at node 0 (tip height 0, moving down or
+still); periodicity of every state but root_x and of u; root_x(0) = 0; the mean
+speed; bounds on states, u in [0, 1], durations in [0.02, 2] s.
+
+Cost: J = (1/tf) integral sum_i a_i^p dt (p = 2 effort, 3 fatigue) plus an
+optional small control-rate term.  Both weights are NLP parameters, so one
+built solver serves the feasibility stage (cost weight 0), the full cost and
+continuation in speed without being rebuilt.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .phases import Phase, boundary_rule
+
+# Variable scales (MODEL.md sec. 9): x_unscaled = scale * x_scaled.
+SCALE_Q = np.array([1.0, 1.0, 0.5, 0.5, 0.5])
+SCALE_QD = np.array([1.0, 1.0, 2.0, 4.0, 4.0])
+SCALE_QDD = np.array([20.0, 20.0, 50.0, 100.0, 100.0])
+SCALE_T = 0.3          # s
+SCALE_HEIGHT = 0.01    # m
+SCALE_X = np.concatenate([SCALE_Q, SCALE_QD, np.ones(6)])
+METHODS = ("trapezoidal", "hermite-simpson")
+
+_DEG = math.pi / 180
+
+
+@dataclass
+class Bounds:
+    """Bounds on the physical variables (SI units, rad)."""
+    q_lo: np.ndarray = field(default_factory=lambda: np.array(
+        [-1.0, 0.5, -80 * _DEG, -40 * _DEG, -60 * _DEG]))
+    q_hi: np.ndarray = field(default_factory=lambda: np.array(
+        [20.0, 1.3, 45 * _DEG, 160 * _DEG, 120 * _DEG]))
+    qd_max: np.ndarray = field(default_factory=lambda: np.array(
+        [5.0, 3.0, 15.0, 20.0, 500 * _DEG]))
+    qdd_max: float = 2000.0
+    duration: tuple[float, float] = (0.02, 2.0)
+
+
+class GaitProblem:
+    """The transcribed NLP for one model, phase sequence, mesh and method.
+
+    Build once, then :meth:`solve` any number of times with other guesses,
+    speeds and cost weights (the structure stays, so IPOPT's symbolic work is
+    reused).
+
+    Args:
+        functions: an :class:`optimize.dynamics.ModelFunctions` of the model.
+        phases: the phase sequence.
+        intervals: mesh intervals per phase.
+        method: "trapezoidal" or "hermite-simpson".
+        p: cost exponent (2 effort, 3 fatigue).
+        bounds: variable bounds (default :class:`Bounds`).
+    """
+
+    def __init__(self, functions, phases: tuple[Phase, ...], intervals: list[int],
+                 method: str = "trapezoidal", p: int = 2, bounds: Bounds | None = None,
+                 max_slip: float | None = 0.05):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if len(intervals) != len(phases):
+            raise ValueError("intervals: one count per phase")
+        self.f = functions
+        self.phases = phases
+        self.intervals = list(intervals)
+        self.method = method
+        self.p = p
+        self.bounds = bounds or Bounds()
+        self.max_slip = max_slip
+        self.N = sum(intervals)
+        weight = float(np.sum(functions.model.body_mass)) * float(
+            np.linalg.norm(functions.model.opt.gravity))
+        self.body_weight = weight
+        slide = [functions.model.jnt_type[j] == 2 for j in range(functions.model.njnt)]
+        self.residual_scale = np.array([weight if s else 0.5 * weight for s in slide])
+        self._build()
+
+    # ------------------------------------------------------------------ building
+    def _build(self) -> None:
+        N, P = self.N, len(self.phases)
+        hs = self.method == "hermite-simpson"
+        self._blocks: list[tuple[str, tuple[int, int], np.ndarray]] = []
+        Xs = self._var("x", (16, N + 1), SCALE_X)
+        Us = self._var("u", (6, N + 1), np.ones(6))
+        As = self._var("qdd", (5, N + 1), SCALE_QDD)
+        if hs:
+            Xms = self._var("x_mid", (16, N), SCALE_X)
+            Ums = self._var("u_mid", (6, N), np.ones(6))
+            Ams = self._var("qdd_mid", (5, N), SCALE_QDD)
+        Ts = self._var("durations", (P, 1), np.full(P, SCALE_T))
+        w = ca.vertcat(*[ca.vec(s) for _, s, _ in self._syms])
+        self.nw = w.shape[0]
+
+        X, U, A, T = (self._unscaled("x"), self._unscaled("u"), self._unscaled("qdd"),
+                      self._unscaled("durations"))
+        speed, w_cost, w_rate = ca.SX.sym("speed"), ca.SX.sym("w_cost"), ca.SX.sym("w_rate")
+
+        # step of each interval
+        h = ca.horzcat(*[ca.repmat(T[k] / n, 1, n) for k, n in enumerate(self.intervals)])
+        F = self._state_derivative(X, U, A, N + 1)
+        g, lbg, ubg = [], [], []
+
+        def add(expr, lo, hi):
+            expr = ca.vec(expr)
+            g.append(expr)
+            lbg.append(np.broadcast_to(lo, expr.shape[0]).astype(float))
+            ubg.append(np.broadcast_to(hi, expr.shape[0]).astype(float))
+
+        sx = ca.DM(SCALE_X)
+        if hs:
+            Xm, Um, Am = self._unscaled("x_mid"), self._unscaled("u_mid"), self._unscaled("qdd_mid")
+            Fm = self._state_derivative(Xm, Um, Am, N)
+            H = ca.repmat(h, 16, 1)
+            mid = Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (F[:, :-1] - F[:, 1:])
+            simpson = X[:, 1:] - X[:, :-1] - H / 6 * (F[:, :-1] + 4 * Fm + F[:, 1:])
+            add(mid / ca.repmat(sx, 1, N), 0, 0)
+            add(simpson / ca.repmat(sx, 1, N), 0, 0)
+            add(self._residual(Xm, Am, N), 0, 0)
+        else:
+            H = ca.repmat(h, 16, 1)
+            trap = X[:, 1:] - X[:, :-1] - H / 2 * (F[:, :-1] + F[:, 1:])
+            add(trap / ca.repmat(sx, 1, N), 0, 0)
+        add(self._residual(X, A, N + 1), 0, 0)
+
+        # contact heights by phase
+        heights = self.f.contact_heights.map(N + 1)(X[:5, :]) / SCALE_HEIGHT  # rows foot, tip
+        for node, rules in self._node_rules().items():
+            for row, point in ((0, "foot"), (1, "tip")):
+                lo, hi = {"eq": (0, 0), "on": (-np.inf, 0), "off": (0, np.inf)}[rules[point]]
+                add(heights[row, node], lo, hi)
+        if self.max_slip is not None:
+            self._add_no_slip(add, X, self._node_rules())
+        if hs:
+            mid_heights = self.f.contact_heights.map(N)(Xm[:5, :]) / SCALE_HEIGHT
+            for i, phase in enumerate(self._interval_phase()):
+                for row, on in ((0, phase.foot_on), (1, phase.tip_on)):
+                    add(mid_heights[row, i], -np.inf if on else 0, 0 if on else np.inf)
+        # crutch strike at node 0: tip moving down or still
+        _, vel = self.f.contact_kinematics(X[:5, 0], X[5:10, 0])
+        add(vel[1, 1], -np.inf, 0)
+        # periodicity (all but root_x) and speed
+        add((X[1:, N] - X[1:, 0]) / sx[1:], 0, 0)
+        add(U[:, N] - U[:, 0], 0, 0)
+        tf = ca.sum1(T)
+        add(X[0, N] - X[0, 0] - speed * tf, 0, 0)
+
+        # cost
+        effort = ca.sum1(X[10:16, :] ** self.p)          # 1 x (N+1)
+        if hs:
+            effort_mid = ca.sum1(Xm[10:16, :] ** self.p)
+            integral = ca.sum2(h / 6 * (effort[:, :-1] + 4 * effort_mid + effort[:, 1:]))
+        else:
+            integral = ca.sum2(h / 2 * (effort[:, :-1] + effort[:, 1:]))
+        J = integral / tf
+        rate = ca.sumsqr(U[:, 1:] - U[:, :-1]) / N
+        objective = w_cost * J + w_rate * rate
+
+        self.g = ca.vertcat(*g)
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        params = ca.vertcat(speed, w_cost, w_rate)
+        self.nlp = {"x": w, "p": params, "f": objective, "g": self.g}
+        self.effort_function = ca.Function("effort", [w], [J])
+        self.rate_function = ca.Function("rate", [w], [rate])
+        self._w = w
+
+    def _add_no_slip(self, add, X, rules) -> None:
+        """Stance means no sliding: where a contact is "on" (not switching), its
+        horizontal speed is at most max_slip (m/s).  The smooth friction law needs
+        some slip to make friction (|Fx| = 0.76 mu Fy at 2 v0); without this bound
+        an unloaded point at height 0 could skate along the ground."""
+        n = X.shape[1]
+        _, vel = self.f.contact_kinematics.map(n)(X[:5, :], X[5:10, :])
+        # vel is 2 x (2n): [vx, vz] blocks per node, rows foot, tip
+        for node, rule in rules.items():
+            for row, point in ((0, "foot"), (1, "tip")):
+                if rule[point] == "on":
+                    add(vel[row, 2 * node], -self.max_slip, self.max_slip)
+
+    def _var(self, name, shape, scale):
+        sym = ca.SX.sym(name, *shape)
+        if not hasattr(self, "_syms"):
+            self._syms = []
+        self._syms.append((name, sym, np.asarray(scale, float)))
+        return sym
+
+    def _unscaled(self, name):
+        for n, sym, scale in self._syms:
+            if n == name:
+                return ca.diag(ca.DM(scale)) @ sym
+        raise KeyError(name)
+
+    def _state_derivative(self, X, U, A, n):
+        adot = self.f.act_dot.map(n)(X[10:16, :], U)
+        return ca.vertcat(X[5:10, :], A, adot)
+
+    def _residual(self, X, A, n):
+        r = self.f.implicit_residual.map(n)(X, A)
+        return r / ca.repmat(ca.DM(self.residual_scale), 1, n)
+
+    def _interval_phase(self) -> list[Phase]:
+        out = []
+        for phase, n in zip(self.phases, self.intervals):
+            out.extend([phase] * n)
+        return out
+
+    def phase_start_nodes(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.intervals)]).astype(int)
+
+    def _node_rules(self) -> dict[int, dict[str, str]]:
+        """Contact rule of each node 0..N-1 (node N is node 0 by periodicity)."""
+        starts = self.phase_start_nodes()
+        rules = {}
+        P = len(self.phases)
+        for k, phase in enumerate(self.phases):
+            rules[int(starts[k])] = boundary_rule(self.phases[k - 1], phase)
+            state = {"tip": "on" if phase.tip_on else "off",
+                     "foot": "on" if phase.foot_on else "off"}
+            for node in range(starts[k] + 1, starts[k + 1]):
+                rules[int(node)] = state
+        assert len(rules) == self.N and P > 0
+        return rules
+
+    # ------------------------------------------------------------------ packing
+    def pack(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """Scaled decision vector from physical arrays.
+
+        ``values[name]`` has the variable's shape (rows = components, columns =
+        nodes, e.g. x is 16 x (N+1)); durations may be given as (P,).
+        """
+        parts = []
+        for name, sym, scale in self._syms:
+            v = np.asarray(values[name], float).reshape(sym.shape)
+            parts.append((v / scale[:, None]).ravel(order="F"))
+        return np.concatenate(parts)
+
+    def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """Physical arrays (as :meth:`pack` takes them) from a scaled vector."""
+        out, i = {}, 0
+        w = np.asarray(w, float).ravel()
+        for name, sym, scale in self._syms:
+            n = sym.numel()
+            out[name] = w[i:i + n].reshape(sym.shape, order="F") * scale[:, None]
+            i += n
+        out["durations"] = out["durations"].ravel()
+        return out
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled lower and upper bounds of the decision vector."""
+        b = self.bounds
+        x_lo = np.concatenate([b.q_lo, -b.qd_max, np.zeros(6)])
+        x_hi = np.concatenate([b.q_hi, b.qd_max, np.ones(6)])
+        lo, hi = {}, {}
+        N, P = self.N, len(self.phases)
+        for name, cols, l, u in (("x", N + 1, x_lo, x_hi), ("x_mid", N, x_lo, x_hi),
+                                 ("u", N + 1, np.zeros(6), np.ones(6)),
+                                 ("u_mid", N, np.zeros(6), np.ones(6)),
+                                 ("qdd", N + 1, np.full(5, -b.qdd_max), np.full(5, b.qdd_max)),
+                                 ("qdd_mid", N, np.full(5, -b.qdd_max), np.full(5, b.qdd_max))):
+            lo[name] = np.repeat(l[:, None], cols, axis=1)
+            hi[name] = np.repeat(u[:, None], cols, axis=1)
+        lo["x"][0, 0] = hi["x"][0, 0] = 0.0          # root_x(0) = 0
+        lo["durations"] = np.full(P, b.duration[0])
+        hi["durations"] = np.full(P, b.duration[1])
+        names = [n for n, _, _ in self._syms]
+        return (self.pack({n: lo[n] for n in names}), self.pack({n: hi[n] for n in names}))
+
+    def constraint_violation(self, w: np.ndarray, params) -> float:
+        """Max violation of the (scaled) constraints at w."""
+        g = np.asarray(ca.Function("g", [self._w, self.nlp["p"]], [self.g])(w, params)).ravel()
+        return float(np.max(np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)))

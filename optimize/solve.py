@@ -1,0 +1,326 @@
+"""Solve the gait optimization: options, staging, warm starts, the Solution.
+
+``solve(SolveOptions(...))`` predicts one periodic gait cycle:
+
+1. build the model (``crutchenv.load_model``) and its CasADi functions;
+2. transcribe the problem (:class:`optimize.ocp.GaitProblem`);
+3. cold start (no guess): the key-pose guess of :mod:`optimize.guess`, a
+   feasibility stage (zero effort cost, a small control-rate term), then the
+   full cost from its result;  warm start (a :class:`Solution` as guess): the
+   guess interpolated in phase-normalized time onto the new mesh, then the full
+   cost directly;
+4. return a :class:`crutchenv.solution.Solution` whose ``success`` is True
+   only if IPOPT reports ``Solve_Succeeded`` at the last stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from crutchenv.model import load_model, model_parameters
+from crutchenv.solution import Solution, package_versions
+
+from .dynamics import model_functions
+from .guess import key_pose_guess, node_times
+from .ocp import GaitProblem
+from .phases import intervals_per_phase, sequence
+
+
+@dataclass
+class SolveOptions:
+    """Everything that defines a predictive gait solve (all JSON-serializable).
+
+    Model: ``sci`` ("low"/"high"), ``hip_strength`` (fraction or 4 fractions),
+    ``mass`` (kg), ``height`` (m), ``crutch_length`` (m, None = 1.42 x height/1.8).
+    Problem: ``speed`` (m/s, mean forward speed), ``p`` (cost exponent: 2 effort,
+    3 fatigue), ``nodes`` (mesh intervals over the cycle), ``method``
+    ("trapezoidal" or "hermite-simpson"), ``phases`` ("swing-through" or "paper"),
+    ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
+    None lets a point that touches the ground slide freely).
+    Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``rate_weight``
+    (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
+    full-cost stage; 0 gives the pure effort cost).
+    """
+    sci: str = "low"
+    hip_strength: float | list | None = None
+    mass: float = 75.0
+    height: float = 1.80
+    crutch_length: float | None = None
+    speed: float = 0.6
+    p: int = 2
+    nodes: int = 100
+    method: str = "trapezoidal"
+    phases: str = "swing-through"
+    max_slip: float | None = 0.05
+    tol: float = 1e-6
+    max_iter: int = 3000
+    rate_weight: float = 1e-3
+    final_rate_weight: float = 1e-6
+
+    def __post_init__(self):
+        if not (isinstance(self.speed, (int, float)) and math.isfinite(self.speed)
+                and self.speed > 0):
+            raise ValueError(f"speed must be a positive number (m/s), got {self.speed!r}")
+        if self.p not in (2, 3):
+            raise ValueError(f"p must be 2 (effort) or 3 (fatigue), got {self.p!r}")
+        if not isinstance(self.nodes, int) or self.nodes < 8:
+            raise ValueError(f"nodes must be an integer >= 8, got {self.nodes!r}")
+        if self.tol <= 0 or self.max_iter < 1:
+            raise ValueError("tol must be > 0 and max_iter >= 1")
+        sequence(self.phases)
+
+    def model_kwargs(self) -> dict:
+        """The arguments of ``crutchenv.load_model`` for this solve."""
+        return {"sci": self.sci, "hip_strength": self.hip_strength, "mass": self.mass,
+                "height": self.height, "crutch_length": self.crutch_length}
+
+    def replace(self, **changes) -> "SolveOptions":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SolveOptions":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+class _Progress(ca.Callback):
+    """IPOPT iteration callback printing one line every `every` iterations."""
+
+    def __init__(self, nx, ng, lbg, ubg, every, stage, printer):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.lbg, self.ubg = nx, ng, lbg, ubg
+        self.every, self.stage, self.printer = every, stage, printer
+        self.iteration = 0
+        self.construct("progress", {"enable_fd": False})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        if self.every and self.iteration % self.every == 0:
+            g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+            viol = float(np.max(np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)))
+            f = float(arg[ca.nlpsol_out().index("f")])
+            self.printer(f"  {self.stage:<11} iter {self.iteration:5d}  objective "
+                         f"{f:12.6g}  infeasibility {viol:9.2e}")
+        self.iteration += 1
+        return [0]
+
+
+class Optimizer:
+    """Builds problems once and solves them, with progress output.
+
+    Keeps the last built :class:`GaitProblem` and its IPOPT solver, so repeated
+    solves of the same structure (another speed, a warm start) skip the build.
+    """
+
+    def __init__(self, print_every: int = 10, printer: Callable[[str], None] | None = None):
+        self.print_every = print_every
+        self.printer = printer or (lambda s: print(s, file=sys.stderr, flush=True))
+        self._cache_key = None
+        self._problem = None
+        self._solvers: dict = {}
+
+    # ---------------------------------------------------------------- problem
+    def problem(self, options: SolveOptions, model=None) -> GaitProblem:
+        model = model if model is not None else load_model(**options.model_kwargs())
+        params = model_parameters(model)
+        key = (repr(params), options.phases, options.nodes, options.method, options.p,
+               options.max_slip)
+        if key != self._cache_key:
+            t0 = time.perf_counter()
+            phases = sequence(options.phases)
+            problem = GaitProblem(model_functions(model), phases,
+                                  intervals_per_phase(phases, options.nodes),
+                                  method=options.method, p=options.p,
+                                  max_slip=options.max_slip)
+            problem.build_time = time.perf_counter() - t0
+            problem.model_params = params
+            self._problem, self._cache_key, self._solvers = problem, key, {}
+        return self._problem
+
+    def _solver(self, problem: GaitProblem, options: SolveOptions, stage: str):
+        key = (stage, options.tol, options.max_iter)
+        if key not in self._solvers:
+            cb = _Progress(problem.nw, problem.g.shape[0], problem.lbg, problem.ubg,
+                           self.print_every, stage, self.printer)
+            opts = {
+                "ipopt.tol": options.tol, "ipopt.constr_viol_tol": options.tol,
+                "ipopt.max_iter": options.max_iter, "ipopt.print_level": 0,
+                "ipopt.sb": "yes", "ipopt.linear_solver": "mumps", "print_time": False,
+                "ipopt.mumps_pivot_order": 5,  # METIS: ~2.5x faster than the default here
+                "iteration_callback": cb, "iteration_callback_step": 1,
+            }
+            if stage == "warm":
+                opts.update({"ipopt.mu_init": 1e-4, "ipopt.warm_start_init_point": "yes",
+                             "ipopt.warm_start_bound_push": 1e-6,
+                             "ipopt.warm_start_mult_bound_push": 1e-6})
+            self._solvers[key] = (ca.nlpsol("gait", "ipopt", problem.nlp, opts), cb)
+        return self._solvers[key]
+
+    # ---------------------------------------------------------------- solving
+    def solve(self, options: SolveOptions, guess: Solution | None = None,
+              model=None) -> Solution:
+        """Predict a gait for `options`; cold from the key-pose guess or warm from `guess`."""
+        t_start = time.perf_counter()
+        model = model if model is not None else load_model(**options.model_kwargs())
+        problem = self.problem(options, model)
+        lbw, ubw = problem.variable_bounds()
+        if guess is None:
+            w0 = np.clip(problem.pack(self._cold_values(problem, model, options)), lbw, ubw)
+            stages = [("feasibility", 0.0, options.rate_weight), ("effort", 1.0,
+                                                                   options.final_rate_weight)]
+        else:
+            w0 = np.clip(problem.pack(warm_values(problem, guess, options.speed)), lbw, ubw)
+            stages = [("effort", 1.0, options.final_rate_weight)]
+        records, lam = [], None
+        w = w0
+        for name, w_cost, w_rate in stages:
+            # after a stage, start the next from its primal-dual point
+            solver, cb = self._solver(problem, options, "warm" if lam is not None else "cold")
+            cb.stage, cb.iteration = name, 0
+            args = dict(x0=w, lbx=lbw, ubx=ubw, lbg=problem.lbg, ubg=problem.ubg,
+                        p=[options.speed, w_cost, w_rate])
+            if lam is not None:
+                args.update(lam_x0=lam[0], lam_g0=lam[1])
+            t0 = time.perf_counter()
+            result = solver(**args)
+            stats = solver.stats()
+            w = np.asarray(result["x"]).ravel()
+            lam = (np.asarray(result["lam_x"]).ravel(), np.asarray(result["lam_g"]).ravel())
+            records.append({"stage": name, "status": stats["return_status"],
+                            "iterations": int(stats["iter_count"]),
+                            "time": time.perf_counter() - t0})
+            self.printer(f"  {name:<11} {stats['return_status']} after "
+                         f"{stats['iter_count']} iterations ({records[-1]['time']:.1f} s)")
+            if stats["return_status"] != "Solve_Succeeded":
+                break
+        params = [options.speed, 1.0, options.final_rate_weight]
+        return self._solution(problem, options, w, records, params,
+                              time.perf_counter() - t_start)
+
+    def _cold_values(self, problem, model, options) -> dict:
+        g = key_pose_guess(model, problem.phases, problem.intervals, options.speed)
+        values = {"x": g["x"].T, "u": g["u"].T, "qdd": g["qdd"].T, "durations": g["durations"]}
+        if problem.method == "hermite-simpson":
+            values.update(_midpoints(values))
+        return values
+
+    def _solution(self, problem, options, w, records, params, elapsed) -> Solution:
+        v = problem.unpack(w)
+        durations = v["durations"]
+        t = node_times(durations, problem.intervals)
+        u = np.clip(v["u"].T, 0.0, 1.0)
+        x = v["x"].T.copy()
+        x[:, 10:] = np.clip(x[:, 10:], 0.0, 1.0)
+        extra = {"qdd": v["qdd"].T}
+        if problem.method == "hermite-simpson":
+            xm = v["x_mid"].T.copy()
+            xm[:, 10:] = np.clip(xm[:, 10:], 0.0, 1.0)
+            extra.update({"x_mid": xm, "u_mid": np.clip(v["u_mid"].T, 0, 1),
+                          "qdd_mid": v["qdd_mid"].T})
+        last = records[-1]
+        success = last["status"] == "Solve_Succeeded" and last["stage"] == "effort"
+        versions = package_versions()
+        return Solution(
+            t=t, x=x, u=u,
+            phase_names=[p.name for p in problem.phases],
+            phase_contacts=[(p.tip_on, p.foot_on) for p in problem.phases],
+            phase_durations=durations, phase_start_nodes=problem.phase_start_nodes(),
+            objective=float(problem.effort_function(w)), status=last["status"],
+            success=success, iterations=sum(r["iterations"] for r in records),
+            solve_time=elapsed, options=options.to_dict(),
+            model_params=problem.model_params, versions=versions, extra=extra,
+            diagnostics={"stages": records,
+                         "constraint_violation": problem.constraint_violation(w, params),
+                         "rate_term": float(problem.rate_function(w)),
+                         "build_time": getattr(problem, "build_time", None)},
+        )
+
+
+def _midpoints(values: dict) -> dict:
+    """Midpoint guesses (averages of neighbouring nodes) for Hermite-Simpson."""
+    avg = lambda a: 0.5 * (a[:, :-1] + a[:, 1:])  # noqa: E731
+    return {"x_mid": avg(values["x"]), "u_mid": avg(values["u"]), "qdd_mid": avg(values["qdd"])}
+
+
+def warm_values(problem: GaitProblem, guess: Solution, speed: float) -> dict:
+    """Physical variable values on `problem`'s mesh from a saved solution.
+
+    The guess is interpolated in phase-normalized time (phase k, fraction of its
+    duration), so any mesh size or method can warm-start any other.  For another
+    speed the forward position and velocity are scaled by speed/guess speed.
+    """
+    if guess.n_phases != len(problem.phases):
+        raise ValueError(f"the warm-start solution has {guess.n_phases} phases, the problem "
+                         f"{len(problem.phases)}: use a solution of the same phase sequence")
+    tau = np.concatenate([k + np.arange(n) / n for k, n in enumerate(problem.intervals)]
+                         + [[len(problem.phases)]])
+    x, u = guess.interpolate(tau)
+    ratio = speed / guess.speed
+    x = x.copy()
+    x[:, 0] *= ratio
+    x[:, 5] *= ratio
+    values = {"x": x.T, "u": u.T, "durations": guess.phase_durations.copy()}
+    qdd = guess.extra.get("qdd")
+    if qdd is not None and qdd.shape == (guess.n_nodes, 5):
+        values["qdd"] = np.column_stack([np.interp(tau, guess.node_tau(), qdd[:, j])
+                                         for j in range(5)]).T
+    else:
+        values["qdd"] = np.zeros((5, len(tau)))
+    if problem.method == "hermite-simpson":
+        mid_tau = 0.5 * (tau[:-1] + tau[1:])
+        xm, um = guess.interpolate(mid_tau)
+        xm = xm.copy()
+        xm[:, 0] *= ratio
+        xm[:, 5] *= ratio
+        values.update({"x_mid": xm.T, "u_mid": um.T,
+                       "qdd_mid": 0.5 * (values["qdd"][:, :-1] + values["qdd"][:, 1:])})
+    return values
+
+
+_DEFAULT = Optimizer()
+
+
+def solve(options: SolveOptions | None = None, guess: Solution | None = None,
+          optimizer: Optimizer | None = None, **kwargs) -> Solution:
+    """Predict a gait.  ``solve(speed=1.0, sci="low")`` or ``solve(SolveOptions(...))``.
+
+    Args:
+        options: the solve options (or give them as keyword arguments).
+        guess: a Solution to warm-start from (any mesh, method, speed), or None for
+            the default key-pose guess with a feasibility stage.
+        optimizer: reuse an :class:`Optimizer` (keeps the built problem).
+    """
+    options = options.replace(**kwargs) if options is not None else SolveOptions(**kwargs)
+    return (optimizer or _DEFAULT).solve(options, guess=guess)

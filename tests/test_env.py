@@ -1,0 +1,442 @@
+"""Tests of the CrutchGait-v0 environment and its perturbations (real plugins, no mocks)."""
+
+from __future__ import annotations
+
+import math
+import pickle
+import subprocess
+import sys
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.envs.mujoco.utils import check_mujoco_reset_state
+from gymnasium.utils.env_checker import check_env
+
+import crutchenv
+from crutchenv.env import ENV_ID, CrutchGaitEnv, default_reference_path, register_envs
+from crutchenv.perturb import (ActionDelay, ObservationNoise, Push, RandomPushes,
+                               ground_height, ground_profile, ground_slope, ground_step)
+from crutchenv.solution import Solution, package_versions
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def synthetic_solution(n: int = 21, cycle: float = 1.0, speed: float = 0.6) -> Solution:
+    """A short, kinematically consistent gait-like cycle around the stand keyframe:
+    the hip moves forward at ``speed`` while trunk, hip and shoulder oscillate;
+    velocities are the exact derivatives; activations and excitations 0.1-0.2."""
+    m = crutchenv.load_model()
+    t = np.linspace(0.0, cycle, n)
+    w = 2 * np.pi / cycle
+    amp = np.array([0.0, 0.0, 0.05, 0.1, 0.1])
+    q = np.tile(m.key("stand").qpos, (n, 1)) + amp * np.sin(w * t)[:, None]
+    q[:, 0] = speed * t
+    qd = amp * w * np.cos(w * t)[:, None]
+    qd[:, 0] = speed
+    act = 0.15 + 0.05 * np.sin(w * t)[:, None] * np.ones(6)
+    nodes = np.array([0, 2, 10, 12, n - 1])
+    return Solution(
+        t=t, x=np.hstack([q, qd, act]), u=act.copy(),
+        phase_names=["double_support_1", "crutch_stance", "double_support_2", "foot_stance"],
+        phase_contacts=[(True, True), (True, False), (True, True), (False, True)],
+        phase_durations=np.diff(t[nodes]), phase_start_nodes=nodes, objective=0.2,
+        status="synthetic", success=True, iterations=0, solve_time=0.0,
+        options={"speed": speed}, model_params=crutchenv.model_parameters(m),
+        versions=package_versions())
+
+
+def stand_env(**kwargs) -> CrutchGaitEnv:
+    """The environment started from the keyframe ``stand`` (no reference gait),
+    whatever default reference gait the package ships."""
+    return CrutchGaitEnv(reference="stand", **kwargs)
+
+
+@pytest.fixture(scope="module")
+def reference() -> Solution:
+    return synthetic_solution()
+
+
+def rollout(env, seed: int, n: int, actions=None):
+    """Observations of n steps after reset(seed) (random actions from a seeded space)."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    for i in range(n):
+        a = env.action_space.sample() if actions is None else actions[i]
+        obs, reward, terminated, truncated, _ = env.step(a)
+        out.append(obs)
+        if terminated or truncated:
+            break
+    return np.array(out)
+
+
+# ----------------------------------------------------------------------------- API
+
+def test_check_env_and_reset_state_stand():
+    env = CrutchGaitEnv(reference="stand")
+    check_env(env, skip_render_check=True)
+    check_mujoco_reset_state(env)
+    assert env.observation_space.shape == (15,)
+    assert env.action_space == gym.spaces.Box(0.0, 1.0, (6,), np.float32)
+    assert env.dt == pytest.approx(0.01) and env.metadata["render_fps"] == 100
+
+
+def test_check_env_with_reference(reference):
+    env = CrutchGaitEnv(reference=reference, tracking_weight=1.0)
+    check_env(env, skip_render_check=True)
+    check_mujoco_reset_state(env)
+    assert env.observation_space.shape == (17,)
+    assert env.observation_structure["phase"] == 2
+    assert env.target_speed == pytest.approx(0.6)
+
+
+def test_make_after_import_and_register_idempotent():
+    register_envs()
+    register_envs()
+    env = gym.make(ENV_ID)
+    assert env.spec.max_episode_steps == 1000
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    for key in ("x_position", "grf_foot", "grf_crutch_tip", "activations", "phase"):
+        assert key in info
+    env.close()
+
+
+def test_default_reference_is_packaged_gait_or_stand():
+    env = CrutchGaitEnv()
+    obs, info = env.reset(seed=0)
+    if default_reference_path("low") is None:
+        assert env.reference is None and obs.shape == (15,) and info["phase"] is None
+        np.testing.assert_allclose(env.data.qpos, env.model.key("stand").qpos, atol=5e-3)
+    else:
+        assert env.reference is not None and obs.shape == (17,) and info["phase"] == 0.0
+
+
+def test_make_with_module_prefix_in_fresh_process():
+    code = ("import gymnasium as gym; env = gym.make('crutchenv:CrutchGait-v0', "
+            "reference='stand'); obs, info = env.reset(seed=0); "
+            "assert obs.shape == (15,), obs.shape; assert info['phase'] is None")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_same_seed_same_trajectory():
+    env = gym.make(ENV_ID, reference="stand")
+    a, b = rollout(env, 7, 60), rollout(env, 7, 60)
+    c = rollout(env, 8, 60)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_sync_vector_env():
+    venv = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(ENV_ID, reference="stand") for _ in range(2)])
+    obs, info = venv.reset(seed=[0, 1])
+    assert obs.shape == (2, 15)
+    for _ in range(5):
+        obs, reward, term, trunc, info = venv.step(np.full((2, 6), 0.2, np.float32))
+    assert obs.shape == (2, 15) and reward.shape == (2,)
+    assert info["grf_foot"].shape == (2, 2)
+    assert np.all(np.isfinite(obs))
+    venv.close()
+
+
+def test_pickle_roundtrip(reference):
+    env = CrutchGaitEnv(reference=reference, hip_strength=0.5)
+    clone = pickle.loads(pickle.dumps(env))
+    np.testing.assert_array_equal(env.reset(seed=3)[0], clone.reset(seed=3)[0])
+
+
+# ----------------------------------------------------------------------------- actions
+
+def test_actions_outside_range_are_clipped():
+    env = stand_env()
+    wild = np.array([2.0, -1.0, 0.5, 1.5, -0.2, 0.3])
+    env.reset(seed=0)
+    env.step(wild)
+    np.testing.assert_array_equal(env.data.ctrl, np.clip(wild, 0, 1))
+    wild_run = rollout(env, 0, 20, [wild] * 20)
+    clipped_run = rollout(env, 0, 20, [np.clip(wild, 0, 1)] * 20)
+    np.testing.assert_array_equal(wild_run, clipped_run)
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0, 0, 0], [0, 0, np.inf, 0, 0, 0],
+                                 [0.1] * 5])
+def test_bad_action_raises(bad):
+    env = stand_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array(bad))
+
+
+def test_invalid_arguments_raise(tmp_path):
+    with pytest.raises(ValueError, match="frame_skip"):
+        stand_env(frame_skip=0)
+    with pytest.raises(ValueError, match="reference"):
+        CrutchGaitEnv(reference=42)
+    with pytest.raises(ValueError, match="target_speed"):
+        stand_env(target_speed=-1)
+    with pytest.raises(ValueError, match="healthy_trunk_range"):
+        stand_env(healthy_trunk_range=(1, 0))
+    with pytest.raises(ValueError, match="phase"):
+        stand_env(pushes=[Push(impulse=10, phase=0.3)])
+    with pytest.raises(ValueError, match="body"):
+        stand_env(pushes=[Push(impulse=10, time=0.3, body="head")])
+    with pytest.raises(ValueError):
+        CrutchGaitEnv(reference=tmp_path / "missing.npz")
+    env = stand_env()
+    with pytest.raises(ValueError, match="unknown"):
+        env.reset(options={"bogus": 1})
+
+
+# ----------------------------------------------------------------------------- reference
+
+def test_reference_start_state_and_phase(reference, tmp_path):
+    path = reference.save(tmp_path / "ref.npz")
+    env = CrutchGaitEnv(reference=str(path), reset_noise_scale=1e-3)
+    obs, info = env.reset(seed=0)
+    x0 = reference.x[0]
+    np.testing.assert_allclose(env.data.qpos, x0[:5], atol=1e-3)
+    np.testing.assert_allclose(env.data.qvel, x0[5:10], atol=1e-3)
+    np.testing.assert_array_equal(env.data.act, x0[10:])
+    np.testing.assert_allclose(obs[-2:], [0.0, 1.0], atol=1e-12)
+    assert info["phase"] == 0.0
+    for _ in range(25):
+        obs, *_rest, info = env.step(reference.u[0])
+    assert info["phase"] == pytest.approx(0.25)
+    np.testing.assert_allclose(obs[-2:], [1.0, 0.0], atol=1e-9)
+    # start elsewhere in the cycle; reference states continue over cycles
+    env.reset(seed=0, options={"phase": 0.5})
+    assert env.phase == pytest.approx(0.5)
+    np.testing.assert_allclose(env.reference_state(0.5)[:5], reference.x[10, :5])
+    assert env.reference_state(1.5)[0] == pytest.approx(reference.x[10, 0] + 0.6)
+    np.testing.assert_allclose(env.reference_control(0.0), reference.u[0])
+
+
+def test_tracking_term(reference):
+    env = CrutchGaitEnv(reference=reference, tracking_weight=10.0)
+    env.reset(seed=0, options={"state": reference.x[0] + np.r_[0, 0.02, 0.1, 0, 0, [0] * 11]})
+    _, _, _, _, info = env.step(reference.u[0])
+    assert info["reward_tracking"] < -0.05
+    env.reset(seed=0, options={"state": reference.x[0]})
+    _, _, _, _, info = env.step(reference.u[0])
+    assert -0.05 < info["reward_tracking"] <= 0.0
+
+
+def test_reward_terms_add_up():
+    env = stand_env()
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.full(6, 0.3))
+    terms = (info["reward_forward"] + info["reward_survive"] + info["reward_effort"]
+             + info["reward_tracking"])
+    assert reward == pytest.approx(terms)
+    assert info["reward_effort"] == pytest.approx(-np.sum(info["activations"] ** 2))
+    v = info["x_velocity"]
+    assert info["reward_forward"] == pytest.approx(1 - ((v - 0.6) / 0.6) ** 2)
+
+
+# ----------------------------------------------------------------------------- falls
+
+def test_large_push_falls_and_terminates():
+    def episode(pushes):
+        env = gym.make(ENV_ID, reference="stand", pushes=pushes)
+        obs, _ = env.reset(seed=0)
+        for i in range(1000):
+            obs, reward, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+            assert np.all(np.isfinite(obs)) and math.isfinite(reward)
+            if terminated or truncated:
+                break
+        assert terminated and not truncated
+        assert not (-1.2 < info["trunk_angle"] < 0.7 and 0.6 < info["hip_height"] < 1.3)
+        return i, info["x_position"]
+    # unexcited, the model sinks backward within about 1.4 s; a 120 N s forward push
+    # throws it forward and down much sooner
+    steps_free, x_free = episode(())
+    steps_push, x_push = episode([Push(impulse=(120.0, 0.0), time=0.1, duration=0.1)])
+    assert steps_push < 0.7 * steps_free
+    assert x_push > x_free + 0.5 and x_push > 0.5
+
+
+def test_diverging_state_terminates_with_finite_output(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)   # MuJoCo logs its divergence warnings to ./MUJOCO_LOG.TXT
+    env = stand_env(pushes=[Push(force=(1e13, 0.0), time=0.0, duration=0.001)])
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(6))
+    assert terminated and not info["finite"]
+    assert np.all(np.isfinite(obs)) and math.isfinite(reward)
+    assert all(np.all(np.isfinite(v)) for v in info.values()
+               if isinstance(v, (float, np.ndarray)))
+
+
+# ----------------------------------------------------------------------------- rendering
+
+def test_rgb_array_render_headless():
+    env = stand_env(render_mode="rgb_array", render_width=160, render_height=120)
+    env.reset(seed=0)
+    frame = env.render()
+    env.close()
+    assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8
+    assert frame.std() > 1.0
+
+
+# ----------------------------------------------------------------------------- perturbations
+
+@pytest.mark.parametrize("mass", [75.0, 90.0])
+def test_push_changes_com_velocity_by_impulse_over_mass(mass):
+    env = stand_env(contact="none", mass=mass, reset_noise_scale=0.0,
+                        pushes=[Push(impulse=(20.0, 0.0), time=0.05, duration=0.02)])
+    assert env.total_mass == pytest.approx(80.2 * mass / 75.0)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.zeros(6))
+    v_before = env.com_velocity()
+    for _ in range(5):
+        env.step(np.zeros(6))
+    dv = env.com_velocity() - v_before
+    assert dv[0] == pytest.approx(20.0 / env.total_mass, rel=1e-6)
+
+
+def test_push_with_contact_moves_body_in_push_direction():
+    def x_after(pushes):
+        env = stand_env(reset_noise_scale=0.0, pushes=pushes)
+        env.reset(seed=0)
+        for _ in range(20):
+            env.step(np.zeros(6))
+        return env.com_velocity()[0]
+    free = x_after(())
+    assert x_after([Push(impulse=30.0, time=0.05, duration=0.05)]) > free + 0.1
+    assert x_after([Push(impulse=-30.0, time=0.05, duration=0.05)]) < free - 0.1
+
+
+def test_phase_push_schedule_and_reset_override(reference):
+    env = CrutchGaitEnv(reference=reference, pushes=[Push(force=50, phase=0.5, cycle=1)])
+    env.reset(seed=0)
+    (first, end, body, force), = env._schedule
+    assert (first, end) == (1500, 1600) and force[0] == 50.0
+    env.reset(seed=0, options={"phase": 0.25})
+    assert env._schedule[0][0] == 1250
+    env.reset(seed=0, options={"pushes": []})
+    assert env._schedule == []
+
+
+def test_ground_flat_offset_starts_on_raised_ground():
+    flat, raised = stand_env(), stand_env(ground=0.05)
+    _, info_flat = flat.reset(seed=0)
+    _, info_raised = raised.reset(seed=0)
+    dz = raised.data.site("foot").xpos[2] - flat.data.site("foot").xpos[2]
+    assert dz == pytest.approx(0.05)
+    assert info_raised["height_foot"] == pytest.approx(info_flat["height_foot"])
+    assert info_raised["hip_height"] == pytest.approx(info_flat["hip_height"])
+
+
+def test_ground_step_raises_contact_height():
+    # stand: foot at x = 0, crutch tip at x = 0.27; a 3 cm step at x = 0.1 lies under the tip
+    flat, step = stand_env(), stand_env(ground=ground_step(x=0.1, height=0.03))
+    _, info_flat = flat.reset(seed=0)
+    _, info_step = step.reset(seed=0)
+    assert info_step["height_crutch_tip"] == pytest.approx(info_flat["height_crutch_tip"] - 0.03)
+    assert info_step["height_foot"] == pytest.approx(info_flat["height_foot"])
+    assert info_step["grf_crutch_tip"][1] > info_flat["grf_crutch_tip"][1] + 100.0
+    # at rest on the step, the tip stands higher in the world
+    for env in (flat, step):
+        for _ in range(30):
+            env.step(np.zeros(6))
+    assert (step.data.site("crutch_tip").xpos[2]
+            > flat.data.site("crutch_tip").xpos[2] + 0.015)
+
+
+def test_ground_slope_and_profile_heights():
+    profile = ground_slope(grade=0.1, x_start=-1.0, length=5.0)
+    env = stand_env(ground=profile)
+    _, info = env.reset(seed=0)
+    assert env.data.qpos[1] == pytest.approx(0.938 + 0.1, abs=0.01)  # started on the slope
+    for site in ("foot", "crutch_tip"):
+        pos = env.data.site(site).xpos
+        assert info[f"height_{site}"] == pytest.approx(pos[2] - ground_height(*profile, pos[0]))
+    assert ground_height(*profile, -2.0) == 0.0 and ground_height(*profile, 10.0) == 0.5
+    xs, zs = ground_profile(ground_step(0.5, 0.02), ground_step(1.5, 0.02))
+    np.testing.assert_allclose(zs, [0, 0.02, 0.02, 0.04])
+    with pytest.raises(ValueError):
+        ground_profile(ground_step(0.5, 0.02), ground_step(0.3, 0.02))
+
+
+def test_hip_weakness_removes_active_hip_force():
+    flexors = np.array([1.0, 0, 0, 1.0, 0, 0])
+    runs = {}
+    for strength in (0.0, 1.0):
+        env = stand_env(hip_strength=strength, reset_noise_scale=0.0)
+        runs[strength, "on"] = rollout(env, 0, 10, [flexors] * 10)
+        runs[strength, "off"] = rollout(env, 0, 10, [np.zeros(6)] * 10)
+    np.testing.assert_array_equal(runs[0.0, "on"][:, :9], runs[0.0, "off"][:, :9])
+    hip_vel = 7   # obs index of the hip angular velocity
+    assert runs[1.0, "on"][-1, hip_vel] > runs[1.0, "off"][-1, hip_vel] + 0.5
+
+
+def test_crutch_length_and_body_size():
+    env = stand_env(crutch_length=1.35, mass=60.0, body_height=1.65)
+    env.reset(seed=0)
+    d = env.data
+    assert np.linalg.norm(d.site("crutch_tip").xpos - d.site("shoulder").xpos) == \
+        pytest.approx(1.35)
+    assert env.total_mass == pytest.approx(80.2 * 60 / 75)
+    assert env._healthy_hip_height_range == pytest.approx((0.6 * 1.65 / 1.8, 1.3 * 1.65 / 1.8))
+
+
+def test_observation_noise_reproducible_and_sized(reference):
+    env = ObservationNoise(CrutchGaitEnv(reference=reference), std=0.01)
+    a, b = rollout(env, 4, 30), rollout(env, 4, 30)
+    np.testing.assert_array_equal(a, b)
+    env.reset(seed=5)
+    diffs = []
+    for _ in range(100):
+        obs, *_ = env.step(reference.u[0])
+        diffs.append(obs - env.unwrapped._get_obs())
+    diffs = np.array(diffs)
+    assert np.all(diffs[:, -2:] == 0.0)              # the phase clock is exact
+    assert np.std(diffs[:, :-2]) == pytest.approx(0.01, rel=0.1)
+    with pytest.raises(ValueError):
+        ObservationNoise(stand_env(), std=np.ones(3))
+
+
+def test_action_delay(reference):
+    env = ActionDelay(stand_env(), steps=3)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(0, 1, (8, 6))
+    for i, a in enumerate(actions):
+        _, _, _, _, info = env.step(a)
+        expected = actions[i - 3] if i >= 3 else np.zeros(6)
+        np.testing.assert_array_equal(env.unwrapped.data.ctrl, expected)
+        np.testing.assert_array_equal(info["applied_action"], expected)
+    with pytest.raises(ValueError):
+        env.step(np.full(6, np.nan))
+    ref_env = ActionDelay(CrutchGaitEnv(reference=reference), steps=2)
+    ref_env.reset(seed=0)
+    ref_env.step(np.zeros(6))
+    np.testing.assert_allclose(ref_env.unwrapped.data.ctrl, reference.u[0])
+
+
+def test_random_pushes_reproducible_from_seed():
+    env = RandomPushes(stand_env(), impulse_range=(10, 40), time_range=(0.5, 2.0), n=2)
+    _, info_a = env.reset(seed=11)
+    _, info_b = env.reset(seed=11)
+    _, info_c = env.reset(seed=12)
+    assert info_a["pushes"] == info_b["pushes"] != info_c["pushes"]
+    assert env.unwrapped.pushes == tuple(info_c["pushes"])
+    for p in info_a["pushes"]:
+        assert 10 <= abs(p.impulse[0]) <= 40 and 0.5 <= p.time <= 2.0
+
+
+def test_push_validation():
+    with pytest.raises(ValueError):
+        Push(force=1.0, impulse=1.0, time=0.0)
+    with pytest.raises(ValueError):
+        Push(force=1.0)
+    with pytest.raises(ValueError):
+        Push(force=(1.0, 2.0, 3.0, 4.0), time=0.0)
+    with pytest.raises(ValueError):
+        Push(impulse=5.0, time=0.0, duration=0.0)
+    p = Push(impulse=(10.0, 5.0), time=0.0, duration=0.05)
+    np.testing.assert_allclose(p.force_vector(50, 0.001), [200.0, 0.0, 100.0])
+    assert mujoco.mj_name2id(crutchenv.load_model(), mujoco.mjtObj.mjOBJ_BODY, "trunk") == 1
