@@ -8,8 +8,9 @@ machine's GL (EGL on Mesa llvmpipe without a GPU):
 - video: the whole pipeline (replay + render + h264 encode, frames streamed
   to ffmpeg while the next ones render), the figure that matters.
 
-With and without shadows (the video default is without: shadow mapping costs
-2-3x on a software rasterizer).  Target: >= 60 fps for the default video.
+For both quality presets (``render.QUALITY``): "fast", the default (no
+anti-aliasing, no shadows), and "high" (4x MSAA + shadows, each about 2x on a
+software rasterizer).  Target: >= 60 fps for the default video.
 The solution is a given file or, by default, a synthetic periodic gait cycle.
 
 Usage:  python benchmarks/bench_render.py [--solution FILE] [--frames 120]
@@ -85,27 +86,27 @@ def main() -> None:
     def replay():
         render.solution_frames(sol, model, fps, cycles)
 
-    def render_only(shadows):
+    def render_only(quality):
         for _ in render.iter_frames(model, play.qpos, w, h, grf=play.grf, caption=caps,
-                                    shadows=shadows):
+                                    **render.QUALITY[quality]):
             pass
 
     rows = [("replay (solution_frames)", n / best(replay, args.repeats))]
-    for shadows in (False, True):
-        tag = "shadows" if shadows else "no shadows"
-        rows.append((f"render {w}x{h}, {tag}",
-                     n / best(lambda: render_only(shadows), args.repeats)))
+    for quality in ("fast", "high"):
+        rows.append((f"render {w}x{h}, quality {quality}",
+                     n / best(lambda: render_only(quality), args.repeats)))
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "bench.mp4"
             full = best(lambda: render.render_solution_video(
                 sol, out, model=model, cycles=cycles, fps=fps, width=w, height=h,
-                shadows=shadows), args.repeats)
+                **render.QUALITY[quality]), args.repeats)
             size = out.stat().st_size
-        rows.append((f"video: replay+render+encode, {tag}", n / full))
+        rows.append((f"video: replay+render+encode, {quality}", n / full))
     print(f"# bench_render: {n} frames of {w}x{h}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
           f"{platform.machine()}, {os.cpu_count()} CPUs, best of {args.repeats}")
     ok, gl = render.probe_backend(os.environ.get("MUJOCO_GL", "egl"))
-    print(f"# {gl}; last video {size / 1024:.0f} KiB")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"# {gl}; load average {load:.1f}; last video {size / 1024:.0f} KiB")
     print(f"{'stage':<44} {'frames/s':>9}")
     for name, value in rows:
         print(f"{name:<44} {value:9.1f}")

@@ -14,7 +14,20 @@ muscle effort without falling.
 
 An optimized gait (a :class:`crutchenv.solution.Solution`) can be the
 *reference*: the episode then starts at its crutch strike, the observation
-carries the gait phase, and an optional reward term tracks it.
+carries the gait phase, and an optional reward term tracks it.  By default
+(``reference=None``) it is the shipped reference gait of the SCI level,
+:func:`crutchenv.references.reference_path` ``(sci)``: ``crutchenv/data/low.npz``
+(so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
+gait at 0.6 m/s) and ``crutchenv/data/high.npz``.  Where that file is not
+shipped (yet) -- ``high.npz`` until the high-SCI reference is generated --
+the episode starts from the MJCF keyframe ``stand`` instead, with no phase
+in the observation.  :func:`default_reference_path` tells which.
+The reference is used as it is, whatever the other model arguments
+(``hip_strength``, ``mass``...): a different body walks the same
+planned gait (``check_reference_model=True`` refuses that instead).
+:mod:`crutchenv.controller` has a stabilizing feedback controller for it.
+
+The simulation: MuJoCo, RK4 with 2 ms steps; 5 steps per control step.
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
@@ -30,7 +43,7 @@ Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
 | 4   | shoulder flexors                     | shoulder_flexors     | shoulder | flexes (arms fwd) |
 | 5   | shoulder extensors                   | shoulder_extensors   | shoulder | extends           |
 
-Excitations are held for ``frame_skip`` simulation steps (default 10 x 1 ms:
+Excitations are held for ``frame_skip`` simulation steps (default 5 x 2 ms:
 100 Hz control).
 
 ## Observation Space
@@ -117,9 +130,9 @@ default 100 Hz control).
 | `crutch_length`            | float         | `None`       | shoulder-to-tip length, m (default 1.42 x body_height / 1.8) |
 | `ground`                   | float/profile | `None`       | ground height (m) or `(x_breakpoints, heights)`; see `crutchenv.perturb` |
 | `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the packaged default gait for `sci` if one exists, else the keyframe) or `"stand"` (the keyframe) |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped reference gait of `sci`, `crutchenv/data/<sci>.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
-| `frame_skip`               | int           | `10`         | simulation steps (1 ms) per control step |
+| `frame_skip`               | int           | `5`          | simulation steps (2 ms) per control step |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -163,22 +176,26 @@ from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
 from . import model as _model
+from . import references as _references
 from .perturb import Push, ground_height, resolve_push
 from .solution import Solution, SolutionError
 
 ENV_ID = "CrutchGait-v0"
 MAX_EPISODE_STEPS = 1000
 DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
-DATA_DIR = Path(__file__).resolve().parent / "data"
 NQ, NV, NA = 5, 5, 6
 
 _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 
 def default_reference_path(sci: str = "low") -> Path | None:
-    """The packaged default reference gait for an SCI level, if one is shipped:
-    ``crutchenv/data/reference_<sci>.npz``; else None."""
-    path = DATA_DIR / f"reference_{sci}.npz"
+    """The packaged default reference gait for an SCI level if it is shipped:
+    :func:`crutchenv.references.reference_path` (``crutchenv/data/low.npz``,
+    ``high.npz``); None if that file does not exist (yet) or ``sci`` is not a
+    reference case (``load_model`` then reports the bad ``sci``)."""
+    if sci not in _references.NAMES:
+        return None
+    path = _references.reference_path(sci)
     return path if path.is_file() else None
 
 
@@ -233,7 +250,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         contact: str = "plugin",
         reference=None,
         check_reference_model: bool = False,
-        frame_skip: int = 10,
+        frame_skip: int = 5,
         target_speed: float | None = None,
         forward_reward_weight: float = 1.0,
         effort_weight: float = 1.0,
@@ -327,9 +344,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"CrutchGaitEnv needs the 5-DOF, 6-actuator crutch-gait model, "
                              f"got nq={m.nq} nv={m.nv} na={m.na} nu={m.nu}")
         contact = _model.contact_parameters(m)
-        inst = _model._instance_by_name(m, _model.CONTACT_INSTANCE)
-        adr = int(m.plugin_stateadr[inst])
-        self._contact_adr = {s: adr + 3 * k for k, s in enumerate(contact["sites"])}
+        layout = _model.plugin_state_layout(m)
+        self._contact_layout = tuple((f"grf_{s}", layout[f"grf_{s}"], f"height_{s}",
+                                      layout[f"height_{s}"]) for s in contact["sites"])
         self.ground_x = np.asarray(contact["ground_x"], dtype=float)
         self.ground_z = np.asarray(contact["ground_z"], dtype=float)
         self._flat_ground = float(self.ground_z[0]) if self.ground_x.size == 0 else None
@@ -528,9 +545,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         the foot and the crutch tip at the current state (as ``plugin_outputs``)."""
         st = self.data.plugin_state
         out: dict = {}
-        for site, a in self._contact_adr.items():
-            out[f"grf_{site}"] = st[a:a + 2].copy()
-            out[f"height_{site}"] = float(st[a + 2])
+        for grf, sl, height, i in self._contact_layout:
+            out[grf] = st[sl].copy()
+            out[height] = float(st[i])
         return out
 
     # ------------------------------------------------------------------ gym API

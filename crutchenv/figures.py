@@ -206,7 +206,8 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
         ax.set_title(f"{name}: {s.speed:.2f} m/s, stride {s.stride_length:.2f} m, "
                      f"cycle {s.cycle_time:.2f} s, crutch stance "
                      f"{100 * s.crutch_stance_fraction:.0f}%", fontsize=9)
-    axes[-1].set_xlabel("x (m), forward")
+    axes[-1].set_xlabel("x (m), forward" + (f"; poses spread by {spread:g} m each"
+                                            if spread else ""))
     used = sorted({k for r in rows for k in r[4]}, key=list(PHASE_COLOURS).index)
     fig.legend([Line2D([], [], color=PHASE_COLOURS[k], lw=2) for k in used], used,
                loc="upper center", fontsize=8, ncols=len(used), frameon=False)

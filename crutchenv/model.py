@@ -12,6 +12,7 @@ Units: SI (m, kg, s, N, N m) and radians unless a name says ``_deg``.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -420,18 +421,40 @@ def model_parameters(model: mujoco.MjModel) -> dict:
     }
 
 
+_LAYOUTS: "weakref.WeakKeyDictionary[mujoco.MjModel, dict]" = weakref.WeakKeyDictionary()
+
+
+def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
+    """Where the passive plugins' outputs lie in ``data.plugin_state``.
+
+    Returns ``{name: index}`` with the names of :func:`plugin_outputs`:
+    ``grf_<site>`` -> a slice of 2 ([Fx, Fy] on the body, N), ``height_<site>``
+    -> an int (m above the ground, negative in contact), ``passive_<joint>``
+    -> an int (N m).  ``data.plugin_state[layout["grf_foot"]]`` is then a view,
+    ``float(data.plugin_state[layout["height_foot"]])`` a number.  Computed
+    once per compiled model and cached (weakly: it goes with the model), so
+    it costs a dictionary look-up per call.
+    """
+    layout = _LAYOUTS.get(model)
+    if layout is None:
+        layout = {}
+        inst = _instance_by_name(model, CONTACT_INSTANCE)
+        adr = int(model.plugin_stateadr[inst])
+        for k, site in enumerate(contact_parameters(model)["sites"]):
+            layout[f"grf_{site}"] = slice(adr + 3 * k, adr + 3 * k + 2)
+            layout[f"height_{site}"] = adr + 3 * k + 2
+        inst = _instance_by_name(model, PASSIVE_INSTANCE)
+        adr = int(model.plugin_stateadr[inst])
+        for k, joint in enumerate(joint_passive_parameters(model)["joints"]):
+            layout[f"passive_{joint}"] = adr + k
+        _LAYOUTS[model] = layout
+    return layout
+
+
 def plugin_outputs(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
     """What the passive plugins computed at the last evaluation (call
     ``mj_forward`` first): ``grf_<site>`` = [Fx, Fy] (N) and ``height_<site>``
-    (m) per contact site, and ``passive_<joint>`` moments (N m)."""
-    out: dict[str, np.ndarray] = {}
-    inst = _instance_by_name(model, CONTACT_INSTANCE)
-    state = data.plugin_state[model.plugin_stateadr[inst]:]
-    for k, site in enumerate(contact_parameters(model)["sites"]):
-        out[f"grf_{site}"] = np.array(state[3 * k:3 * k + 2])
-        out[f"height_{site}"] = np.array(state[3 * k + 2])
-    inst = _instance_by_name(model, PASSIVE_INSTANCE)
-    state = data.plugin_state[model.plugin_stateadr[inst]:]
-    for k, joint in enumerate(joint_passive_parameters(model)["joints"]):
-        out[f"passive_{joint}"] = np.array(state[k])
-    return out
+    (m) per contact site, and ``passive_<joint>`` moments (N m); copies.
+    The addresses come from :func:`plugin_state_layout`."""
+    state = data.plugin_state
+    return {name: np.array(state[idx]) for name, idx in plugin_state_layout(model).items()}

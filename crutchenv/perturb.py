@@ -83,7 +83,7 @@ class Push:
     Vectors are in the world frame: a number is along +x (forward), a pair is
     (x, z) (z up).  The force acts at the body's centre of mass through
     ``data.xfrc_applied``.  Start and duration are rounded to whole simulation
-    steps (1 ms by default); the duration is at least one step.
+    steps (2 ms by default); the duration is at least one step.
     """
 
     force: object = None

@@ -51,6 +51,10 @@ MAX_SIZE = 4096       # px, largest frame side accepted
 MIN_SIZE = 16         # px, smallest frame side accepted
 GRF_SCALE = 1.0       # m of arrow per body weight
 MARK_SPACING = 0.5    # m between distance marks on the ground (every 2nd labelled)
+# render presets: "fast" (the default: >= 60 fps at 640x480 on 2 CPU cores without a
+# GPU) and "high" (4x MSAA and shadows, about 4x slower in software)
+QUALITY = {"fast": {"shadows": False, "samples": 0},
+           "high": {"shadows": True, "samples": 4}}
 
 # colours (RGBA, 0..1)
 FOOT_RGBA = (0.85, 0.15, 0.15, 1.0)
@@ -345,6 +349,7 @@ def _project(scene: mujoco.MjvScene, points: np.ndarray, width: int,
 
 
 _FONTS: dict = {}
+_SPRITES: dict = {}
 
 
 def _font(size: int):
@@ -358,35 +363,82 @@ def _font(size: int):
     return _FONTS[size]
 
 
+def _line_height(size: int) -> int:
+    font = _font(size)
+    try:
+        ascent, descent = font.getmetrics()
+        return int(ascent + descent)
+    except AttributeError:
+        return int(font.getbbox("Ag")[3]) + 1
+
+
+def _sprite(text: str, size: int) -> np.ndarray:
+    """Coverage (h, w) float32 in 0..1 of one line of text (cached: text is
+    drawn with PIL once, then blended with numpy on every frame)."""
+    key = (text, size)
+    sprite = _SPRITES.get(key)
+    if sprite is None:
+        from PIL import Image, ImageDraw
+        font = _font(size)
+        probe = ImageDraw.Draw(Image.new("L", (1, 1)))
+        width = max(1, math.ceil(probe.textlength(text, font=font)) + 2)
+        img = Image.new("L", (width, _line_height(size)))
+        ImageDraw.Draw(img).text((0, 0), text, fill=255, font=font)
+        sprite = np.asarray(img, np.float32) / 255.0
+        if len(_SPRITES) > 2000:
+            _SPRITES.clear()
+        _SPRITES[key] = sprite
+    return sprite
+
+
+def _blend(img: np.ndarray, alpha, x: int, y: int, rgb) -> None:
+    """Blend colour ``rgb`` into ``img`` at (x, y) with coverage ``alpha`` (h, w)
+    or a scalar over a (h, w) box given as ``alpha = (h, w, a)``; clipped."""
+    if isinstance(alpha, tuple):
+        h, w, a = alpha
+    else:
+        h, w = alpha.shape
+        a = None
+    H, W = img.shape[:2]
+    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, W), min(y + h, H)
+    if x0 >= x1 or y0 >= y1:
+        return
+    region = img[y0:y1, x0:x1].astype(np.float32)
+    cov = a if a is not None else alpha[y0 - y:y1 - y, x0 - x:x1 - x, None]
+    img[y0:y1, x0:x1] = (region + cov * (np.asarray(rgb, np.float32) - region)).astype(np.uint8)
+
+
 def _draw_text(img: np.ndarray, caption: str | None, labels: Sequence[tuple[float, float, str]],
                legend: Sequence[tuple[str, tuple | None]] = ()) -> np.ndarray:
-    """Draw the caption (top left, on a translucent box), ground labels and a legend."""
-    from PIL import Image, ImageDraw
+    """Draw the caption (top left, on a translucent box), ground labels and a
+    legend (bottom left) into ``img`` (modified in place and returned)."""
     h, w = img.shape[:2]
     size = max(9, round(h / 30))
-    pil = Image.fromarray(img)
-    draw = ImageDraw.Draw(pil, "RGBA")
-    font = _font(size)
+    line_h = _line_height(size)
+    black = (0, 0, 0)
     for u, v, text in labels:
         if np.isfinite(u) and np.isfinite(v) and 0 <= u < w and 0 <= v < h:
-            draw.text((u, v + 2), text, fill=(20, 20, 20, 255), font=font, anchor="mt")
+            sp = _sprite(text, size)
+            _blend(img, sp, int(u - sp.shape[1] / 2), int(v + 2), (20, 20, 20))
     if caption:
-        box = draw.multiline_textbbox((0, 0), caption, font=font, spacing=2)
+        lines = [_sprite(t, size) for t in caption.split("\n")]
         pad = max(2, size // 4)
-        draw.rectangle((0, 0, box[2] + 2 * pad, box[3] + 2 * pad), fill=(255, 255, 255, 190))
-        draw.multiline_text((pad, pad), caption, fill=(0, 0, 0, 255), font=font, spacing=2)
+        box_w = max(sp.shape[1] for sp in lines) + 2 * pad
+        box_h = len(lines) * (line_h + 2) + 2 * pad
+        _blend(img, (box_h, box_w, 0.75), 0, 0, (255, 255, 255))
+        for k, sp in enumerate(lines):
+            _blend(img, sp, pad, pad + k * (line_h + 2), black)
     if legend:
-        y = h - size - 4
-        x = 4
+        y, x = h - line_h - 4, 4
         for text, rgba in legend:
             if rgba is not None:
-                colour = tuple(int(255 * c) for c in rgba[:3]) + (255,)
-                draw.rectangle((x, y + size // 2 - 2, x + size, y + size // 2 + 2),
-                               fill=colour)
+                colour = tuple(int(255 * c) for c in rgba[:3])
+                _blend(img, (5, size, 1.0), x, y + line_h // 2 - 2, colour)
                 x += size + 3
-            draw.text((x, y), text, fill=(0, 0, 0, 255), font=font)
-            x += 8 + int(draw.textlength(text, font=font))
-    return np.asarray(pil)
+            sp = _sprite(text, size)
+            _blend(img, sp, x, y, black)
+            x += sp.shape[1] + 8
+    return img
 
 
 def _grf_arrays(grf, n_frames: int) -> dict[str, np.ndarray]:
@@ -437,7 +489,7 @@ def _camera_for(model, camera):
 
 def iter_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: int = 480,
                 camera=None, grf=None, caption=None, *, marks: bool = True,
-                shadows: bool = False, samples: int | None = None,
+                shadows: bool = False, samples: int | None = 0,
                 grf_scale: float = GRF_SCALE) -> Iterator[np.ndarray]:
     """Yield one (H, W, 3) uint8 image per pose; arguments as :func:`render_frames`.
 
@@ -517,8 +569,10 @@ def render_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: 
             function ``frame index -> str``; drawn top left (multi-line ok).
         marks: draw the distance marks (every 0.5 m, labelled every 1 m) and a
             sky backdrop (default True).
-        shadows: cast shadows (default False: 2-3x faster on a software GL).
-        samples: MSAA samples (default: the model's ``offsamples``, 4).
+        shadows: cast shadows (default False).
+        samples: multisample anti-aliasing samples (default 0; None keeps the
+            model's ``offsamples``, 4).  On a software GL (llvmpipe) 4x MSAA
+            and shadows each cost about 2x; :data:`QUALITY` has presets.
 
     Returns:
         (F, height, width, 3) uint8 array.
@@ -580,7 +634,7 @@ def _peek(frames) -> tuple[np.ndarray, Iterator[np.ndarray]]:
 
 
 def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = "h264",
-                crf: float | None = 20) -> Path:
+                crf: float | None = 20, preset: str | None = "veryfast") -> Path:
     """Encode RGB frames to a video file atomically (h264, yuv420p by default).
 
     Args:
@@ -592,6 +646,9 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
         fps: frames per second of the video (> 0).
         codec: ffmpeg encoder name (default h264 = libx264).
         crf: constant rate factor (quality; lower is better, default 20).
+        preset: x264 speed preset (default veryfast: ~2.5x faster than
+            ffmpeg's medium at about the same size for these simple scenes;
+            None for ffmpeg's default; ignored for other codecs).
 
     The video is written to a temporary file in the same folder and renamed
     into place only when ffmpeg succeeded: a failure (encoder error, an
@@ -621,7 +678,8 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temp_path(path)
     try:
-        _encode(mediapy, tmp, frames, (h, w), fps, codec, crf)
+        extra = ["-preset", preset] if preset and codec in ("h264", "libx264") else []
+        _encode(mediapy, tmp, frames, (h, w), fps, codec, crf, extra)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -629,10 +687,10 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
     return path
 
 
-def _encode(mediapy, tmp: Path, frames, shape, fps, codec, crf) -> None:
+def _encode(mediapy, tmp: Path, frames, shape, fps, codec, crf, extra) -> None:
     """Feed frames to ffmpeg; RenderError with ffmpeg's message on failure."""
     writer = mediapy.VideoWriter(tmp, shape, codec=codec, fps=float(fps), crf=crf,
-                                 encoded_format="yuv420p")
+                                 encoded_format="yuv420p", ffmpeg_args=extra)
     try:
         writer.__enter__()
     except RuntimeError as exc:

@@ -26,7 +26,7 @@
 -->
 <mujoco model="crutch_gait">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81"/>
+  <option timestep="0.002" integrator="RK4" gravity="0 0 -9.81"/>
 
   <extension>
     <plugin plugin="crutchgait.muscle"/>

@@ -78,7 +78,7 @@ def test_compiled_parameters_equal_model_md_tables(model):
     jp = p["joint_passive"]
     assert jp == {"joints": ["hip", "shoulder"], "k1": [1, 1], "b": [1, 1],
                   "k2": [10000, 10000], "qmin_deg": [-30, -60], "qmax_deg": [160, 120]}
-    assert model.opt.timestep == 0.001
+    assert model.opt.timestep == 0.002
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(model.nu)]
     assert tuple(names) == ACTUATORS

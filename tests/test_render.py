@@ -224,3 +224,15 @@ def test_figure_and_video_commands(tmp_path, solution_file):
     res = subprocess.run(cmd + ["video", str(tmp_path / "missing.npz")],
                          capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and "missing.npz" in res.stderr
+
+
+def test_video_command_with_a_broken_backend_names_the_fix(tmp_path, solution_file):
+    env = dict(os.environ, MUJOCO_GL="nonexistent")
+    out = tmp_path / "v.mp4"
+    res = subprocess.run([sys.executable, "-m", "crutchenv.cli", "video", str(solution_file),
+                          "-o", str(out)], capture_output=True, text=True, env=env,
+                         timeout=120)
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr
+    assert "MUJOCO_GL='nonexistent'" in res.stderr and "MUJOCO_GL=egl" in res.stderr
+    assert not out.exists()

@@ -8,7 +8,7 @@ gait cycle with the end of crutch stance marked, all solutions overlaid.
 Examples:
     crutchgait figure solutions/low.npz -o figures/
     crutchgait figure solutions/low.npz solutions/high.npz -o figures/ --labels low high
-    crutchgait figure a.npz --strobe a-strobe.png --plots a-plots.png
+    crutchgait figure a.npz --strobe a-strobe.png --plots a-plots.png --spread 0.3
 """
 
 from __future__ import annotations
@@ -28,6 +28,9 @@ def add_arguments(parser) -> None:
                         help="one label per solution (default: the file names)")
     parser.add_argument("--poses", type=int, default=12,
                         help="poses per cycle in the strobe (default 12)")
+    parser.add_argument("--spread", type=float, default=0.0,
+                        help="extra forward offset per strobe pose, m, to separate "
+                             "overlapping figures (default 0: true positions)")
 
 
 def run(args) -> int:
@@ -41,7 +44,7 @@ def run(args) -> int:
         raise ValueError(f"--poses must be at least 1, got {args.poses}")
     sols = [Solution.load(p) for p in args.solutions]
     strobe = figures.strobe(sols, args.output / args.strobe, labels=args.labels,
-                            n_poses=args.poses)
+                            n_poses=args.poses, spread=args.spread)
     plots = figures.plots(sols, args.output / args.plots, labels=args.labels)
     print(f"wrote {strobe}\nwrote {plots}")
     return 0

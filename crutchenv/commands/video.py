@@ -30,8 +30,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-grf", action="store_true",
                         help="do not draw ground-reaction-force arrows")
     parser.add_argument("--no-caption", action="store_true", help="do not draw the caption")
-    parser.add_argument("--shadows", action="store_true",
-                        help="cast shadows (prettier, 2-3x slower on a software renderer)")
+    parser.add_argument("--quality", choices=["fast", "high"], default="fast",
+                        help="fast (default): no anti-aliasing or shadows, >= 60 fps on a CPU; "
+                             "high: 4x anti-aliasing and shadows, about 4x slower")
 
 
 def run(args) -> int:
@@ -57,7 +58,7 @@ def run(args) -> int:
         path = render.render_solution_video(
             solution, out, cycles=args.cycles, fps=args.fps, width=width, height=height,
             slowmo=args.slowmo, grf=not args.no_grf, caption=not args.no_caption,
-            shadows=args.shadows)
+            **render.QUALITY[args.quality])
     for w in caught:
         print(f"warning: {w.message}")
     seconds = time.perf_counter() - start

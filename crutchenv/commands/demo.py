@@ -1,0 +1,165 @@
+"""The whole pipeline on the two reference cases: solve, validate, render, compare.
+
+For low SCI (all hip muscles) and high SCI (no hip muscle control) at the
+default settings (0.6 m/s, 100 trapezoidal nodes, effort cost):
+
+1. solve into solutions/<case>.npz: low SCI cold from the key-pose guess (the
+   reference method), high SCI along its default path (continuation from the
+   low-SCI gait, see optimize/paths.py); or reuse a file that is there and
+   still valid (converged, same options, same model parameters);
+2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
+3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
+4. print a table comparing the gaits, and write figures/compare_plots.png.
+
+A second run reuses everything that is still valid and is fast.  A case that
+does not converge is reported and skipped; the exit code is then 1.
+
+Example:
+    crutchgait demo                      # both cases
+    crutchgait demo --cases low --no-video
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+CASES = ("low", "high")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--cases", default="low,high",
+                        help="comma-separated cases among low, high (default: both)")
+    parser.add_argument("--solutions", type=Path, default=Path("solutions"),
+                        help="folder for solution files (default solutions/)")
+    parser.add_argument("--videos", type=Path, default=Path("videos"),
+                        help="folder for videos (default videos/)")
+    parser.add_argument("--figures", type=Path, default=Path("figures"),
+                        help="folder for figures (default figures/)")
+    parser.add_argument("--no-video", action="store_true", help="skip the videos")
+    parser.add_argument("--force", action="store_true",
+                        help="re-solve and re-render even if valid results exist")
+
+
+def _say(msg: str) -> None:
+    print(f"[demo] {msg}", flush=True)
+
+
+def _existing(path: Path, options, params):
+    """A saved solution that is still valid for these options and model, or None."""
+    from crutchenv.solution import Solution, SolutionError
+    if not path.exists():
+        return None
+    try:
+        solution = Solution.load(path)
+        solution.check_model(params)
+    except SolutionError as exc:
+        _say(f"{path} is not reusable ({str(exc).splitlines()[0]}); solving again")
+        return None
+    same = all(solution.options.get(k) == v for k, v in options.to_dict().items())
+    return solution if solution.success and same else None
+
+
+def _solve(case: str, folder: Path, force: bool, optimizer):
+    from crutchenv.model import load_model, model_parameters
+    from optimize.paths import solve_default
+    from optimize.solve import SolveOptions
+
+    options = SolveOptions(sci=case)
+    path = folder / f"{case}.npz"
+    params = model_parameters(load_model(**options.model_kwargs()))
+    solution = None if force else _existing(path, options, params)
+    if solution is not None:
+        _say(f"{case}: reusing {path}")
+        return solution, path
+    _say(f"{case}: solving (sci={case}, {options.speed} m/s, {options.nodes} nodes)")
+    solution = (optimizer.solve(options) if case == "low"
+                else solve_default(options, optimizer=optimizer, printer=_say))
+    if not solution.success:
+        failed = folder / f"{case}.failed.npz"
+        solution.save(failed)
+        note = solution.diagnostics.get("range_note", "")
+        _say(f"{case}: did not converge ({solution.status}); last iterate in {failed}. {note}")
+        return None, path
+    solution.save(path)
+    _say(f"{case}: J={solution.objective:.4f}, cycle {solution.cycle_time:.2f} s, "
+         f"{solution.solve_time:.1f} s -> {path}")
+    return solution, path
+
+
+def _validate(case, solution, path: Path, force: bool) -> dict:
+    import json
+    import os
+    import tempfile
+
+    from optimize.validate import format_report, validate
+    out = path.with_suffix(".validation.json")
+    if out.exists() and not force and out.stat().st_mtime >= path.stat().st_mtime:
+        _say(f"{case}: reusing {out}")
+        return json.loads(out.read_text())
+    report = validate(solution)
+    print(format_report(report))
+    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(report, f, indent=2, default=float)
+    os.replace(tmp, out)
+    _say(f"{case}: validation {'passed' if report.get('passed') else 'FAILED'} -> {out}")
+    return report
+
+
+def _fresh(target: Path, source: Path, force: bool) -> bool:
+    return not force and target.exists() and target.stat().st_mtime >= source.stat().st_mtime
+
+
+def _render(case, solution, path: Path, args) -> None:
+    from crutchenv import figures
+    args.figures.mkdir(parents=True, exist_ok=True)
+    strobe = args.figures / f"{case}_strobe.png"
+    plots = args.figures / f"{case}_plots.png"
+    if not _fresh(strobe, path, args.force):
+        figures.strobe([solution], strobe, labels=[f"{case} SCI"])
+        figures.plots([solution], plots, labels=[f"{case} SCI"])
+        _say(f"{case}: wrote {strobe} and {plots}")
+    if args.no_video:
+        return
+    from crutchenv.render import render_solution_video
+    video = args.videos / f"{case}.mp4"
+    if _fresh(video, path, args.force):
+        _say(f"{case}: reusing {video}")
+        return
+    args.videos.mkdir(parents=True, exist_ok=True)
+    render_solution_video(solution, video, cycles=2)
+    _say(f"{case}: wrote {video}")
+
+
+def run(args) -> int:
+    from crutchenv import figures
+    from crutchenv.features import format_table, gait_features
+    from optimize.solve import Optimizer
+
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        raise ValueError(f"--cases: unknown {unknown}; choose from {CASES}")
+    args.solutions.mkdir(parents=True, exist_ok=True)
+    optimizer = Optimizer(print_every=50)
+    done, failed = {}, []
+    for case in cases:
+        solution, path = _solve(case, args.solutions, args.force, optimizer)
+        if solution is None:
+            failed.append(case)
+            continue
+        report = _validate(case, solution, path, args.force)
+        _render(case, solution, path, args)
+        done[case] = (solution, report)
+    if done:
+        labels = [f"{c} SCI" for c in done]
+        print()
+        print(format_table([gait_features(s) for s, _ in done.values()], labels))
+        if len(done) > 1:
+            out = args.figures / "compare_plots.png"
+            figures.plots([s for s, _ in done.values()], out, labels=labels)
+            _say(f"wrote {out}")
+    if failed:
+        _say(f"not converged: {', '.join(failed)} (see the README's feasible-speed table)")
+        return 1
+    return 0

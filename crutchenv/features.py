@@ -1,0 +1,106 @@
+"""Gait features of a solution: the numbers a comparison table needs.
+
+Timing and ranges come from the solution's nodes; contact forces from MuJoCo
+(the contact plugin evaluated at the nodes' states), so they are the forces
+the replay sees.  Units: s, m, m/s, deg, N, and forces also in body weights.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from .model import ACTUATORS, load_model
+from .solution import Solution
+
+MODEL_KEYS = ("sci", "hip_strength", "mass", "height", "crutch_length")
+
+
+def model_for(solution: Solution) -> mujoco.MjModel:
+    """The model a solution was solved with, rebuilt from its options."""
+    return load_model(**{k: solution.options[k] for k in MODEL_KEYS if k in solution.options})
+
+
+def node_forces(solution: Solution, model: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """Ground reaction forces (N) at the nodes: ``foot`` and ``crutch_tip``, (N, 2) [Fx, Fy]."""
+    from .model import plugin_outputs
+    data = mujoco.MjData(model)
+    out = {"foot": [], "crutch_tip": []}
+    for x, u in zip(solution.x, solution.u):
+        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
+        mujoco.mj_forward(model, data)
+        outputs = plugin_outputs(model, data)
+        out["foot"].append(outputs["grf_foot"])
+        out["crutch_tip"].append(outputs["grf_crutch_tip"])
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _range_deg(values: np.ndarray) -> list[float]:
+    return [float(np.degrees(values.min())), float(np.degrees(values.max()))]
+
+
+def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> dict:
+    """Scalar features of one gait cycle (JSON-serializable)."""
+    model = model if model is not None else model_for(solution)
+    weight = float(np.sum(model.body_mass) * np.linalg.norm(model.opt.gravity))
+    forces = node_forces(solution, model)
+    durations = dict(zip(solution.phase_names, solution.phase_durations.tolist()))
+    double_support = {k: v for k, v in durations.items() if k.startswith("double_support")}
+    # time-mean activation (trapezoid over the nodes)
+    t = solution.t
+    mean_act = np.trapezoid(solution.act, t, axis=0) / t[-1]
+    return {
+        "sci": solution.options.get("sci"),
+        "hip_strength": solution.options.get("hip_strength"),
+        "status": solution.status,
+        "speed_m_s": solution.speed,
+        "cycle_time_s": solution.cycle_time,
+        "stride_m": solution.stride_length,
+        "crutch_stance_fraction": solution.crutch_stance_fraction,
+        "double_support_s": double_support,
+        "phase_durations_s": durations,
+        "trunk_range_deg": _range_deg(solution.qpos[:, 2]),
+        "hip_range_deg": _range_deg(solution.qpos[:, 3]),
+        "shoulder_range_deg": _range_deg(solution.qpos[:, 4]),
+        "peak_activation": dict(zip(ACTUATORS, solution.act.max(axis=0).tolist())),
+        "mean_activation": dict(zip(ACTUATORS, mean_act.tolist())),
+        "peak_foot_force_N": float(forces["foot"][:, 1].max()),
+        "peak_tip_force_N": float(forces["crutch_tip"][:, 1].max()),
+        "peak_foot_force_bw": float(forces["foot"][:, 1].max() / weight),
+        "peak_tip_force_bw": float(forces["crutch_tip"][:, 1].max() / weight),
+        "effort_J": solution.objective,
+    }
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    if isinstance(value, list) and len(value) == 2 and all(isinstance(v, float) for v in value):
+        return f"{value[0]:.1f} .. {value[1]:.1f}"
+    return str(value)
+
+
+def feature_rows(features: list[dict]) -> list[tuple[str, list[str]]]:
+    """Flatten features into (row label, one cell per solution) rows."""
+    rows: list[tuple[str, list[str]]] = []
+    for key in features[0]:
+        values = [f.get(key) for f in features]
+        if isinstance(values[0], dict):
+            names = sorted({n for v in values if isinstance(v, dict) for n in v})
+            for n in names:
+                rows.append((f"{key}.{n}", [_fmt(v.get(n)) if isinstance(v, dict) else "-"
+                                            for v in values]))
+        else:
+            rows.append((key, [_fmt(v) for v in values]))
+    return rows
+
+
+def format_table(features: list[dict], labels: list[str]) -> str:
+    """A plain-text table, one column per solution."""
+    rows = feature_rows(features)
+    w0 = max(len(r[0]) for r in rows)
+    widths = [max(len(labels[i]), *(len(r[1][i]) for r in rows)) for i in range(len(labels))]
+    lines = ["  ".join([" " * w0] + [l.rjust(w) for l, w in zip(labels, widths)])]
+    for label, cells in rows:
+        lines.append("  ".join([label.ljust(w0)] + [c.rjust(w) for c, w in zip(cells, widths)]))
+    return "\n".join(lines)
