@@ -88,7 +88,8 @@ import numpy as np
 from . import model as _model
 from .solution import Solution
 
-__all__ = ["GaitController", "Gains", "compute_gains", "linearize", "model_for_reference",
+__all__ = ["GaitController", "Gains", "compute_gains", "jacobians", "linearize_step", "expm",
+           "model_for_reference",
            "DEFAULT_STATE_SCALE", "DEFAULT_CONTROL_SCALE", "NS", "NU"]
 
 NQ, NV, NA = 5, 5, 6
@@ -129,6 +130,13 @@ def _interp(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
     return (1.0 - w) * values[j] + w * values[j + 1]
 
 
+def _slope(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
+    """Rate of change (per s) of the piecewise-linear interpolation at ``tc``."""
+    tc = np.atleast_1d(np.asarray(tc, dtype=float))
+    j = np.clip(np.searchsorted(t_nodes, tc, side="right") - 1, 0, len(t_nodes) - 2)
+    return (values[j + 1] - values[j]) / (t_nodes[j + 1] - t_nodes[j])[:, None]
+
+
 def _fingerprint(reference: Solution, m: mujoco.MjModel, frame_skip: int,
                  state_scale: np.ndarray, control_scale: np.ndarray) -> str:
     """A hash of everything the gains depend on."""
@@ -139,66 +147,113 @@ def _fingerprint(reference: Solution, m: mujoco.MjModel, frame_skip: int,
     params["timestep"] = float(m.opt.timestep)
     params["integrator"] = int(m.opt.integrator)
     h.update(json.dumps(params, sort_keys=True).encode())
-    h.update(f"frame_skip={frame_skip};v1".encode())
+    h.update(f"frame_skip={frame_skip};v2".encode())
     return h.hexdigest()[:20]
 
 
 # ----------------------------------------------------------------------------- linearization
 
-def _full_state(s: np.ndarray) -> np.ndarray:
-    """[qpos, qvel, act] (16) from the controlled state s (15), root_x = 0."""
-    return np.concatenate([[0.0], s])
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential: scaling and squaring with a (6, 6) Pade approximant
+    (the scaled matrix has 1-norm <= 0.5, error < 1e-15 relative)."""
+    norm = float(np.abs(a).sum(axis=0).max())
+    n_sq = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
+    x = a / (2.0 ** n_sq)
+    q = 6
+    c = 1.0
+    eye = np.eye(len(a))
+    num, den, power = eye.copy(), eye.copy(), eye.copy()
+    for j in range(1, q + 1):
+        c *= (q - j + 1) / (j * (2 * q - j + 1))
+        power = power @ x
+        num += c * power
+        den += (-c if j % 2 else c) * power
+    out = np.linalg.solve(den, num)
+    for _ in range(n_sq):
+        out = out @ out
+    return out
 
 
-class _Stepper:
-    """One control step of the model: ``frame_skip`` mj_step calls with ctrl held."""
+class _Dynamics:
+    """The continuous dynamics ds/dt = f(s, u) of the controlled state
+    (root_x fixed at 0: it does not enter on flat ground) through mj_forward."""
 
-    def __init__(self, m: mujoco.MjModel, frame_skip: int):
-        self.m, self.d, self.n = m, mujoco.MjData(m), int(frame_skip)
+    def __init__(self, m: mujoco.MjModel):
+        self.m, self.d = m, mujoco.MjData(m)
 
     def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         d = self.d
-        d.time = 0.0
         d.qpos[0] = 0.0
         d.qpos[1:] = s[:NQ - 1]
         d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
         d.act[:] = s[NQ - 1 + NV:]
         d.ctrl[:] = u
-        mujoco.mj_step(self.m, d, nstep=self.n)
-        return np.concatenate([d.qpos[1:], d.qvel, d.act])
+        mujoco.mj_forward(self.m, d)
+        return np.concatenate([d.qvel[1:], d.qacc, d.act_dot])
 
 
-def linearize(m: mujoco.MjModel, s: np.ndarray, u: np.ndarray, frame_skip: int,
-              eps_state: float = 1e-6, eps_control: float = 1e-5,
-              stepper: _Stepper | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Finite-difference Jacobians of one control step at (s, u).
+def jacobians(m: mujoco.MjModel, s: np.ndarray, u: np.ndarray, eps_state: float = 1e-7,
+              eps_control: float = 1e-6, dynamics: _Dynamics | None = None):
+    """Finite-difference Jacobians of the continuous dynamics at (s, u).
 
     Args:
-        m: the model (any integrator; the env's RK4).
-        s: controlled state (15): [root_z, trunk, hip, shoulder, qvel, act].
-        u: excitations (6), 0..1, held over the step.
-        frame_skip: simulation steps per control step.
+        m: the model.
+        s: controlled state (15): [root_z, trunk, hip, shoulder, qvel (5), act (6)].
+        u: excitations (6), 0..1.
 
     Returns:
-        ``(f, A, B)``: the state after the step (15), d f / d s (15, 15) by
-        central differences, d f / d u (15, 6) by one-sided differences pointing
-        into 0..1 (the excitation is clamped there).
+        ``(f, J, Bc)``: ds/dt (15), d f / d s (15, 15) by central differences,
+        d f / d u (15, 6) by one-sided differences pointing into 0..1 (the
+        plugins clamp excitations to 0..1, so the outward derivative is 0).
     """
-    step = stepper or _Stepper(m, frame_skip)
-    f0 = step(s, u)
-    A = np.empty((NS, NS))
+    f = dynamics or _Dynamics(m)
+    f0 = f(s, u)
+    J = np.empty((NS, NS))
     for i in range(NS):
         sp, sm = s.copy(), s.copy()
         sp[i] += eps_state
         sm[i] -= eps_state
-        A[:, i] = (step(sp, u) - step(sm, u)) / (2.0 * eps_state)
-    B = np.empty((NS, NU))
+        J[:, i] = (f(sp, u) - f(sm, u)) / (2.0 * eps_state)
+    Bc = np.empty((NS, NU))
     for i in range(NU):
         h = eps_control if u[i] <= 0.5 else -eps_control
         up = u.copy()
         up[i] += h
-        B[:, i] = (step(s, up) - f0) / h
-    return f0, A, B
+        Bc[:, i] = (f(s, up) - f0) / h
+    return f0, J, Bc
+
+
+def linearize_step(m: mujoco.MjModel, s_sub: np.ndarray, sdot_sub: np.ndarray,
+                   u: np.ndarray, h: float, dynamics: _Dynamics | None = None):
+    """Linear model of one control step along a reference, exact in time.
+
+    The step is ``len(s_sub)`` intervals of ``h`` s with the excitations ``u``
+    held; ``s_sub`` (n, 15) is the reference state in the middle of each
+    interval and ``sdot_sub`` (n, 15) the reference's own rate of change there.
+    On each interval the error ``e = s - s_ref`` obeys ``de/dt = J e + Bc v + r``
+    (``r = f(s_ref, u) - ds_ref/dt``, the reference's dynamics residual), which
+    is integrated exactly with the matrix exponential, so the stiff modes of
+    the contact law (the crutch-tip friction has eigenvalues near -4e4 /s)
+    are damped out as in the true dynamics.  (Finite differences of the RK4
+    simulation step itself are useless here: at 1-2 ms steps that mode is
+    outside RK4's stability region, and the simulated tip chatters.)
+
+    Returns:
+        ``(A, B, c)``: ``e_next = A e + B v + c`` over the step, (15, 15),
+        (15, 6), (15,).
+    """
+    dyn = dynamics or _Dynamics(m)
+    A, B, c = np.eye(NS), np.zeros((NS, NU)), np.zeros(NS)
+    aug = np.zeros((NS + NU + 1, NS + NU + 1))
+    for s, sdot in zip(s_sub, sdot_sub):
+        f0, J, Bc = jacobians(m, s, u, dynamics=dyn)
+        aug[:NS, :NS] = J * h
+        aug[:NS, NS:NS + NU] = Bc * h
+        aug[:NS, -1] = (f0 - sdot) * h
+        phi = expm(aug)
+        Ai, Gi, ci = phi[:NS, :NS], phi[:NS, NS:NS + NU], phi[:NS, -1]
+        A, B, c = Ai @ A, Ai @ B + Gi, Ai @ c + ci
+    return A, B, c
 
 
 # ----------------------------------------------------------------------------- gains
@@ -341,22 +396,22 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, frame_sk
 
     t_start = time.perf_counter()
     T = float(reference.cycle_time)
-    dt = frame_skip * float(m.opt.timestep)
+    h = float(m.opt.timestep)
+    dt = frame_skip * h
     n = max(4, int(round(T / dt)))
     t = np.arange(n) * (T / n)
-    x_ref = _interp(reference.t, reference.x, t)
-    s_ref = x_ref[:, 1:]
-    s_next = np.vstack([s_ref[1:], s_ref[:1]])        # periodic (root_x dropped)
+    s_ref = _interp(reference.t, reference.x, t)[:, 1:]
     u_ff = np.clip(_interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
-    stepper = _Stepper(m, frame_skip)
+    t_sub = (t[:, None] + (np.arange(frame_skip) + 0.5) * h) % T          # (n, fs)
+    s_sub = _interp(reference.t, reference.x, t_sub.ravel())[:, 1:].reshape(n, frame_skip, NS)
+    sdot_sub = _slope(reference.t, reference.x, t_sub.ravel())[:, 1:].reshape(
+        n, frame_skip, NS)
+    dyn = _Dynamics(m)
     A = np.empty((n, NS, NS))
     B = np.empty((n, NS, NU))
     defect = np.empty((n, NS))
     for k in range(n):
-        f, A[k], B[k] = linearize(m, s_ref[k], u_ff[k], frame_skip, stepper=stepper)
-        # the step from knot k lasts dt, the knots are T/n apart: compare at t_k + dt
-        target = s_next[k] + (dt - T / n) / (T / n) * (s_next[k] - s_ref[k])
-        defect[k] = f - target
+        A[k], B[k], defect[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
     Q = np.diag(1.0 / qs ** 2)
     R = np.diag(1.0 / rs ** 2)
     K, k_ff, sweeps = _periodic_riccati(A, B, defect, Q, R, tol, max_sweeps)

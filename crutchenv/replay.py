@@ -230,6 +230,8 @@ class Replay:
     fall_reason: str | None = None
     model_differences: list[str] = field(default_factory=list)
     wall_time: float = 0.0           # s, simulation + contact outputs
+    cycle_node_sample: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    steps_per_cycle: int = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -244,6 +246,13 @@ class Replay:
     def cycles_done(self) -> int:
         """Number of complete cycles replayed (before a fall, if any)."""
         return int(self.node_sample.shape[0])
+
+    def nodes_reached(self, cycle: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(node numbers, sample indices) of the nodes of ``cycle`` that the
+        replay reached (all N unless it stopped at a fall)."""
+        samples = cycle * self.steps_per_cycle + self.cycle_node_sample
+        ok = samples < self.t.shape[0]
+        return np.flatnonzero(ok), samples[ok]
 
     def at_nodes(self, cycle: int = 0) -> np.ndarray:
         """(N, 16) replayed states at the solution's node times of ``cycle``."""
@@ -456,7 +465,8 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
                   cycles=cycles, dt=float(dt), integrator=integrator, contact=contact,
                   fall_time=None if fall_i is None else float(t[min(fall_i, len(t) - 1)]),
                   fall_reason=reason, model_differences=diffs,
-                  wall_time=_time.perf_counter() - wall0)
+                  wall_time=_time.perf_counter() - wall0,
+                  cycle_node_sample=sched.node_sample.copy(), steps_per_cycle=n_steps)
 
 
 def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,

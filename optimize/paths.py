@@ -34,7 +34,7 @@ BASE_SPEED = 0.6        # m/s, the speed of the shipped references
 
 # Speeds (m/s) at which the default path was seen to converge (100 nodes,
 # trapezoidal, effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README.
-KNOWN_RANGES = {"low": (0.4, 1.0), "high": (0.5, 0.7)}
+KNOWN_RANGES = {"low": (0.3, 1.0), "high": None}
 
 
 def _strength_value(options: SolveOptions) -> float | None:
@@ -119,19 +119,20 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
             solution = optimizer.solve(options, guess=solution)
     solution.diagnostics["path"] = log
     if not solution.success:
-        lo, hi = KNOWN_RANGES.get(options.sci if target_strength in (0.0, 1.0) else "high",
-                                  (None, None))
-        solution.diagnostics["range_note"] = range_note(options, lo, hi)
+        key = "low" if target_strength == 1.0 else "high"
+        solution.diagnostics["range_note"] = range_note(options, KNOWN_RANGES[key])
     return solution
 
 
-def range_note(options: SolveOptions, lo, hi) -> str:
+def range_note(options: SolveOptions, known) -> str:
     """Why a case may have no gait, for failure messages."""
-    if lo is None:
-        return ""
+    if known is None:
+        return ("No gait with reduced or absent hip muscle strength below 0.4 has been found "
+                "with this formulation yet (README: 'Reference cases and the feasible speed "
+                "range'): the hip row of the dynamics cannot be satisfied with both shoulder "
+                "torques saturated.")
+    lo, hi = known
     where = "inside" if lo <= options.speed <= hi else "outside"
     return (f"speed {options.speed} m/s is {where} the range where the default path "
-            f"converged for sci={options.sci} ({lo}-{hi} m/s). Without hip muscles the "
-            f"shoulder torque capacity limits the gait: the shoulder extensors must lift "
-            f"the trunk through the closed chain after foot strike, and faster gaits leave "
-            f"less time (MODEL.md sec. 9).")
+            f"converged for low SCI ({lo}-{hi} m/s); beyond it IPOPT stopped locally "
+            f"infeasible (README: 'Reference cases and the feasible speed range').")

@@ -125,7 +125,7 @@ def test_solution_frames_periodic_playback(model, solution):
     assert len(slow) == 40 and slow.time[-1] == pytest.approx(39 / 40)
 
 
-def test_model_for_uses_solution_options(solution):
+def test_model_for_uses_solution_options():
     m = render.model_for(synthetic_solution(sci="high"))
     params = crutchenv.model_parameters(m)
     assert params["actuators"]["glutei"]["strength"] == 0.0

@@ -1,5 +1,9 @@
 """Predict a periodic swing-through crutch gait by optimal control (CasADi + IPOPT).
 
+Without --guess, low SCI at 0.6 m/s is solved cold from the key-pose guess;
+other cases (other speeds, partial hip strength, --sci high) follow the default
+continuation path from the shipped reference gait (optimize/paths.py).
+
 The cycle starts at crutch strike and has four phases (double support, crutch
 stance, double support, foot stance; `--phases paper` for the publication's two).
 The cost is the mean of sum(a^p) over the cycle.  Progress goes to stderr, a
@@ -119,9 +123,19 @@ def run(args) -> int:
     start = "warm start from " + str(args.guess) if guess else "key-pose guess"
     print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
           f"nodes={options.nodes} {options.method}, {start}", flush=True)
-    solution = optimizer.solve(options, guess=guess)
+    if guess is None and not (options.sci == "low" and options.hip_strength is None
+                              and options.speed == 0.6):
+        from optimize.paths import solve_default
+        print("crutchgait optimize: following the default continuation path "
+              "(optimize/paths.py)", flush=True)
+        solution = solve_default(options, optimizer=optimizer)
+    else:
+        solution = optimizer.solve(options, guess=guess)
     print_summary(solution)
     if not solution.success:
+        note = solution.diagnostics.get("range_note")
+        if note:
+            print(f"crutchgait optimize: {note}")
         failed = output.with_name(output.stem + ".failed.npz")
         solution.save(failed)
         print(f"crutchgait optimize: the solve did not converge ({solution.status}); "
