@@ -5,11 +5,14 @@ take random actions (``action_space.sample()``, seeded), resetting on
 termination or truncation; the sampling time is included, as for any agent.
 To be fair on a shared machine, they run interleaved in rounds (default 5
 rounds of 2,000 steps each: 10,000 steps per environment).  A third row runs
-CrutchGait-v0 at Walker2d's control period (``frame_skip=8``, dt 8 ms) for a
-like-for-like comparison.  Also printed: the simulated time per wall second
-and the raw simulation speed of the crutch-gait model (``mj_step`` alone, RK4
-at 1 ms, random excitations held for one control step).  Target:
-CrutchGait-v0 at least as many steps per second as Walker2d-v5.
+CrutchGait-v0 at Walker2d's control period (``frame_skip=4`` of the 2 ms
+steps, dt 8 ms) for a like-for-like comparison, a fourth the faithful
+simulation ``ACCURATE_PHYSICS`` (Euler at 0.05 ms, 200 steps per 10 ms
+control step; see the physics caveat in crutchenv/env.py), with fewer steps.
+Also printed: the simulated time per wall second and the raw simulation speed
+of the crutch-gait model (``mj_step`` alone, the model's RK4 at 2 ms, random
+excitations held for one 10 ms control step).  Target: CrutchGait-v0 at least
+as many steps per second as Walker2d-v5.
 
     python benchmarks/bench_env.py [--steps 10000] [--rounds 5]
 """
@@ -26,12 +29,16 @@ import mujoco
 import numpy as np
 
 import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
+from crutchenv.env import ACCURATE_PHYSICS
 
-# (label, id, make kwargs): the default CrutchGait-v0 (100 Hz control), Walker2d-v5
-# (125 Hz) and CrutchGait-v0 at Walker's control period (frame_skip 8: dt 0.008 s)
-ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}),
-        ("Walker2d-v5", "Walker2d-v5", {}),
-        ("CrutchGait fs=8", "CrutchGait-v0", {"frame_skip": 8}))
+# (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
+# control, 5 RK4 steps of 2 ms), Walker2d-v5 (125 Hz), CrutchGait-v0 at Walker's
+# control period (frame_skip 4: dt 0.008 s) and the faithful simulation (200
+# Euler steps of 0.05 ms per control step; a tenth of the steps)
+ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
+        ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
+        ("CrutchGait fs=4", "CrutchGait-v0", {"frame_skip": 4}, 1.0),
+        ("CrutchGait accur.", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.1))
 
 
 def run_steps(env: gym.Env, n: int) -> float:
@@ -44,7 +51,7 @@ def run_steps(env: gym.Env, n: int) -> float:
     return time.perf_counter() - t0
 
 
-def raw_simulation_speed(n_control: int, frame_skip: int = 10) -> float:
+def raw_simulation_speed(n_control: int, frame_skip: int = 5) -> float:
     """Simulated seconds per wall second of mj_step alone on the crutch-gait model."""
     m = crutchenv.load_model()
     d = mujoco.MjData(m)
@@ -68,33 +75,36 @@ def main() -> None:
     args = parser.parse_args()
     per_round = max(1, args.steps // args.rounds)
 
-    envs = {label: gym.make(env_id, **kw) for label, env_id, kw in ENVS}
+    envs = {label: gym.make(env_id, **kw) for label, env_id, kw, _ in ENVS}
+    share = {label: f for label, _, _, f in ENVS}
     for k, env in enumerate(envs.values()):
         env.reset(seed=k)
         env.action_space.seed(k)
         run_steps(env, 200)                      # warm-up
     wall = {name: [] for name in envs}
+    n_round = {name: max(1, int(per_round * share[name])) for name in envs}
     for _ in range(args.rounds):
         for name, env in envs.items():
-            wall[name].append(run_steps(env, per_round))
+            wall[name].append(run_steps(env, n_round[name]))
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}, "
           f"gymnasium {gym.__version__}; {args.rounds} x {per_round} steps each")
-    print(f"{'environment':<16} {'steps/s':>9} {'best round':>11} {'dt (s)':>7} "
+    print(f"{'environment':<18} {'steps/s':>9} {'best round':>11} {'dt (s)':>7} "
           f"{'sim s / wall s':>15}")
     rate = {}
     for name, env in envs.items():
         total = sum(wall[name])
-        rate[name] = args.rounds * per_round / total
-        best = per_round / min(wall[name])
+        rate[name] = args.rounds * n_round[name] / total
+        best = n_round[name] / min(wall[name])
         dt = env.unwrapped.dt
-        print(f"{name:<16} {rate[name]:>9.0f} {best:>11.0f} {dt:>7.3f} "
+        print(f"{name:<18} {rate[name]:>9.0f} {best:>11.0f} {dt:>7.3f} "
               f"{rate[name] * dt:>15.1f}")
     raw = raw_simulation_speed(per_round)
-    print(f"raw mj_step of the crutch-gait model (RK4, 1 ms): {raw:.1f} simulated s "
-          f"per wall s")
-    for label in (ENVS[0][0], ENVS[2][0]):
+    h = crutchenv.load_model().opt.timestep
+    print(f"raw mj_step of the crutch-gait model (RK4, {h * 1000:g} ms): {raw:.1f} "
+          f"simulated s per wall s")
+    for label in (ENVS[0][0], ENVS[2][0], ENVS[3][0]):
         ratio = rate[label] / rate["Walker2d-v5"]
         verdict = "meets" if ratio >= 1.0 else "misses"
         print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target >= 1)")

@@ -12,6 +12,8 @@ For both quality presets (``render.QUALITY``): "fast", the default (no
 anti-aliasing, no shadows), and "high" (4x MSAA + shadows, each about 2x on a
 software rasterizer).  Target: >= 60 fps for the default video.
 The solution is a given file or, by default, a synthetic periodic gait cycle.
+CPU ms/frame (all threads, ffmpeg included) is printed beside the wall-clock
+rate: it varies less when other work shares the machine.
 
 Usage:  python benchmarks/bench_render.py [--solution FILE] [--frames 120]
             [--width 640 --height 480] [--repeats 3]
@@ -54,14 +56,17 @@ def synthetic_solution(n: int = 101, cycle: float = 1.0, stride: float = 1.0) ->
                     options={"sci": "low"}, model_params={})
 
 
-def best(fn, repeats: int) -> float:
-    """Shortest wall time (s) of ``repeats`` calls."""
-    times = []
+def best(fn, repeats: int) -> tuple[float, float]:
+    """Shortest wall time and CPU time (s, all threads and child processes
+    such as ffmpeg) of ``repeats`` calls."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        c0, t = os.times(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        walls.append(time.perf_counter() - t)
+        c1 = os.times()
+        cpus.append(sum(c1[:4]) - sum(c0[:4]))
+    return min(walls), min(cpus)
 
 
 def main() -> None:
@@ -91,26 +96,26 @@ def main() -> None:
                                     **render.QUALITY[quality]):
             pass
 
-    rows = [("replay (solution_frames)", n / best(replay, args.repeats))]
+    rows = [("replay (solution_frames)", *best(replay, args.repeats))]
     for quality in ("fast", "high"):
         rows.append((f"render {w}x{h}, quality {quality}",
-                     n / best(lambda: render_only(quality), args.repeats)))
+                     *best(lambda: render_only(quality), args.repeats)))
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "bench.mp4"
-            full = best(lambda: render.render_solution_video(
+            wall, cpu = best(lambda: render.render_solution_video(
                 sol, out, model=model, cycles=cycles, fps=fps, width=w, height=h,
                 **render.QUALITY[quality]), args.repeats)
             size = out.stat().st_size
-        rows.append((f"video: replay+render+encode, {quality}", n / full))
+        rows.append((f"video: replay+render+encode, {quality}", wall, cpu))
     print(f"# bench_render: {n} frames of {w}x{h}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}, "
           f"{platform.machine()}, {os.cpu_count()} CPUs, best of {args.repeats}")
     ok, gl = render.probe_backend(os.environ.get("MUJOCO_GL", "egl"))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# {gl}; load average {load:.1f}; last video {size / 1024:.0f} KiB")
-    print(f"{'stage':<44} {'frames/s':>9}")
-    for name, value in rows:
-        print(f"{name:<44} {value:9.1f}")
-    target = rows[2][1]
+    print(f"{'stage':<44} {'frames/s':>9} {'CPU ms/frame':>13}")
+    for name, wall, cpu in rows:
+        print(f"{name:<44} {n / wall:9.1f} {1e3 * cpu / n:13.2f}")
+    target = n / rows[2][1]
     print(f"target >= 60 fps for the default video: {'met' if target >= 60 else 'NOT met'} "
           f"({target:.0f} fps)")
 

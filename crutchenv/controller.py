@@ -1,73 +1,103 @@
 r"""A stabilizing feedback controller for a reference gait: periodic time-varying LQR.
 
 The optimized gaits are open-loop unstable (replayed with their own
-excitations, the 0.6 m/s low-SCI gait falls within a cycle), so anything that
-walks a reference gait in the MuJoCo world for more than a step needs
-feedback.  :class:`GaitController` is that feedback: a discrete, periodic,
-time-varying linear-quadratic regulator on MuJoCo's own dynamics, linearized
-along the reference::
+excitations, the 0.6 m/s low-SCI gait falls within a cycle; the linearized
+one-cycle map grows errors about 9-13x), so anything that walks a reference
+gait in the MuJoCo world needs feedback.  :class:`GaitController` is that
+feedback: a discrete periodic linear-quadratic regulator on the model's
+dynamics linearized along the reference::
 
-    u(t) = clip(u_ref(t + dt/2) + k_ff(t) - K(t) (s - s_ref(t)), 0, 1)
+    u = u_nom(t) + v,   v = argmin over u in [0, 1]^6 of the LQR cost-to-go
+                          near  k_ff(t) - K(t) (s - s_nom(t))
 
-with ``s`` the state without the forward position,
-``s = [root_z, trunk, hip, shoulder, qvel (5), act (6)]`` (15; the dynamics do
-not depend on root_x on flat ground, and the gait clock, not the distance
-walked, says where in the cycle the body should be), ``s_ref(t)`` the
-reference state at the gait time ``t`` (modulo the cycle time), ``K(t)`` the
-(6, 15) feedback gains and ``k_ff(t)`` a feedforward correction of the
-excitations (see below).  Excitations are held for one control step
-``dt = frame_skip * timestep`` (the environment's), so the feedforward is the
-reference excitation in the middle of the step.
+``s`` is the state without the forward position, ``s = [root_z, trunk, hip,
+shoulder, qvel (5), act (6)]`` (15 numbers; on flat ground the dynamics do not
+depend on root_x).  ``s_nom``/``u_nom`` are the reference state and excitation
+(with the co-contraction below), ``K`` the (6, 15) gains and ``k_ff`` the
+feedforward that cancels the reference's drift, all periodic in the gait time
+``t``; the excitation of a control step (``dt``, the environment's ``env.dt``,
+excitations held) is the reference's in the middle of the step.
 
-How the gains are computed (:func:`compute_gains`):
+How the gains are computed (:func:`compute_gains`, about 0.7-1.3 s):
 
-1. The cycle of duration ``T`` is cut into ``K = round(T / dt)`` knots
-   ``t_k = k T / K`` (about 10 ms apart).
-2. At every knot, the control step -- ``frame_skip`` RK4 steps of the model
-   with the excitations held -- is finite-differenced around the reference
-   (central differences in the state; one-sided in each excitation, inward
-   from the bounds 0 and 1, since the plugins clamp excitations to 0..1):
-   ``s_{k+1} ~ A_k s_k + B_k u_k + c_k``.  (``mjd_transitionFD`` refuses
-   RK4.)  The contact law is smooth, so the linearization is valid across
-   the contact switches of the hybrid gait, close to the reference.
-3. The reference is a collocation solution, not an exact trajectory of the
-   simulator: the step from ``s_ref(t_k)`` lands a little off
-   ``s_ref(t_{k+1})``.  That defect ``d_k`` enters the linear model as a
-   known disturbance, ``e_{k+1} = A_k e_k + B_k v_k + d_k``.
-4. The periodic Riccati recursion for the cost ``sum e'Qe + v'Rv`` runs
-   backward over the cycle, wrapping at the cycle boundary, until the gains
-   of two successive sweeps agree (``tol``); the affine part of the value
-   function gives ``k_ff``, the excitation change that cancels the defects
-   on average.
+1. Knots ``t_k = k T / n``, ``n = round(T / dt)`` (192 for the 1.92 s cycle).
+2. Linearization: the continuous dynamics ``ds/dt = f(s, u)`` (``mj_forward``)
+   are finite-differenced at the nominal (central in the state, one-sided in
+   each excitation, inward from 0 and 1 where the plugins clamp it) at 5
+   points per step, and the error dynamics ``de/dt = J e + B_c v + r`` are
+   integrated exactly with a matrix exponential: ``e_{k+1} = A_k e_k + B_k v_k
+   + c_k``; ``r`` is the nominal's residual in the model's dynamics (the
+   collocation solution is not an exact trajectory).  The contact law is
+   smooth, so this holds through the contact switches, near the reference.
+   Finite differences of the simulation step itself would be useless (and
+   ``mjd_transitionFD`` refuses RK4): the ground friction ``tanh(v / 2 v0)``,
+   ``v0 = 0.01 m/s``, is a viscous mode with eigenvalues down to -4.5e4 /s,
+   outside RK4's stability region at 1-2 ms, where the simulated contact point
+   chatters and the step map has no useful derivative; the exponential damps
+   it as the true dynamics do.  (So is the simulation only faithful at about
+   0.05 ms steps: :data:`crutchenv.env.ACCURATE_PHYSICS`.  At the
+   environment's default 2 ms the controller falls within a cycle.)
+3. Co-contraction (``cocontraction``, 0.05): half the time the optimized
+   excitations are 0, where feedback could only raise them.  The nominal
+   raises every actuator to at least 0.05 and balances the extra moment with
+   its antagonists (the net hip and shoulder moments of the reference are
+   kept; the activations follow their own dynamics); a joint without working
+   antagonists (no active hip force at high SCI) is left alone.
+4. Ground clearance: the optimized gait skims the ground with the swinging
+   foot (0-3 mm in crutch stance), and the linear model does not see a scuff.
+   While a contact swings, its height error enters the cost with weight
+   ``1 / height_scale^2`` towards the reference height plus ``clearance *
+   sin(pi tau)`` (``tau`` the fraction of the phase), and where the linear
+   closed loop's periodic orbit still passes below half that target the
+   weight is raised (x3, up to ``clearance_iterations`` times).
+5. The periodic Riccati recursion for ``sum e'Qe - 2q'e + v'Rv`` runs backward
+   over the cycle, wrapping at its end, until the gains of two successive
+   sweeps agree to ``tol`` (4 sweeps); the affine part gives ``k_ff``.
+   ``Q = diag(1 / state_scale^2)`` plus the clearance terms, ``R = diag(1 /
+   control_scale^2)``.  ``S_k = R + B_k' P_{k+1} B_k`` is kept for step 6.
 
-Weights: ``Q = diag(1 / scale^2)`` with the ``state_scale`` (m, rad, m/s,
-rad/s, activation: the errors considered large) and ``R = diag(1 /
-control_scale^2)`` (excitation).  The controller feeds the hip height back
-relative to the ground under the hip when it has the environment
-(:meth:`GaitController.act`; on a step or slope the body should follow the
-ground), and the absolute hip height from the observation
-(:meth:`GaitController.policy`: it assumes flat ground at 0).
+At run time:
 
-Gains depend only on the model, the reference, the control step and the
-weights: :func:`compute_gains` caches them in memory (and in ``cache_dir``
-if given, as ``gains_<hash>.npz``: point it at a results folder, never at the
-package).  The controller is picklable (process pools get the gains with it).
+6. Bounds: the excitations must stay in 0..1.  Instead of clipping, the
+   controller minimizes the LQR's one-step cost ``(v - v*)' S_k (v - v*)``
+   over the box (:func:`box_qp`, a few active-set steps), so an actuator at
+   a bound is made up for by the others.
+7. Re-timing (``retime``, on by default): the controller's clock starts at
+   the environment's gait time and moves, by whole knots, to the reference
+   state nearest to the body's (positions, and velocities at 0.3 weight, in
+   the LQR metric) within 0.05 s per step and 0.15 s in all: a push that
+   slows or hurries the body shifts where in the cycle it is, and tracking
+   the orbit rather than the clock keeps the controller from fighting that.
+   ``retime=False`` indexes the reference by the gait time alone.
+8. :meth:`GaitController.act` feeds back the hip height above the ground the
+   body stands on (the ground under the foot and the crutch tip, weighted by
+   their normal forces): on a step or a slope the body follows the ground.
+   :meth:`GaitController.policy` works from the observation alone (the phase
+   from its sin/cos clock; flat ground at 0).
+
+Gains depend only on the model, the reference, ``dt`` and the settings, not on
+the simulation's integrator or timestep: :func:`compute_gains` caches them in
+memory, and in ``cache_dir`` (``gains_<key>.npz``) if one is given -- a
+results folder, never the package.  The controller pickles with its gains.
+The gains are designed for one body (default: the reference's own); walking a
+weakened body with them makes the weakness an unmodelled perturbation.
 
 Example::
 
     import gymnasium as gym, crutchenv
     from crutchenv.controller import GaitController
-    env = gym.make("CrutchGait-v0", max_episode_steps=4000)   # the low-SCI reference
-    ctrl = GaitController.for_env(env)
+    from crutchenv.env import ACCURATE_PHYSICS
+    env = gym.make("CrutchGait-v0", max_episode_steps=4000, **ACCURATE_PHYSICS)
+    ctrl = GaitController.for_env(env)         # the env's reference (low SCI)
     obs, info = env.reset(seed=0)
-    for _ in range(4000):
+    for _ in range(4000):                      # 20 gait cycles
         obs, reward, terminated, truncated, info = env.step(ctrl.act(env))
         if terminated or truncated:
             break
 
-``ctrl.policy(obs)`` is the same controller as a function of the 17-element
-observation alone (the phase comes from its sin/cos clock); ``ctrl.act(env)``
-reads the gait time and the ground from the environment.
+``ctrl.policy(obs)`` (also ``ctrl(obs)``) is the same controller as a function
+of the 17-element observation; it keeps the re-timing clock between calls
+(``ctrl.reset()`` forgets it; a reset of the environment is noticed).
 
 Units: SI (m, s, rad); excitations and activations 0..1.
 """
@@ -88,9 +118,10 @@ import numpy as np
 from . import model as _model
 from .solution import Solution
 
-__all__ = ["GaitController", "Gains", "compute_gains", "jacobians", "linearize_step", "expm",
-           "model_for_reference",
-           "DEFAULT_STATE_SCALE", "DEFAULT_CONTROL_SCALE", "NS", "NU"]
+__all__ = ["GaitController", "Gains", "compute_gains", "clear_cache", "jacobians",
+           "linearize_step", "expm", "box_qp", "model_for_reference",
+           "DEFAULT_STATE_SCALE", "DEFAULT_CONTROL_SCALE", "DEFAULT_HEIGHT_SCALE",
+           "DEFAULT_CLEARANCE", "DEFAULT_COCONTRACTION", "NS", "NU"]
 
 NQ, NV, NA = 5, 5, 6
 NS = NQ - 1 + NV + NA        # controlled state: qpos without root_x, qvel, act
@@ -103,8 +134,17 @@ DEFAULT_STATE_SCALE = (0.02, 0.05, 0.05, 0.05,
                        0.2, 0.2, 0.5, 0.5, 0.5,
                        1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 DEFAULT_CONTROL_SCALE = 0.3       # excitation
+DEFAULT_HEIGHT_SCALE = 0.005      # m, height error of a swinging contact considered large
+DEFAULT_CLEARANCE = (0.01, 0.01)  # m, extra mid-swing clearance of (foot, crutch tip)
+DEFAULT_COCONTRACTION = 0.05      # least excitation of the nominal (balanced by antagonists)
+SWING_SITES = ("foot", "crutch_tip")
 
 _CACHE: dict[str, "Gains"] = {}
+
+
+def clear_cache() -> None:
+    """Forget the gains cached in memory (the on-disk cache is kept)."""
+    _CACHE.clear()
 
 
 # ----------------------------------------------------------------------------- reference
@@ -122,45 +162,35 @@ def model_for_reference(reference: Solution, **overrides) -> mujoco.MjModel:
     return _model.load_model(**kwargs)
 
 
-def _interp(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
-    """Values (rows) linear in time between the nodes at in-cycle times ``tc`` (s)."""
+def _locate(t_nodes: np.ndarray, tc) -> tuple[np.ndarray, np.ndarray]:
+    """Left node index and weight of in-cycle times ``tc`` (s)."""
     tc = np.atleast_1d(np.asarray(tc, dtype=float))
     j = np.clip(np.searchsorted(t_nodes, tc, side="right") - 1, 0, len(t_nodes) - 2)
-    w = np.clip((tc - t_nodes[j]) / (t_nodes[j + 1] - t_nodes[j]), 0.0, 1.0)[:, None]
-    return (1.0 - w) * values[j] + w * values[j + 1]
+    w = np.clip((tc - t_nodes[j]) / (t_nodes[j + 1] - t_nodes[j]), 0.0, 1.0)
+    return j, w
+
+
+def _interp(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
+    """Rows of ``values`` linear in time between the nodes, at times ``tc`` (s)."""
+    j, w = _locate(t_nodes, tc)
+    return (1.0 - w[:, None]) * values[j] + w[:, None] * values[j + 1]
 
 
 def _slope(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
     """Rate of change (per s) of the piecewise-linear interpolation at ``tc``."""
-    tc = np.atleast_1d(np.asarray(tc, dtype=float))
-    j = np.clip(np.searchsorted(t_nodes, tc, side="right") - 1, 0, len(t_nodes) - 2)
+    j, _ = _locate(t_nodes, tc)
     return (values[j + 1] - values[j]) / (t_nodes[j + 1] - t_nodes[j])[:, None]
-
-
-def _fingerprint(reference: Solution, m: mujoco.MjModel, frame_skip: int,
-                 state_scale: np.ndarray, control_scale: np.ndarray) -> str:
-    """A hash of everything the gains depend on."""
-    h = hashlib.sha256()
-    for arr in (reference.t, reference.x, reference.u, state_scale, control_scale):
-        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
-    params = _model.model_parameters(m)
-    params["timestep"] = float(m.opt.timestep)
-    params["integrator"] = int(m.opt.integrator)
-    h.update(json.dumps(params, sort_keys=True).encode())
-    h.update(f"frame_skip={frame_skip};v2".encode())
-    return h.hexdigest()[:20]
 
 
 # ----------------------------------------------------------------------------- linearization
 
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential: scaling and squaring with a (6, 6) Pade approximant
-    (the scaled matrix has 1-norm <= 0.5, error < 1e-15 relative)."""
+    (the scaled matrix has 1-norm <= 0.5; relative error about 1e-15)."""
     norm = float(np.abs(a).sum(axis=0).max())
     n_sq = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
     x = a / (2.0 ** n_sq)
-    q = 6
-    c = 1.0
+    q, c = 6, 1.0
     eye = np.eye(len(a))
     num, den, power = eye.copy(), eye.copy(), eye.copy()
     for j in range(1, q + 1):
@@ -175,13 +205,15 @@ def expm(a: np.ndarray) -> np.ndarray:
 
 
 class _Dynamics:
-    """The continuous dynamics ds/dt = f(s, u) of the controlled state
-    (root_x fixed at 0: it does not enter on flat ground) through mj_forward."""
+    """ds/dt = f(s, u) of the controlled state through ``mj_forward`` (root_x
+    held at 0), and the contact heights (m) of the last evaluation."""
 
     def __init__(self, m: mujoco.MjModel):
         self.m, self.d = m, mujoco.MjData(m)
+        layout = _model.plugin_state_layout(m)
+        self._heights = [layout[f"height_{site}"] for site in SWING_SITES]
 
-    def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def set(self, s: np.ndarray, u: np.ndarray) -> None:
         d = self.d
         d.qpos[0] = 0.0
         d.qpos[1:] = s[:NQ - 1]
@@ -189,7 +221,16 @@ class _Dynamics:
         d.act[:] = s[NQ - 1 + NV:]
         d.ctrl[:] = u
         mujoco.mj_forward(self.m, d)
+
+    def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self.set(s, u)
+        d = self.d
         return np.concatenate([d.qvel[1:], d.qacc, d.act_dot])
+
+    def heights(self, s: np.ndarray) -> np.ndarray:
+        """Heights of the foot and the crutch tip above the ground (m) at s."""
+        self.set(s, np.zeros(NU))
+        return self.d.plugin_state[self._heights].copy()
 
 
 def jacobians(m: mujoco.MjModel, s: np.ndarray, u: np.ndarray, eps_state: float = 1e-7,
@@ -231,12 +272,8 @@ def linearize_step(m: mujoco.MjModel, s_sub: np.ndarray, sdot_sub: np.ndarray,
     held; ``s_sub`` (n, 15) is the reference state in the middle of each
     interval and ``sdot_sub`` (n, 15) the reference's own rate of change there.
     On each interval the error ``e = s - s_ref`` obeys ``de/dt = J e + Bc v + r``
-    (``r = f(s_ref, u) - ds_ref/dt``, the reference's dynamics residual), which
-    is integrated exactly with the matrix exponential, so the stiff modes of
-    the contact law (the crutch-tip friction has eigenvalues near -4e4 /s)
-    are damped out as in the true dynamics.  (Finite differences of the RK4
-    simulation step itself are useless here: at 1-2 ms steps that mode is
-    outside RK4's stability region, and the simulated tip chatters.)
+    (``r = f(s_ref, u) - ds_ref/dt``), integrated exactly with the matrix
+    exponential of the augmented matrix ``[[J, Bc, r], [0, 0, 0]] h``.
 
     Returns:
         ``(A, B, c)``: ``e_next = A e + B v + c`` over the step, (15, 15),
@@ -256,20 +293,167 @@ def linearize_step(m: mujoco.MjModel, s_sub: np.ndarray, sdot_sub: np.ndarray,
     return A, B, c
 
 
+def _height_jacobian(dyn: _Dynamics, s: np.ndarray, eps: float = 1e-7) -> np.ndarray:
+    """d(heights of foot, tip)/ds (2, 15): only the positions enter."""
+    C = np.zeros((len(SWING_SITES), NS))
+    for i in range(NQ - 1):
+        sp, sm = s.copy(), s.copy()
+        sp[i] += eps
+        sm[i] -= eps
+        C[:, i] = (dyn.heights(sp) - dyn.heights(sm)) / (2.0 * eps)
+    return C
+
+
+def _swing_geometry(reference: Solution, t: np.ndarray, dyn: _Dynamics, s_ref: np.ndarray,
+                    clearance: np.ndarray):
+    """Swinging contacts at the knots: ``swing`` (n, 2) True where the foot /
+    the crutch tip is off the ground in the reference's phase, their heights
+    ``H`` (n, 2, m) and height Jacobians ``C`` (n, 2, 15) at the reference, and
+    the target heights ``H_target`` (n, 2): the reference height (at least 0)
+    plus ``clearance * sin(pi tau)``, tau the fraction of the phase done."""
+    n = len(t)
+    phase = reference.phase_of_time(t)
+    bounds = reference.t[reference.phase_start_nodes]
+    tau = (t - bounds[phase]) / (bounds[phase + 1] - bounds[phase])
+    # phase_contacts are (tip_on, foot_on); SWING_SITES are (foot, crutch_tip)
+    on = np.array([[c[1], c[0]] for c in reference.phase_contacts], dtype=bool)
+    swing = ~on[phase]
+    H = np.array([dyn.heights(s) for s in s_ref])
+    C = np.zeros((n, len(SWING_SITES), NS))
+    for k in np.flatnonzero(swing.any(axis=1)):
+        C[k] = _height_jacobian(dyn, s_ref[k])
+    H_target = np.maximum(H, 0.0) + clearance[None, :] * np.sin(np.pi * tau)[:, None]
+    return swing, H, C, H_target
+
+
+def _stage_costs(Q0: np.ndarray, swing, H, C, H_target, W):
+    """Stage weights Q_k (n, 15, 15) and linear terms q_k (n, 15) of the cost
+    ``e'Q0e + sum_j W_kj (H_kj + C_kj e - H_target_kj)^2`` (up to a constant:
+    ``e'Q_k e - 2 q_k'e``)."""
+    n = len(H)
+    Qs = np.repeat(Q0[None], n, axis=0)
+    q = np.zeros((n, NS))
+    for k, j in zip(*np.nonzero(swing)):
+        Qs[k] += W[k, j] * np.outer(C[k, j], C[k, j])
+        q[k] += W[k, j] * (H_target[k, j] - H[k, j]) * C[k, j]
+    return Qs, q
+
+
+def _periodic_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3) -> np.ndarray:
+    """Errors (n, 15) on the last of ``cycles`` cycles of the linear closed loop
+    from e = 0 with the excitations kept in 0..1 as the controller keeps them
+    (:func:`box_qp`): the steady orbit the LQR walks."""
+    n = len(A)
+    e = np.zeros(NS)
+    E = np.zeros((n, NS))
+    for _ in range(cycles):
+        for k in range(n):
+            E[k] = e
+            v = box_qp(S[k], k_ff[k] - K[k] @ e, -u_ff[k], 1.0 - u_ff[k])
+            e = A[k] @ e + B[k] @ v + c[k]
+    return E
+
+
+def _joint_torques_per_activation(dyn: _Dynamics, s: np.ndarray) -> np.ndarray:
+    """(2, 6): hip and shoulder actuator moments (N m) per unit activation of each
+    actuator at state s (the plugins' forces are linear in the activation)."""
+    m, d = dyn.m, dyn.d
+    dofs = [int(m.jnt_dofadr[m.joint(name).id]) for name in ("hip", "shoulder")]
+    dyn.set(s, np.zeros(NU))
+    base = d.qfrc_actuator[dofs].copy()
+    out = np.empty((2, NU))
+    for i in range(NU):
+        si = s.copy()
+        si[NQ - 1 + NV + i] += 1.0
+        dyn.set(si, np.zeros(NU))
+        out[:, i] = d.qfrc_actuator[dofs] - base
+    return out
+
+
+def _cocontraction(dyn: _Dynamics, s_ref: np.ndarray, u: np.ndarray,
+                   floor: float) -> np.ndarray:
+    """Excitation increments (n, 6) that raise every actuator to at least
+    ``floor`` and balance the extra moment at each joint with its antagonists,
+    so the net hip and shoulder moments at the reference state do not change.
+    The LQR can then lower every actuator, not only raise it (the excitations
+    of the optimized gait are 0 half of the time).  A joint without a working
+    antagonist (no active hip force at high SCI) gets no co-contraction."""
+    du = np.zeros_like(u)
+    if floor <= 0:
+        return du
+    for k in range(len(u)):
+        tq = _joint_torques_per_activation(dyn, s_ref[k])
+        for j in range(2):
+            acts = np.flatnonzero(np.abs(tq[j]) > 1e-9)
+            if len(acts) < 2 or not ((tq[j, acts] > 0).any() and (tq[j, acts] < 0).any()):
+                continue
+            inc = np.maximum(0.0, floor - u[k, acts])
+            r = float(tq[j, acts] @ inc)
+            opp = acts[tq[j, acts] * r < 0]
+            inc_opp = abs(r) / np.abs(tq[j, opp]).sum()
+            du[k, acts] = inc
+            du[k, opp] += inc_opp
+    return np.minimum(du, 1.0 - u)
+
+
+def _periodic_activation(dyn: _Dynamics, s_ref: np.ndarray, u: np.ndarray, dt: float,
+                         substeps: int = 10, cycles: int = 4) -> np.ndarray:
+    """Activations (n, 6) at the knots on the periodic solution of the model's
+    activation dynamics for the excitations ``u`` (n, 6), held per step."""
+    a = s_ref[0, NQ - 1 + NV:].copy()
+    out = np.empty_like(u)
+    h = dt / substeps
+    for _ in range(cycles):
+        for k in range(len(u)):
+            out[k] = a
+            s = s_ref[k].copy()
+            for _ in range(substeps):
+                s[NQ - 1 + NV:] = a
+                a = a + h * dyn(s, u[k])[NQ - 1 + NV:]
+    return out
+
+
+def box_qp(S: np.ndarray, v0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+           iterations: int = 8) -> np.ndarray:
+    """argmin (v - v0)' S (v - v0) subject to lo <= v <= hi (S positive
+    definite, small): an active-set iteration started from the clipped v0."""
+    v = np.minimum(np.maximum(v0, lo), hi)
+    for _ in range(iterations):
+        g = S @ (v - v0)
+        fixed = ((v <= lo) & (g > 0)) | ((v >= hi) & (g < 0))
+        free = ~fixed
+        if not free.any():
+            break
+        rhs = -S[np.ix_(free, fixed)] @ (v[fixed] - v0[fixed])
+        vn = v.copy()
+        vn[free] = v0[free] + np.linalg.solve(S[np.ix_(free, free)], rhs)
+        vn = np.minimum(np.maximum(vn, lo), hi)
+        if np.array_equal(vn, v):
+            break
+        v = vn
+    return v
+
+
 # ----------------------------------------------------------------------------- gains
 
 @dataclass
 class Gains:
     """Periodic LQR gains over one reference cycle.
 
-    ``t`` (K,) knot times in the cycle (s), ``period`` the cycle time (s),
-    ``K`` (K, 6, 15) feedback gains, ``k_ff`` (K, 6) feedforward excitation
-    corrections, ``s_ref`` (K, 15) and ``u_ff`` (K, 6) the reference state at
-    the knots and the reference excitation in the middle of each step,
-    ``defect`` (K, 15) of the linear model, ``closed_loop_rho`` the spectral
-    radius of the closed-loop monodromy matrix (< 1: the linearized gait is
-    stable), ``open_loop_rho`` that of the open loop, ``sweeps`` the backward
-    Riccati sweeps needed, ``compute_time`` (s) and ``key`` the cache key.
+    ``t`` (n,) knot times in the cycle (s), ``period`` the cycle time (s),
+    ``dt`` the control period (s), ``K`` (n, 6, 15) feedback gains, ``k_ff``
+    (n, 6) feedforward corrections, ``S`` (n, 6, 6) the Hessians of the
+    one-step cost in the excitations (for :func:`box_qp`), ``s_ref`` (n, 15)
+    the nominal state at the knots (the reference's, with the activations of
+    the co-contraction), ``u_ff`` (n, 6) the nominal excitations (the
+    reference's in the middle of each control step, plus the co-contraction),
+    ``defect`` (n, 15) the nominal's drift in the linear model
+    over a step, ``swing_heights`` (n, 2) the heights (m) of the foot and
+    the crutch tip on the linear closed loop's periodic orbit where they
+    swing (NaN where they stand),
+    ``closed_loop_rho`` / ``open_loop_rho`` the spectral radius of the linear
+    one-cycle map with / without feedback (< 1: stable), ``sweeps`` the
+    Riccati sweeps needed, ``compute_time`` (s), ``key`` the cache key.
     """
 
     t: np.ndarray
@@ -277,9 +461,11 @@ class Gains:
     dt: float
     K: np.ndarray
     k_ff: np.ndarray
+    S: np.ndarray
     s_ref: np.ndarray
     u_ff: np.ndarray
     defect: np.ndarray
+    swing_heights: np.ndarray
     closed_loop_rho: float
     open_loop_rho: float
     sweeps: int
@@ -287,14 +473,14 @@ class Gains:
     key: str = ""
     info: dict = field(default_factory=dict)
 
-    _ARRAYS = ("t", "K", "k_ff", "s_ref", "u_ff", "defect")
+    _ARRAYS = ("t", "K", "k_ff", "S", "s_ref", "u_ff", "defect", "swing_heights")
     _SCALARS = ("period", "dt", "closed_loop_rho", "open_loop_rho", "sweeps", "compute_time")
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the gains as an ``.npz`` (atomic: temporary file, then rename)."""
+        """Write the gains as an ``.npz`` (atomically: a temporary file, renamed)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
         meta = {k: getattr(self, k) for k in self._SCALARS}
         meta.update(key=self.key, info=self.info)
         np.savez(tmp, meta=np.array(json.dumps(meta)),
@@ -312,38 +498,38 @@ class Gains:
                    info=meta.get("info", {}))
 
 
-def _riccati_step(P, s, A, B, d, Q, R):
-    """One backward step of the affine LQR recursion; returns (P, s, K, k_ff)."""
-    PB = P @ B
-    S = R + B.T @ PB
-    K = np.linalg.solve(S, PB.T @ A)
-    k_ff = -np.linalg.solve(S, B.T @ (P @ d + s))
-    Acl = A - B @ K
-    P_new = Q + A.T @ P @ Acl
-    P_new = 0.5 * (P_new + P_new.T)
-    s_new = -K.T @ (R @ k_ff) + Acl.T @ (P @ (B @ k_ff + d) + s)
-    return P_new, s_new, K, k_ff
+def _periodic_riccati(A, B, c, Qs, q, R, tol: float, max_sweeps: int):
+    """Backward sweeps of the affine LQR recursion over the cycle until the gains
+    converge (largest change of K below ``tol`` times its largest entry).
 
-
-def _periodic_riccati(A, B, d, Q, R, tol: float, max_sweeps: int):
-    """Backward sweeps over the cycle until the gains converge (relative change
-    of K below tol between sweeps).  Returns (K, k_ff, sweeps)."""
+    Stage cost ``e' Q_k e - 2 q_k' e + v' R v``, dynamics ``e_{k+1} = A_k e_k +
+    B_k v_k + c_k``, value ``e' P e + 2 p' e``.
+    Returns ``(K, k_ff, S, sweeps)`` with the optimal ``v_k = k_ff[k] - K[k] e_k``
+    and ``S[k] = R + B_k' P_{k+1} B_k`` (the Hessian of the cost-to-go in v_k).
+    """
     n = len(A)
-    P, s = Q.copy(), np.zeros(NS)
+    P, p = Qs[0].copy(), np.zeros(NS)
     K = np.zeros((n, NU, NS))
     k_ff = np.zeros((n, NU))
+    S = np.zeros((n, NU, NU))
     K_prev = None
     for sweep in range(1, max_sweeps + 1):
         for k in range(n - 1, -1, -1):
-            P, s, K[k], k_ff[k] = _riccati_step(P, s, A[k], B[k], d[k], Q, R)
+            PB = P @ B[k]
+            S[k] = R + B[k].T @ PB
+            K[k] = np.linalg.solve(S[k], PB.T @ A[k])
+            k_ff[k] = -np.linalg.solve(S[k], B[k].T @ (P @ c[k] + p))
+            Acl = A[k] - B[k] @ K[k]
+            p = -q[k] - K[k].T @ (R @ k_ff[k]) + Acl.T @ (P @ (B[k] @ k_ff[k] + c[k]) + p)
+            P = Qs[k] + A[k].T @ P @ Acl
+            P = 0.5 * (P + P.T)
         if K_prev is not None:
-            change = np.abs(K - K_prev).max() / max(np.abs(K).max(), 1e-12)
-            if change < tol:
-                return K, k_ff, sweep
+            if np.abs(K - K_prev).max() <= tol * max(np.abs(K).max(), 1e-12):
+                return K, k_ff, S, sweep
         K_prev = K.copy()
     raise RuntimeError(f"the periodic Riccati recursion did not converge in {max_sweeps} "
                        f"cycles (is the gait stabilizable with these actuators?); "
-                       f"try other weights")
+                       f"try other weights (state_scale, control_scale)")
 
 
 def _monodromy_rho(A, B, K) -> tuple[float, float]:
@@ -352,40 +538,75 @@ def _monodromy_rho(A, B, K) -> tuple[float, float]:
     for k in range(len(A)):
         Mo = A[k] @ Mo
         Mc = (A[k] - B[k] @ K[k]) @ Mc
-    return (float(np.abs(np.linalg.eigvals(Mo)).max()),
-            float(np.abs(np.linalg.eigvals(Mc)).max()))
+        # keep the open-loop product finite (only its spectral radius is wanted)
+        scale = np.abs(Mo).max()
+        if scale > 1e100:
+            Mo /= scale
+    rho_open = float(np.abs(np.linalg.eigvals(Mo)).max()) if np.isfinite(Mo).all() else math.inf
+    return rho_open, float(np.abs(np.linalg.eigvals(Mc)).max())
 
 
-def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, frame_skip: int = 5,
+def _fingerprint(reference: Solution, m: mujoco.MjModel, settings: dict) -> str:
+    """A hash of everything the gains depend on."""
+    h = hashlib.sha256()
+    for arr in (reference.t, reference.x, reference.u):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    h.update(json.dumps(reference.phase_contacts).encode())
+    h.update(np.ascontiguousarray(reference.phase_start_nodes).tobytes())
+    h.update(json.dumps(_model.model_parameters(m), sort_keys=True).encode())
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    return h.hexdigest()[:20]
+
+
+def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: float = 0.01,
                   state_scale=DEFAULT_STATE_SCALE, control_scale=DEFAULT_CONTROL_SCALE,
-                  cache_dir: str | os.PathLike | None = None, tol: float = 1e-6,
-                  max_sweeps: int = 60) -> Gains:
+                  height_scale: float = DEFAULT_HEIGHT_SCALE, clearance=DEFAULT_CLEARANCE,
+                  cocontraction: float = DEFAULT_COCONTRACTION,
+                  substeps: int = 5, clearance_iterations: int = 10,
+                  cache_dir: str | os.PathLike | None = None,
+                  tol: float = 1e-6, max_sweeps: int = 100) -> Gains:
     """Periodic LQR gains for a reference gait (see the module docstring).
 
     Args:
         reference: the gait (one cycle).
         m: the model to linearize (default: the reference's own,
-            :func:`model_for_reference`); its timestep and integrator are the
-            simulation's.
-        frame_skip: simulation steps per control step (the env's).
+            :func:`model_for_reference`).
+        dt: the control period (s), the environment's ``env.dt``.
         state_scale: 15 errors considered large (m, rad, m/s, rad/s, 0..1).
         control_scale: excitation change considered large (a number or 6).
-        cache_dir: folder for an on-disk cache (``gains_<key>.npz``), or None.
+        height_scale: height error (m) of a swinging contact considered large.
+        clearance: extra mid-swing clearance (m) of the foot and the crutch tip.
+        cocontraction: the least excitation of every actuator in the nominal,
+            balanced by its antagonists (0: the reference's own excitations).
+        substeps: Jacobian evaluations per control step (along the reference).
+        clearance_iterations: most re-weightings of the swing heights.
+        cache_dir: folder of an on-disk cache (``gains_<key>.npz``), or None.
         tol: convergence tolerance of the gains between Riccati sweeps.
         max_sweeps: most backward sweeps over the cycle.
 
     Returns:
-        The :class:`Gains`; computed once per (model, reference, frame_skip,
-        weights) in a process, and read from ``cache_dir`` if it has them.
+        The :class:`Gains`; computed once per (model, reference, settings) in a
+        process, and read from ``cache_dir`` if it holds them.
     """
     if m is None:
         m = model_for_reference(reference)
-    frame_skip = int(frame_skip)
+    dt = float(dt)
+    if not (math.isfinite(dt) and 0 < dt < reference.cycle_time / 4):
+        raise ValueError(f"dt must be a control period > 0 s and well below the cycle "
+                         f"time {reference.cycle_time:.3f} s, got {dt!r}")
     qs = np.broadcast_to(np.asarray(state_scale, dtype=float), (NS,)).copy()
     rs = np.broadcast_to(np.asarray(control_scale, dtype=float), (NU,)).copy()
-    if not (np.all(qs > 0) and np.all(rs > 0)):
-        raise ValueError("state_scale and control_scale must be > 0")
-    key = _fingerprint(reference, m, frame_skip, qs, rs)
+    cl = np.broadcast_to(np.asarray(clearance, dtype=float), (2,)).copy()
+    if not (np.all(qs > 0) and np.all(rs > 0) and height_scale > 0 and np.all(cl >= 0)):
+        raise ValueError("state_scale, control_scale and height_scale must be > 0 and "
+                         "clearance >= 0")
+    substeps = max(1, int(substeps))
+    settings = {"dt": dt, "state_scale": qs.tolist(), "control_scale": rs.tolist(),
+                "height_scale": float(height_scale), "clearance": cl.tolist(),
+                "cocontraction": float(cocontraction),
+                "substeps": substeps, "clearance_iterations": int(clearance_iterations),
+                "version": 5}
+    key = _fingerprint(reference, m, settings)
     if key in _CACHE:
         return _CACHE[key]
     path = Path(cache_dir) / f"gains_{key}.npz" if cache_dir is not None else None
@@ -396,32 +617,53 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, frame_sk
 
     t_start = time.perf_counter()
     T = float(reference.cycle_time)
-    h = float(m.opt.timestep)
-    dt = frame_skip * h
-    n = max(4, int(round(T / dt)))
+    n = int(round(T / dt))
     t = np.arange(n) * (T / n)
     s_ref = _interp(reference.t, reference.x, t)[:, 1:]
     u_ff = np.clip(_interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
-    t_sub = (t[:, None] + (np.arange(frame_skip) + 0.5) * h) % T          # (n, fs)
-    s_sub = _interp(reference.t, reference.x, t_sub.ravel())[:, 1:].reshape(n, frame_skip, NS)
-    sdot_sub = _slope(reference.t, reference.x, t_sub.ravel())[:, 1:].reshape(
-        n, frame_skip, NS)
+    h = dt / substeps
+    t_sub = ((t[:, None] + (np.arange(substeps) + 0.5) * h) % T).ravel()
+    s_sub = _interp(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
+    sdot_sub = _slope(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
     dyn = _Dynamics(m)
+    if cocontraction > 0:
+        # the nominal: co-contracted excitations, the activations that follow them
+        u_ff = u_ff + _cocontraction(dyn, s_ref, u_ff, float(cocontraction))
+        acts = slice(NQ - 1 + NV, NS)
+        da = _periodic_activation(dyn, s_ref, u_ff, dt) - s_ref[:, acts]
+        s_ref[:, acts] += da
+        da_next = np.roll(da, -1, axis=0)
+        frac = ((np.arange(substeps) + 0.5) / substeps)[None, :, None]
+        s_sub[:, :, acts] += (1.0 - frac) * da[:, None, :] + frac * da_next[:, None, :]
+        sdot_sub[:, :, acts] += ((da_next - da) / (T / n))[:, None, :]
     A = np.empty((n, NS, NS))
     B = np.empty((n, NS, NU))
-    defect = np.empty((n, NS))
+    c = np.empty((n, NS))
     for k in range(n):
-        A[k], B[k], defect[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
-    Q = np.diag(1.0 / qs ** 2)
+        A[k], B[k], c[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
+    Q0 = np.diag(1.0 / qs ** 2)
     R = np.diag(1.0 / rs ** 2)
-    K, k_ff, sweeps = _periodic_riccati(A, B, defect, Q, R, tol, max_sweeps)
+    swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref, cl)
+    W = np.where(swing, 1.0 / height_scale ** 2, 0.0)
+    for it in range(1, clearance_iterations + 2):
+        Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
+        K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
+        E = _periodic_orbit(A, B, c, K, k_ff, S, u_ff)
+        heights = H + np.einsum("kjs,ks->kj", C, E)
+        short = swing & (heights < 0.5 * H_target)
+        if not short.any() or it > clearance_iterations:
+            break
+        W[short] *= 3.0      # penalty continuation: weigh the short knots more
     rho_open, rho_closed = _monodromy_rho(A, B, K)
-    gains = Gains(t=t, period=T, dt=dt, K=K, k_ff=k_ff, s_ref=s_ref, u_ff=u_ff,
-                  defect=defect, closed_loop_rho=rho_closed, open_loop_rho=rho_open,
-                  sweeps=sweeps, compute_time=time.perf_counter() - t_start, key=key,
-                  info={"knots": n, "frame_skip": frame_skip,
-                        "timestep": float(m.opt.timestep),
-                        "state_scale": qs.tolist(), "control_scale": rs.tolist()})
+    orbit_heights = np.where(swing, heights, np.nan)
+    gains = Gains(t=t, period=T, dt=dt, K=K, k_ff=k_ff, S=S, s_ref=s_ref, u_ff=u_ff,
+                  defect=c, swing_heights=orbit_heights, closed_loop_rho=rho_closed,
+                  open_loop_rho=rho_open, sweeps=sweeps,
+                  compute_time=time.perf_counter() - t_start, key=key,
+                  info=dict(settings, knots=n, clearance_passes=it,
+                            min_swing_height=[float(np.nanmin(orbit_heights[:, j]))
+                                              if swing[:, j].any() else None
+                                              for j in range(len(SWING_SITES))]))
     _CACHE[key] = gains
     if path is not None:
         gains.save(path)
@@ -435,53 +677,119 @@ class GaitController:
 
     Args:
         reference: the gait to walk (a Solution or a path to one).
-        model: the model the gains are computed for (default: the reference's
+        model: the model the gains are designed for (default: the reference's
             own).  Pass the environment's model to design for a weakened or
-            resized body; with the default, such a body is an unmodelled
+            resized body; with the default such a body is an unmodelled
             perturbation.
-        frame_skip: simulation steps per control step (the environment's, 5).
-        state_scale, control_scale, cache_dir: see :func:`compute_gains`.
-        use_feedforward: add the defect-cancelling ``k_ff`` (default True).
+        dt: the control period (s): the environment's ``env.dt`` (0.01).
+        use_feedforward: add ``k_ff`` (default True).
+        retime: correct the controller's clock towards the nearest reference
+            state (see :meth:`_gait_clock`; default True); False indexes the
+            reference by the environment's gait time alone.
+        retime_window: largest clock correction per control step (s).
+        retime_velocity_weight: weight of the velocities in that search,
+            relative to the LQR's.
+        retime_limit: largest total clock correction (s), either way.
+        allocate: keep the excitations in 0..1 by minimizing the LQR's
+            cost-to-go over the box (:func:`box_qp`) instead of clipping
+            (default True): an actuator at its bound is made up for by the
+            others.
+        **settings: ``state_scale``, ``control_scale``, ``height_scale``,
+            ``clearance``, ``cocontraction``, ``substeps``,
+            ``clearance_iterations``, ``cache_dir``: see :func:`compute_gains`.
 
-    ``policy(obs)`` and ``act(env)`` return excitations (6,) in 0..1.
+    :meth:`policy` (``obs -> action``) and :meth:`act` (``env -> action``) return
+    excitations (6,) in 0..1.
     """
 
-    def __init__(self, reference, model: mujoco.MjModel | None = None, frame_skip: int = 5,
-                 state_scale=DEFAULT_STATE_SCALE, control_scale=DEFAULT_CONTROL_SCALE,
-                 cache_dir=None, use_feedforward: bool = True):
+    def __init__(self, reference, model: mujoco.MjModel | None = None, dt: float = 0.01,
+                 use_feedforward: bool = True, allocate: bool = True, retime: bool = True,
+                 retime_window: float = 0.05, retime_velocity_weight: float = 0.3,
+                 retime_limit: float = 0.15, **settings):
         if not isinstance(reference, Solution):
             reference = Solution.load(reference)
         self.reference = reference
-        self.gains = compute_gains(reference, model, frame_skip, state_scale, control_scale,
-                                   cache_dir=cache_dir)
+        self.gains = compute_gains(reference, model, dt, **settings)
         self.use_feedforward = bool(use_feedforward)
-        self.frame_skip = int(frame_skip)
+        self.allocate = bool(allocate)
+        self.retime = bool(retime)
+        self.retime_window = float(retime_window)
+        self.retime_velocity_weight = float(retime_velocity_weight)
+        self.retime_limit = float(retime_limit)
         self._prepare()
 
     @classmethod
     def for_env(cls, env, **kwargs) -> "GaitController":
-        """The controller of an environment's reference gait, for its control
-        step; ``kwargs`` as the constructor's (``model`` defaults to the
+        """The controller of an environment's reference gait at its control
+        period; ``kwargs`` as the constructor's (``model`` defaults to the
         reference's own model, not the environment's)."""
         base = env.unwrapped
         if base.reference is None:
             raise ValueError("the environment has no reference gait to stabilize "
-                             "(reference='stand' or no shipped gait for this sci)")
-        return cls(base.reference, frame_skip=base.frame_skip, **kwargs)
+                             "(reference='stand', or no shipped gait for this sci)")
+        return cls(base.reference, dt=base.dt, **kwargs)
 
     def _prepare(self) -> None:
         """Per-knot arrays, padded with the first knot at t = T for interpolation."""
         g = self.gains
-        ff = g.u_ff + (g.k_ff if self.use_feedforward else 0.0)
-        self._t = np.append(g.t, g.period)
+        ff = g.k_ff if self.use_feedforward else np.zeros_like(g.k_ff)
         self._K = np.concatenate([g.K, g.K[:1]])
-        self._u0 = np.concatenate([ff, ff[:1]])
+        self._ff = np.concatenate([ff, ff[:1]])
+        self._u_nom = np.concatenate([g.u_ff, g.u_ff[:1]])
+        self._S = g.S
         self._s_ref = np.concatenate([g.s_ref, g.s_ref[:1]])
-        self._h = g.period / len(g.t)
+        self._n = len(g.t)
+        self._h = g.period / self._n
+        scale = np.asarray(g.info.get("state_scale", DEFAULT_STATE_SCALE), dtype=float)
+        self._metric = 1.0 / scale ** 2
+        self._metric[NQ - 1:NQ - 1 + NV] *= self.retime_velocity_weight
+        self._metric[NQ - 1 + NV:] = 0.0
+        self._window = max(0, int(round(self.retime_window / self._h)))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the clock correction (a new episode; :meth:`act` and
+        :meth:`policy` also notice a reset or a jump of the clock themselves)."""
+        self._last_time: float | None = None
+        self._offset = 0.0
+        self._support: float | None = None
+        self.clock_offset_history: list[float] = []
+
+    def _gait_clock(self, env_time: float, s: np.ndarray) -> float:
+        """The controller's gait time for the environment's ``env_time`` (s).
+
+        Without re-timing it is ``env_time``.  With it, the clock offset moves
+        by whole knots to the reference state nearest to ``s`` (positions, and
+        velocities weighted by ``retime_velocity_weight``, in the LQR metric)
+        within ``retime_window`` s of the running clock, up to a total of
+        ``retime_limit`` s either way: after a push the
+        controller follows the body's own progress through the cycle instead
+        of forcing the clock's (orbital, not temporal, tracking).  The offset
+        restarts at 0 whenever the environment's clock does not advance by one
+        control step (a reset)."""
+        step = self.gains.dt
+        if self._last_time is None or abs(env_time - self._last_time - step) > 0.5 * step:
+            self._offset = 0.0
+        self._last_time = env_time
+        if not self.retime or self._window == 0:
+            return env_time
+        t = env_time + self._offset
+        k0 = int(round((t % self.gains.period) / self._h)) % self._n
+        ks = (k0 + np.arange(-self._window, self._window + 1)) % self._n
+        dist = ((self._s_ref[ks] - s) ** 2 * self._metric).sum(axis=1)
+        dk = int(np.argmin(dist)) - self._window
+        limit = self.retime_limit
+        if dk and abs(self._offset + dk * self._h) <= limit + 1e-12:
+            self._offset += dk * self._h
+            t += dk * self._h
+        return t
 
     def __getstate__(self):
         return {"reference": self.reference, "gains": self.gains,
-                "use_feedforward": self.use_feedforward, "frame_skip": self.frame_skip}
+                "use_feedforward": self.use_feedforward, "allocate": self.allocate,
+                "retime": self.retime, "retime_window": self.retime_window,
+                "retime_velocity_weight": self.retime_velocity_weight,
+                "retime_limit": self.retime_limit}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -496,39 +804,61 @@ class GaitController:
     def control(self, gait_time: float, s: np.ndarray) -> np.ndarray:
         """Excitations (6,) in 0..1 for the controlled state ``s`` (15: root_z,
         trunk, hip, shoulder, qvel, act; root_z above the ground) at gait time
-        ``gait_time`` (s; any number of cycles)."""
-        tc = gait_time % self.gains.period
-        x = tc / self._h
-        k = min(int(x), len(self._t) - 2)
+        ``gait_time`` (s, any number of cycles); gains linear between knots."""
+        x = (gait_time % self.gains.period) / self._h
+        k = min(int(x), self._n - 1)
         w = x - k
         K = (1.0 - w) * self._K[k] + w * self._K[k + 1]
         err = s - ((1.0 - w) * self._s_ref[k] + w * self._s_ref[k + 1])
-        u = (1.0 - w) * self._u0[k] + w * self._u0[k + 1] - K @ err
-        return np.clip(u, 0.0, 1.0)
-
-    def reference_state(self, gait_time: float) -> np.ndarray:
-        """The controlled reference state (15) at gait time ``gait_time`` (s)."""
-        tc = gait_time % self.gains.period
-        return _interp(self.reference.t, self.reference.x, tc)[0, 1:]
+        v = (1.0 - w) * self._ff[k] + w * self._ff[k + 1] - K @ err
+        u_nom = (1.0 - w) * self._u_nom[k] + w * self._u_nom[k + 1]
+        if self.allocate:
+            v = box_qp(self._S[k if w < 0.5 else (k + 1) % self._n], v, -u_nom, 1.0 - u_nom)
+        return np.clip(u_nom + v, 0.0, 1.0)
 
     def policy(self, obs) -> np.ndarray:
-        """Excitations from the environment's 17-element observation (with a
-        reference: [root_z, trunk, hip, shoulder, qvel, act, sin, cos]); the
+        """Excitations from the environment's 17-element observation ([root_z,
+        trunk, hip, shoulder, qvel, act, sin, cos] with a reference gait); the
         phase comes from the sin/cos clock, the ground is taken flat at 0."""
         obs = np.asarray(obs, dtype=float)
         if obs.shape != (NS + 2,):
             raise ValueError(f"policy(obs) needs the {NS + 2}-element observation of an "
                              f"environment with a reference gait, got shape {obs.shape}")
-        phase = (math.atan2(obs[NS], obs[NS + 1]) / (2.0 * math.pi)) % 1.0
-        return self.control(phase * self.gains.period, obs[:NS])
+        T = self.gains.period
+        tc = ((math.atan2(obs[NS], obs[NS + 1]) / (2.0 * math.pi)) % 1.0) * T
+        if self._last_time is not None:      # unwrap the clock over cycles
+            predicted = self._last_time + self.gains.dt
+            tc = predicted + ((tc - predicted + 0.5 * T) % T - 0.5 * T)
+        s = obs[:NS]
+        return self.control(self._gait_clock(tc, s), s)
 
     __call__ = policy
 
     def act(self, env) -> np.ndarray:
         """Excitations for an environment's current state at its gait time, with
-        the hip height taken above the ground under the hip."""
+        the hip height taken above the supporting ground (:meth:`support_height`)."""
         base = env.unwrapped
         d = base.data
         s = np.concatenate([d.qpos[1:], d.qvel, d.act])
-        s[0] = base.hip_height
-        return self.control(base.gait_time, s)
+        s[0] -= self.support_height(base)
+        return self.control(self._gait_clock(base.gait_time, s), s)
+
+    def support_height(self, env) -> float:
+        """Height (m) of the ground the body stands on: the ground heights under
+        the foot and the crutch tip weighted by their normal ground forces (the
+        last value while neither touches; 0 on flat ground at 0).  On a step or
+        slope the body then follows the ground its contacts stand on, smoothly
+        (the forces change continuously), rather than the ground under the hip."""
+        base = env.unwrapped
+        if base._flat_ground is not None:
+            return base._flat_ground
+        out = base.contact_outputs()
+        forces = np.array([max(0.0, float(out[f"grf_{site}"][1])) for site in SWING_SITES])
+        total = forces.sum()
+        if total > 1.0:       # N
+            xs = [float(base.data.site(site).xpos[0]) for site in SWING_SITES]
+            self._support = float(forces @ np.asarray(base.ground_height(np.array(xs)))
+                                  / total)
+        elif getattr(self, "_support", None) is None:
+            self._support = base.ground_height(float(base.data.qpos[0]))
+        return self._support

@@ -27,7 +27,22 @@ The reference is used as it is, whatever the other model arguments
 planned gait (``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
-The simulation: MuJoCo, RK4 with 2 ms steps; 5 steps per control step.
+The simulation: MuJoCo with the model's RK4 at 2 ms steps, 5 steps per 10 ms
+control step (100 Hz).  **Physics caveat**: the contact law's friction,
+``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very stiff viscous
+mode (eigenvalues down to about -4.5e4 /s under load), far outside RK4's
+stability region at 1-2 ms: in this default simulation a loaded crutch tip or
+foot chatters between full forward and full backward friction (full sliding
+friction on about 85 % of the loaded crutch-tip steps of the 0.6 m/s gait),
+so it slides (7 cm more than a converged simulation in the first 0.45 s of
+crutch stance, where that one slides about 1 mm) and the body motion drifts
+(0.11 rad of hip angle in 0.45 s); the stabilizing controller of
+:mod:`crutchenv.controller`, which walks 20 cycles in the faithful
+simulation, falls within a cycle here.  Fast, fine for learning
+experiments, but not faithful to the model.  ``CrutchGaitEnv(**ACCURATE_PHYSICS)``
+(semi-implicit Euler at 0.05 ms, 200 steps per control step; within 0.5 mm /
+0.5 mrad of a converged simulation over 0.45 s) is the faithful one, about
+7x slower; the perturbation battery (``crutchgait perturb``) uses it.
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
@@ -44,7 +59,7 @@ Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
 | 5   | shoulder extensors                   | shoulder_extensors   | shoulder | extends           |
 
 Excitations are held for ``frame_skip`` simulation steps (default 5 x 2 ms:
-100 Hz control).
+100 Hz control; with another ``timestep``, as many steps as make 10 ms).
 
 ## Observation Space
 ``Box(-inf, inf, (15,), float64)``, or ``(17,)`` with a reference gait.  The
@@ -114,7 +129,7 @@ restarted; the observation and info are then made finite with ``nan_to_num``,
 
 ### Truncation
 ``gymnasium.make("CrutchGait-v0")`` truncates after 1000 steps (10 s at the
-default 100 Hz control).
+default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 
 ## Arguments
 ``gymnasium.make("CrutchGait-v0", sci="high", reference="gait.npz", ...)`` after
@@ -132,7 +147,9 @@ default 100 Hz control).
 | `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
 | `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped reference gait of `sci`, `crutchenv/data/<sci>.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
-| `frame_skip`               | int           | `5`          | simulation steps (2 ms) per control step |
+| `frame_skip`               | int           | `None`       | simulation steps per control step; default 100 Hz control: 5 steps of the model's 2 ms, else round(0.01 s / timestep) |
+| `timestep`                 | float         | `None`       | simulation step (s); default the model's 2 ms |
+| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's RK4 (see the physics caveat; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`) |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -159,7 +176,9 @@ m, negative in contact), ``activations`` (6), ``time`` (s since reset),
 when the state diverged).
 
 ## Version History
-* v0: initial version.
+* v0: initial version; the model's step is 2 ms RK4 and the default
+  ``frame_skip`` 5 (10 ms control; they were 1 ms and 10); ``timestep`` and
+  ``integrator`` arguments; the default reference is ``crutchenv/data/<sci>.npz``.
 """
 
 from __future__ import annotations
@@ -181,6 +200,13 @@ from .perturb import Push, ground_height, resolve_push
 from .solution import Solution, SolutionError
 
 ENV_ID = "CrutchGait-v0"
+CONTROL_PERIOD = 0.01        # s, the default control period (100 Hz)
+INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
+               "Euler": mujoco.mjtIntegrator.mjINT_EULER,
+               "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+               "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
+# the simulation settings faithful to the contact law (see the physics caveat)
+ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}
 MAX_EPISODE_STEPS = 1000
 DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
 NQ, NV, NA = 5, 5, 6
@@ -250,7 +276,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         contact: str = "plugin",
         reference=None,
         check_reference_model: bool = False,
-        frame_skip: int = 5,
+        frame_skip: int | None = None,
         target_speed: float | None = None,
         forward_reward_weight: float = 1.0,
         effort_weight: float = 1.0,
@@ -266,6 +292,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         render_width: int = 640,
         render_height: int = 480,
         camera_name: str | None = "side",
+        timestep: float | None = None,
+        integrator: str | None = None,
     ):
         utils.EzPickle.__init__(
             self, sci, hip_strength, mass, body_height, crutch_length, ground, contact,
@@ -273,8 +301,16 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
             forward_reward_weight, effort_weight, effort_exponent, healthy_reward,
             tracking_weight, terminate_when_unhealthy, healthy_trunk_range,
             healthy_hip_height_range, reset_noise_scale, pushes, render_mode,
-            render_width, render_height, camera_name)
-        if int(frame_skip) != frame_skip or frame_skip < 1:
+            render_width, render_height, camera_name, timestep, integrator)
+        if timestep is not None:
+            timestep = _finite("timestep", timestep)
+            if not 0 < timestep <= 0.01:
+                raise ValueError(f"timestep must be in (0, 0.01] s, got {timestep!r}")
+        if integrator is not None and integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)} or None, "
+                             f"got {integrator!r}")
+        self._physics = (timestep, integrator)
+        if frame_skip is not None and (int(frame_skip) != frame_skip or frame_skip < 1):
             raise ValueError(f"frame_skip must be a whole number >= 1, got {frame_skip!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} "
@@ -306,6 +342,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"target_speed must be > 0 m/s, got {target_speed!r}")
         self.body_height, self.mass = float(body_height), float(mass)
 
+        self._built = self._build_model(int(render_width), int(render_height))
+        if frame_skip is None:     # 100 Hz control
+            frame_skip = max(1, int(round(CONTROL_PERIOD / self._built.opt.timestep)))
         MujocoEnv.__init__(self, str(_model.mjcf_path()), int(frame_skip),
                            observation_space=None, render_mode=render_mode,
                            width=int(render_width), height=int(render_height),
@@ -328,13 +367,24 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ model
 
-    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    def _build_model(self, width: int, height: int) -> mujoco.MjModel:
         """The model from :func:`crutchenv.load_model` (plugins, MjSpec edits),
-        with MuJoCo's automatic reset on divergence disabled."""
+        with the ``timestep`` and ``integrator`` arguments applied and MuJoCo's
+        automatic reset on divergence disabled."""
         model = _model.load_model(**self._model_kwargs)
+        timestep, integrator = self._physics
+        if timestep is not None:
+            model.opt.timestep = timestep
+        if integrator is not None:
+            model.opt.integrator = INTEGRATORS[integrator]
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        return model
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """The model built in ``__init__`` (see :meth:`_build_model`) and its data."""
+        model, self._built = self._built, None
         return model, mujoco.MjData(model)
 
     def _setup_model_constants(self) -> None:
@@ -692,4 +742,5 @@ def register_envs() -> None:
 
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
-           "default_reference_path", "SolutionError"]
+           "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "INTEGRATORS",
+           "CONTROL_PERIOD"]

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 import os
 import secrets
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np

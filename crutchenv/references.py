@@ -1,8 +1,9 @@
 """Reference gaits shipped with the package (``crutchenv/data/*.npz``).
 
-Converged solutions of the two reference cases at the default settings
-(0.6 m/s, 100 trapezoidal nodes, effort cost): ``"low"`` (all hip muscles) and
-``"high"`` (no hip muscle control).  They give warm starts, the Gymnasium
+Converged solutions of the two reference cases (100 trapezoidal nodes, effort
+cost, 75 kg, 1.80 m, 1.42 m crutches): ``"low"`` (all hip muscles) at the
+default 0.6 m/s and ``"high"`` (no hip muscle control) at 0.3 m/s, the
+fastest speed where this formulation finds a high-SCI gait (README).  They give warm starts, the Gymnasium
 environment's starting gait and the demo a gait at once.  Regenerate them
 with ``python -m optimize.references`` after changing the model; a test checks
 that each still satisfies the current model's dynamics.
@@ -16,6 +17,7 @@ from pathlib import Path
 from .solution import Solution
 
 NAMES = ("low", "high")
+SETTINGS = {"low": {"sci": "low", "speed": 0.6}, "high": {"sci": "high", "speed": 0.3}}
 
 
 def reference_path(name: str) -> Path:

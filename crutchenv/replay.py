@@ -52,7 +52,7 @@ from mujoco import rollout as _rollout
 
 from .model import (CONTACT_INSTANCE, CONTACT_MODES, contact_parameters, load_model,
                     model_parameters)
-from .solution import NA, NQ, NU, NV, NX, Solution, SolutionError, compare_params
+from .solution import NQ, NV, NX, Solution, SolutionError, compare_params
 
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -302,7 +302,7 @@ def _contact_geoms(m: mujoco.MjModel) -> list[int]:
     return out
 
 
-class _ContactReader:
+class ContactReader:
     """Ground reaction forces and heights at a state (after mj_forward)."""
 
     def __init__(self, m: mujoco.MjModel):
@@ -344,7 +344,7 @@ def contact_outputs(model: mujoco.MjModel, qpos, qvel, act, ctrl) -> tuple[np.nd
     forces on the foot and tip spheres (world frame, on the body).
     """
     M = qpos.shape[0]
-    reader = _ContactReader(model)
+    reader = ContactReader(model)
     grf = np.zeros((M, reader.nsite, 2))
     heights = np.zeros((M, reader.nsite))
     if M == 0:
@@ -390,6 +390,44 @@ def _initial_state(m, d, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
     return state
 
 
+def _simulate(m, x0, sched: ControlSchedule, cycles: int, fall: FallCriteria,
+              stop_on_fall: bool):
+    """Roll out ``cycles`` cycles of the schedule from x0, one ``mujoco.rollout``
+    per run of equal steps, checking for a fall after each.
+
+    Returns (X (M, 16) states, U (M, 6) controls, complete cycles, index of the
+    first fallen sample or None, its reason); with ``stop_on_fall`` the arrays
+    end at that sample.
+    """
+    d = mujoco.MjData(m)
+    state = _initial_state(m, d, x0, sched.ctrl[0])
+    states, ctrls, done = [state[None, 1:1 + NX]], [], 0
+    fall_i, reason = _fall_index(states[0][:, :NQ], states[0][:, NQ:NQ + NV], fall)
+    for c in range(cycles):
+        for a, b, step in sched.chunks:
+            if fall_i is not None and stop_on_fall:
+                break
+            m.opt.timestep = step
+            out = _rollout.rollout(m, d, state[None], sched.ctrl[None, a:b])[0][0]
+            first = sum(len(s) for s in states)          # sample index of out[0]
+            states.append(out[:, 1:1 + NX])
+            ctrls.append(sched.ctrl[a:b])
+            state = out[-1].copy()
+            if fall_i is None:
+                fall_i, reason = _fall_index(out[:, 1:1 + NQ], out[:, 1 + NQ:1 + NQ + NV], fall)
+                if fall_i is None and _warnings_count(d):    # MuJoCo reset the state
+                    fall_i, reason = 0, "MuJoCo bad-state warning"
+                fall_i = None if fall_i is None else first + fall_i
+        if fall_i is not None and stop_on_fall:
+            break
+        done = c + 1
+    X = np.concatenate(states)
+    U = np.concatenate(ctrls + [ctrls[-1][-1:] if ctrls else sched.ctrl[:1]])
+    if stop_on_fall and fall_i is not None:
+        X, U = X[:fall_i + 1], U[:fall_i + 1]
+    return X, U, done, fall_i, reason
+
+
 def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int = 1,
            dt: float = 1e-4, integrator: str = "RK4", contact: str = "plugin",
            allow_mismatch: bool = False, stop_on_fall: bool = True,
@@ -424,38 +462,11 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
     wall0 = _time.perf_counter()
     m, diffs = _prepare_model(solution, model, contact, integrator, allow_mismatch)
     sched = control_schedule(solution, dt)
-    d = mujoco.MjData(m)
-    state = _initial_state(m, d, solution.x[0], sched.ctrl[0])
-    states, ctrls = [state[None, 1:1 + NX]], []
-    T, fall_i, reason = solution.cycle_time, None, None
-    done = 0
-    for c in range(cycles):
-        for a, b, step in sched.chunks:
-            m.opt.timestep = step
-            out, _ = _rollout.rollout(m, d, state[None], sched.ctrl[None, a:b])
-            out = out[0]
-            states.append(out[:, 1:1 + NX])
-            ctrls.append(sched.ctrl[a:b])
-            state = out[-1].copy()
-            qv = out[:, 1:1 + NQ + NV]
-            i, why = _fall_index(qv[:, :NQ], qv[:, NQ:], fall)
-            if i is None and _warnings_count(d):
-                i, why = int(np.argmax(~np.isfinite(qv).all(axis=1))), "MuJoCo bad-state warning"
-            if i is not None and fall_i is None:
-                fall_i = sum(len(s) for s in states[:-1]) + i
-                reason = why
-                if stop_on_fall:
-                    break
-        if fall_i is not None and stop_on_fall:
-            break
-        done = c + 1
-    X = np.concatenate(states)
-    U = np.concatenate(ctrls + [sched.ctrl[-1:]])[:X.shape[0]]
-    n_steps = sched.n_steps
+    X, U, done, fall_i, reason = _simulate(m, solution.x[0], sched, cycles, fall,
+                                           stop_on_fall)
+    T, n_steps = solution.cycle_time, sched.n_steps
     t = np.concatenate([c * T + sched.t[:-1] for c in range(cycles)] + [[cycles * T]])
     t = t[:X.shape[0]]
-    if stop_on_fall and fall_i is not None:
-        X, U, t = X[:fall_i + 1], U[:fall_i + 1], t[:fall_i + 1]
     qpos, qvel, act = X[:, :NQ], X[:, NQ:NQ + NV], X[:, NQ + NV:]
     grf_foot, grf_tip, heights = contact_outputs(m, qpos, qvel, act, U)
     node_sample = np.array([c * n_steps + sched.node_sample for c in range(done)],

@@ -24,10 +24,10 @@ continuation in speed without being rebuilt.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 
 import casadi as ca
+import mujoco
 import numpy as np
 
 from .phases import Phase, boundary_rule
@@ -60,9 +60,9 @@ class Bounds:
 class GaitProblem:
     """The transcribed NLP for one model, phase sequence, mesh and method.
 
-    Build once, then :meth:`solve` any number of times with other guesses,
-    speeds and cost weights (the structure stays, so IPOPT's symbolic work is
-    reused).
+    Build once, then solve it (:class:`optimize.solve.Optimizer`) any number
+    of times with other guesses, speeds and cost weights: those are initial
+    values and NLP parameters, so the structure and IPOPT's symbolic work stay.
 
     Args:
         functions: an :class:`optimize.dynamics.ModelFunctions` of the model.
@@ -91,7 +91,8 @@ class GaitProblem:
         weight = float(np.sum(functions.model.body_mass)) * float(
             np.linalg.norm(functions.model.opt.gravity))
         self.body_weight = weight
-        slide = [functions.model.jnt_type[j] == 2 for j in range(functions.model.njnt)]
+        slide = [functions.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE
+                 for j in range(functions.model.njnt)]
         self.residual_scale = np.array([weight if s else 0.5 * weight for s in slide])
         self._build()
 
@@ -99,15 +100,16 @@ class GaitProblem:
     def _build(self) -> None:
         N, P = self.N, len(self.phases)
         hs = self.method == "hermite-simpson"
-        self._blocks: list[tuple[str, tuple[int, int], np.ndarray]] = []
-        Xs = self._var("x", (16, N + 1), SCALE_X)
-        Us = self._var("u", (6, N + 1), np.ones(6))
-        As = self._var("qdd", (5, N + 1), SCALE_QDD)
+        # (name, SX symbol of the scaled variable, per-row scale)
+        self._syms: list[tuple[str, ca.SX, np.ndarray]] = []
+        self._var("x", (16, N + 1), SCALE_X)
+        self._var("u", (6, N + 1), np.ones(6))
+        self._var("qdd", (5, N + 1), SCALE_QDD)
         if hs:
-            Xms = self._var("x_mid", (16, N), SCALE_X)
-            Ums = self._var("u_mid", (6, N), np.ones(6))
-            Ams = self._var("qdd_mid", (5, N), SCALE_QDD)
-        Ts = self._var("durations", (P, 1), np.full(P, SCALE_T))
+            self._var("x_mid", (16, N), SCALE_X)
+            self._var("u_mid", (6, N), np.ones(6))
+            self._var("qdd_mid", (5, N), SCALE_QDD)
+        self._var("durations", (P, 1), np.full(P, SCALE_T))
         w = ca.vertcat(*[ca.vec(s) for _, s, _ in self._syms])
         self.nw = w.shape[0]
 
@@ -196,12 +198,9 @@ class GaitProblem:
                 if rule[point] == "on":
                     add(vel[row, 2 * node], -self.max_slip, self.max_slip)
 
-    def _var(self, name, shape, scale):
-        sym = ca.SX.sym(name, *shape)
-        if not hasattr(self, "_syms"):
-            self._syms = []
-        self._syms.append((name, sym, np.asarray(scale, float)))
-        return sym
+    def _var(self, name, shape, scale) -> None:
+        """Declare a scaled decision variable block."""
+        self._syms.append((name, ca.SX.sym(name, *shape), np.asarray(scale, float)))
 
     def _unscaled(self, name):
         for n, sym, scale in self._syms:

@@ -4,15 +4,16 @@
     python -m optimize.references low        # one
 
 "low" is a cold solve from the key-pose guess at the default options; "high"
-follows its default path (:func:`optimize.paths.solve_default`, which starts
-from the freshly written "low").  A case is written only if it converged.
+follows the from-scratch default path (:func:`optimize.paths.solve_default`:
+from the freshly written "low", down in speed to 0.3 m/s, down in hip strength
+to 0; several minutes).  A case is written only if it converged.
 """
 
 from __future__ import annotations
 
 import sys
 
-from crutchenv.references import NAMES, reference_path
+from crutchenv.references import NAMES, SETTINGS, reference_path
 
 from .solve import Optimizer, SolveOptions
 
@@ -23,9 +24,10 @@ def regenerate(names=NAMES, printer=print) -> dict:
     optimizer = Optimizer(print_every=0)
     out = {}
     for name in names:
-        options = SolveOptions(sci=name)
+        options = SolveOptions(**SETTINGS[name])
         solution = (optimizer.solve(options) if name == "low"
-                    else solve_default(options, optimizer=optimizer, printer=printer))
+                    else solve_default(options, optimizer=optimizer, printer=printer,
+                                       references=("low",)))
         if not solution.success:
             raise RuntimeError(f"reference {name!r} did not converge: {solution.status}")
         path = reference_path(name)

@@ -15,9 +15,11 @@ from gymnasium.envs.mujoco.utils import check_mujoco_reset_state
 from gymnasium.utils.env_checker import check_env
 
 import crutchenv
-from crutchenv.env import ENV_ID, CrutchGaitEnv, default_reference_path, register_envs
+from crutchenv.env import (ACCURATE_PHYSICS, ENV_ID, CrutchGaitEnv, default_reference_path,
+                           register_envs)
 from crutchenv.perturb import (ActionDelay, ObservationNoise, Push, RandomPushes,
                                ground_height, ground_profile, ground_slope, ground_step)
+from crutchenv.references import load_reference, reference_path
 from crutchenv.solution import Solution, package_versions
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -104,14 +106,65 @@ def test_make_after_import_and_register_idempotent():
     env.close()
 
 
-def test_default_reference_is_packaged_gait_or_stand():
-    env = CrutchGaitEnv()
+def test_default_reference_is_the_shipped_low_gait():
+    assert default_reference_path("low") == reference_path("low")
+    assert default_reference_path("low").is_file()     # crutchenv/data/low.npz is shipped
+    env = gym.make(ENV_ID)
     obs, info = env.reset(seed=0)
-    if default_reference_path("low") is None:
+    ref = env.unwrapped.reference
+    assert ref is not None and obs.shape == (17,) and info["phase"] == 0.0
+    assert ref == load_reference("low")
+    np.testing.assert_allclose(env.unwrapped.data.qpos, ref.x[0, :5], atol=5e-3)
+    assert env.unwrapped.target_speed == pytest.approx(ref.speed)
+    env.close()
+
+
+def test_default_reference_high_falls_back_to_stand_while_missing():
+    env = CrutchGaitEnv(sci="high")
+    obs, info = env.reset(seed=0)
+    if default_reference_path("high") is None:         # high.npz not generated yet
+        assert not reference_path("high").exists()
         assert env.reference is None and obs.shape == (15,) and info["phase"] is None
         np.testing.assert_allclose(env.data.qpos, env.model.key("stand").qpos, atol=5e-3)
     else:
-        assert env.reference is not None and obs.shape == (17,) and info["phase"] == 0.0
+        assert env.reference is not None and obs.shape == (17,)
+        assert env.reference.options.get("sci") == "high"
+    assert default_reference_path("bogus") is None    # load_model reports the bad sci
+    with pytest.raises(ValueError, match="sci"):
+        CrutchGaitEnv(sci="bogus")
+
+
+def test_physics_arguments_and_default_control_rate():
+    env = CrutchGaitEnv(reference="stand")
+    assert env.model.opt.timestep == 0.002 and env.frame_skip == 5
+    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    fine = CrutchGaitEnv(reference="stand", **ACCURATE_PHYSICS)
+    assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"]
+    assert fine.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert fine.frame_skip == 200 and fine.dt == pytest.approx(0.01)
+    assert CrutchGaitEnv(reference="stand", timestep=0.001, frame_skip=4).dt == \
+        pytest.approx(0.004)
+    clone = pickle.loads(pickle.dumps(fine))
+    assert clone.model.opt.timestep == fine.model.opt.timestep and clone.frame_skip == 200
+    with pytest.raises(ValueError, match="timestep"):
+        CrutchGaitEnv(reference="stand", timestep=0.0)
+    with pytest.raises(ValueError, match="integrator"):
+        CrutchGaitEnv(reference="stand", integrator="leapfrog")
+
+
+def test_contact_outputs_match_plugin_outputs():
+    env = stand_env()
+    env.reset(seed=0)
+    env.step(np.full(6, 0.2))
+    layout = crutchenv.model.plugin_state_layout(env.model)
+    assert layout is crutchenv.model.plugin_state_layout(env.model)     # cached
+    assert set(layout) == {"grf_foot", "height_foot", "grf_crutch_tip",
+                           "height_crutch_tip", "passive_hip", "passive_shoulder"}
+    ref = crutchenv.plugin_outputs(env.model, env.data)
+    out = env.contact_outputs()
+    for key, value in out.items():
+        np.testing.assert_array_equal(value, ref[key])
+    assert ref["grf_foot"][1] > 100.0                  # it stands on its feet
 
 
 def test_make_with_module_prefix_in_fresh_process():
@@ -311,11 +364,13 @@ def test_push_with_contact_moves_body_in_push_direction():
 
 def test_phase_push_schedule_and_reset_override(reference):
     env = CrutchGaitEnv(reference=reference, pushes=[Push(force=50, phase=0.5, cycle=1)])
+    h = env.model.opt.timestep                     # the schedule counts simulation steps
     env.reset(seed=0)
     (first, end, body, force), = env._schedule
-    assert (first, end) == (1500, 1600) and force[0] == 50.0
+    # the synthetic cycle lasts 1 s: phase 0.5 of cycle 1 is 1.5 s, for 0.1 s
+    assert (first, end) == (round(1.5 / h), round(1.6 / h)) and force[0] == 50.0
     env.reset(seed=0, options={"phase": 0.25})
-    assert env._schedule[0][0] == 1250
+    assert env._schedule[0][0] == round(1.25 / h)
     env.reset(seed=0, options={"pushes": []})
     assert env._schedule == []
 
@@ -439,4 +494,5 @@ def test_push_validation():
         Push(impulse=5.0, time=0.0, duration=0.0)
     p = Push(impulse=(10.0, 5.0), time=0.0, duration=0.05)
     np.testing.assert_allclose(p.force_vector(50, 0.001), [200.0, 0.0, 100.0])
+    np.testing.assert_allclose(p.force_vector(25, 0.002), [200.0, 0.0, 100.0])
     assert mujoco.mj_name2id(crutchenv.load_model(), mujoco.mjtObj.mjOBJ_BODY, "trunk") == 1

@@ -158,6 +158,7 @@ def _locked(pose: dict, **kw) -> mujoco.MjModel:
     """The model with its three hinges held at ``pose`` (rad) by stiff joint
     equality constraints: a rigid body on the two root slides."""
     spec = crutchenv.load_spec(**kw)
+    spec.option.timestep = 0.001   # MuJoCo clamps solref to >= 2 timesteps: keep the locks stiff
     for joint in HINGES:
         eq = spec.add_equality()
         eq.type = mujoco.mjtEq.mjEQ_JOINT

@@ -1,12 +1,14 @@
 """The whole pipeline on the two reference cases: solve, validate, render, compare.
 
-For low SCI (all hip muscles) and high SCI (no hip muscle control) at the
-default settings (0.6 m/s, 100 trapezoidal nodes, effort cost):
+For low SCI (all hip muscles) and high SCI (no hip muscle control) at one
+speed, 0.3 m/s by default: the speed where this formulation finds both gaits
+(high SCI converges only at 0.30-0.32 m/s, see the README), with the default
+100 trapezoidal nodes and effort cost:
 
-1. solve into solutions/<case>.npz: low SCI cold from the key-pose guess (the
-   reference method), high SCI along its default path (continuation from the
-   low-SCI gait, see optimize/paths.py); or reuse a file that is there and
-   still valid (converged, same options, same model parameters);
+1. solve into solutions/<case>.npz along the default path (optimize/paths.py:
+   warm-started continuation from the shipped reference gaits; with --speed
+   0.6 low SCI is solved cold from the key-pose guess), or reuse a file that is
+   there and still valid (converged, same options, same model parameters);
 2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
 3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
 4. print a table comparing the gaits, and write figures/compare_plots.png.
@@ -29,6 +31,8 @@ CASES = ("low", "high")
 def add_arguments(parser) -> None:
     parser.add_argument("--cases", default="low,high",
                         help="comma-separated cases among low, high (default: both)")
+    parser.add_argument("--speed", type=float, default=0.3,
+                        help="walking speed of both cases, m/s (default 0.3)")
     parser.add_argument("--solutions", type=Path, default=Path("solutions"),
                         help="folder for solution files (default solutions/)")
     parser.add_argument("--videos", type=Path, default=Path("videos"),
@@ -59,12 +63,12 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
-def _solve(case: str, folder: Path, force: bool, optimizer):
+def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
     from crutchenv.model import load_model, model_parameters
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
-    options = SolveOptions(sci=case)
+    options = SolveOptions(sci=case, speed=speed)
     path = folder / f"{case}.npz"
     params = model_parameters(load_model(**options.model_kwargs()))
     solution = None if force else _existing(path, options, params)
@@ -72,7 +76,8 @@ def _solve(case: str, folder: Path, force: bool, optimizer):
         _say(f"{case}: reusing {path}")
         return solution, path
     _say(f"{case}: solving (sci={case}, {options.speed} m/s, {options.nodes} nodes)")
-    solution = (optimizer.solve(options) if case == "low"
+    cold = case == "low" and speed == 0.6
+    solution = (optimizer.solve(options) if cold
                 else solve_default(options, optimizer=optimizer, printer=_say))
     if not solution.success:
         failed = folder / f"{case}.failed.npz"
@@ -144,7 +149,12 @@ def run(args) -> int:
     optimizer = Optimizer(print_every=50)
     done, failed = {}, []
     for case in cases:
-        solution, path = _solve(case, args.solutions, args.force, optimizer)
+        try:
+            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed)
+        except ValueError as exc:          # e.g. a speed outside the known range
+            _say(f"{case}: {exc}")
+            failed.append(case)
+            continue
         if solution is None:
             failed.append(case)
             continue

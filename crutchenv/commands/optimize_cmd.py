@@ -2,7 +2,9 @@
 
 Without --guess, low SCI at 0.6 m/s is solved cold from the key-pose guess;
 other cases (other speeds, partial hip strength, --sci high) follow the default
-continuation path from the shipped reference gait (optimize/paths.py).
+continuation path from the shipped reference gaits (optimize/paths.py).  Known
+speed ranges (default body): low SCI 0.3-1.0 m/s, high SCI 0.30-0.32 m/s; a
+request outside them is refused (exit 2) unless --outside-range is given.
 
 The cycle starts at crutch strike and has four phases (double support, crutch
 stance, double support, foot stance; `--phases paper` for the publication's two).
@@ -12,7 +14,7 @@ overwrites an existing output file (it is kept as <output>.failed.npz instead).
 
 Examples:
     crutchgait optimize --sci low --speed 0.6 -o solutions/low.npz
-    crutchgait optimize --sci high -o solutions/high.npz
+    crutchgait optimize --sci high --speed 0.3 -o solutions/high.npz
     crutchgait optimize --hip-strength 0.5 --guess solutions/low.npz -o solutions/half.npz
     crutchgait optimize --speed 0.7 --guess solutions/low.npz --method hermite-simpson
 """
@@ -67,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s = parser.add_argument_group("solver")
     s.add_argument("--guess", type=Path, default=None, metavar="NPZ",
                    help="warm-start from a saved solution (any speed, mesh or method)")
+    s.add_argument("--outside-range", action="store_true",
+                   help="try a reference case (low or high SCI, default body) even at a speed "
+                        "outside the range where a gait is known (README table)")
     s.add_argument("--tol", type=float, default=1e-6, help="IPOPT tolerance (default 1e-6)")
     s.add_argument("--max-iter", type=int, default=3000, help="IPOPT iterations per stage")
     s.add_argument("--print-every", type=int, default=25, metavar="K",
@@ -120,15 +125,16 @@ def run(args) -> int:
         raise ValueError(f"--output must end in .npz, got {output}")
     guess = Solution.load(args.guess) if args.guess else None
     optimizer = Optimizer(print_every=args.print_every)
-    start = "warm start from " + str(args.guess) if guess else "key-pose guess"
+    cold = guess is None and options.sci == "low" and options.hip_strength is None \
+        and options.speed == 0.6
+    start = (f"warm start from {args.guess}" if guess else "key-pose guess" if cold
+             else "default continuation path (optimize/paths.py)")
     print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
           f"nodes={options.nodes} {options.method}, {start}", flush=True)
-    if guess is None and not (options.sci == "low" and options.hip_strength is None
-                              and options.speed == 0.6):
+    if guess is None and not cold:
         from optimize.paths import solve_default
-        print("crutchgait optimize: following the default continuation path "
-              "(optimize/paths.py)", flush=True)
-        solution = solve_default(options, optimizer=optimizer)
+        solution = solve_default(options, optimizer=optimizer,
+                                 check=not args.outside_range)
     else:
         solution = optimizer.solve(options, guess=guess)
     print_summary(solution)

@@ -1,0 +1,270 @@
+"""Perturbation battery: how robustly does a predicted gait walk under feedback?
+
+Each solution is walked in the MuJoCo environment by the stabilizing periodic
+LQR controller (crutchenv.controller, gains designed for the solution's own
+body) through a standard battery of independent trials, each one cycle of
+unperturbed walking, then the perturbation, then 5 more cycles:
+
+  * pushes on the trunk, forward and backward, of 5, 10, 20, 40 and 80 N s
+    (applied over 0.1 s), starting at the middle of each of the 4 gait phases;
+  * a step up and a step down of 2 cm and 5 cm, half a stride ahead of the
+    crutch tips;
+  * hip weakness (hip muscle strength 0.75, 0.5, 0.25; full-strength low-SCI
+    solutions only), the controller still designed for full strength;
+  * and the unperturbed baseline.
+
+A trial is survived if the body did not fall (the environment's termination:
+trunk angle or hip height out of range) and still walks at its end (the hip
+advanced at least half a stride in the last cycle).  The tables (stdout) list
+every trial and the largest push survived per direction and phase (the
+largest impulse that, with every smaller one, was survived); --json writes
+all of it.  Progress goes to stderr.  The trials run in parallel, one process
+per core by default (--workers 1: serially).
+
+The simulation is the faithful one (semi-implicit Euler at 0.05 ms,
+crutchenv.env.ACCURATE_PHYSICS); --fast-physics uses the environment's
+default 2 ms RK4, in which the crutch tips and feet slide (see the physics
+caveat in crutchenv/env.py).  The full battery of one low-SCI solution is 48
+trials, about 1.5 s of CPU each.
+
+Examples:
+    crutchgait perturb crutchenv/data/low.npz --json results/perturb_low.json
+    crutchgait perturb low.npz high.npz          # both side by side
+    crutchgait perturb low.npz --quick --workers 1
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("solutions", type=Path, nargs="+",
+                        help="solution files (.npz); several are run side by side")
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH",
+                        help="write every trial's result and the summary as JSON")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="worker processes (default: one per core; 1 = serial)")
+    parser.add_argument("--quick", action="store_true",
+                        help="3 trials per solution (baseline, +10 and -80 N s in mid "
+                             "crutch stance) and 2 cycles after the perturbation")
+    parser.add_argument("--cycles", type=int, default=None, metavar="N",
+                        help="cycles walked after the perturbation's cycle (default 5; "
+                             "2 with --quick)")
+    parser.add_argument("--impulses", type=str, default=None, metavar="J,J,...",
+                        help="push impulses, N s (default 5,10,20,40,80)")
+    parser.add_argument("--fast-physics", action="store_true",
+                        help="simulate with the environment's default 2 ms RK4 (fast, "
+                             "but the contacts slide) instead of 0.05 ms Euler")
+    parser.add_argument("--gains-cache", type=Path, default=None, metavar="DIR",
+                        help="keep the controller gains in DIR (gains_<hash>.npz) and "
+                             "reuse them on later runs")
+
+
+# ----------------------------------------------------------------------------- workers
+
+_WORKER: dict = {}
+
+
+def _init_worker(solutions: dict, controllers: dict, physics: dict, cycles: int) -> None:
+    """Give a worker process the solutions and their controllers (once)."""
+    _WORKER.update(solutions=solutions, controllers=controllers, physics=physics,
+                   cycles=cycles)
+
+
+def _run_one(task):
+    """Run trial ``task = (label, index, trial)`` in a worker; (label, index, result)."""
+    from crutchenv.perturb import run_trial
+    label, index, trial = task
+    result = run_trial(_WORKER["solutions"][label], trial, _WORKER["controllers"][label],
+                       _WORKER["physics"], cycles=_WORKER["cycles"])
+    return label, index, result
+
+
+def run_battery(solutions: dict, trials: dict, controllers: dict, physics: dict,
+                cycles: int, workers: int, progress=None) -> dict:
+    """Run every trial of every solution; {label: [result, ...]} in trial order.
+
+    ``solutions``, ``trials`` (lists of Trial) and ``controllers`` are keyed by
+    label; ``workers`` > 1 uses a process pool (each worker gets the solutions
+    and controllers once); ``progress(done, total, label, result)`` is called
+    after each trial."""
+    tasks = [(label, i, trial) for label in solutions for i, trial in enumerate(trials[label])]
+    results = {label: [None] * len(trials[label]) for label in solutions}
+    done = 0
+
+    def record(label, i, result):
+        nonlocal done
+        results[label][i] = result
+        done += 1
+        if progress is not None:
+            progress(done, len(tasks), label, result)
+
+    if workers <= 1:
+        _init_worker(solutions, controllers, physics, cycles)
+        for task in tasks:
+            record(*_run_one(task))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        ctx = multiprocessing.get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                 initializer=_init_worker,
+                                 initargs=(solutions, controllers, physics, cycles)) as pool:
+            futures = [pool.submit(_run_one, task) for task in tasks]
+            for fut in as_completed(futures):
+                record(*fut.result())
+    return results
+
+
+# ----------------------------------------------------------------------------- tables
+
+def _labels(paths: list[Path]) -> list[str]:
+    """Short unique labels for the solution files (their stems, else the paths)."""
+    stems = [p.stem for p in paths]
+    return stems if len(set(stems)) == len(stems) else [str(p) for p in paths]
+
+
+def summarize(results: list[dict]) -> dict:
+    """Counts, the largest pushes survived and the step/weakness outcomes."""
+    from crutchenv.perturb import largest_push_survived
+    largest = largest_push_survived(results)
+    return {
+        "trials": len(results),
+        "survived": sum(r["survived"] for r in results),
+        "baseline_survived": next((r["survived"] for r in results if r["kind"] == "baseline"),
+                                  None),
+        "largest_push_survived_Ns": {f"{d} @ {p}": v for (d, p), v in sorted(largest.items())},
+        "steps": {r["name"]: r["survived"] for r in results if r["kind"] == "step"},
+        "weakness": {r["name"]: r["survived"] for r in results if r["kind"] == "weakness"},
+    }
+
+
+def _mark(r: dict | None) -> str:
+    if r is None:
+        return "-"
+    if r["survived"]:
+        return "ok"
+    return f"fell {r['cycles_walked']:.1f}" if r["fell"] else "stalled"
+
+
+def print_tables(labels: list[str], trials: dict, results: dict, out=sys.stdout) -> None:
+    """Every trial (rows) by solution (columns), then the largest pushes."""
+    names: list[str] = []
+    for label in labels:
+        for t in trials[label]:
+            if t.name not in names:
+                names.append(t.name)
+    by_name = {label: {r["name"]: r for r in results[label]} for label in labels}
+    w = max(len(n) for n in names) + 2
+    cw = max(12, *(len(label) + 2 for label in labels))
+    print("trial".ljust(w) + "".join(label.rjust(cw) for label in labels), file=out)
+    for n in names:
+        print(n.ljust(w) + "".join(_mark(by_name[label].get(n)).rjust(cw)
+                                   for label in labels), file=out)
+    print(file=out)
+    print("largest push survived (N s; every smaller one survived too)", file=out)
+    from crutchenv.perturb import largest_push_survived
+    largest = {label: largest_push_survived(results[label]) for label in labels}
+    keys: list = []
+    for label in labels:
+        for k in largest[label]:
+            if k not in keys:
+                keys.append(k)
+    kw = max([len(f"{d} @ {p}") for d, p in keys] + [10]) + 2
+    print("push".ljust(kw) + "".join(label.rjust(cw) for label in labels), file=out)
+    for d, p in sorted(keys, key=lambda k: (k[0] != "forward", keys.index(k))):
+        cells = "".join((f"{largest[label][(d, p)]:g}" if (d, p) in largest[label] else "-")
+                        .rjust(cw) for label in labels)
+        print(f"{d} @ {p}".ljust(kw) + cells, file=out)
+    print(file=out)
+    print("survived".ljust(kw) + "".join(
+        f"{sum(r['survived'] for r in results[label])}/{len(results[label])}".rjust(cw)
+        for label in labels), file=out)
+
+
+# ----------------------------------------------------------------------------- run
+
+def _impulses(text: str | None):
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--impulses must be numbers separated by commas, got {text!r}") \
+            from None
+    if not vals or any(v <= 0 for v in vals):
+        raise ValueError(f"--impulses must be positive N s values, got {text!r}")
+    return tuple(sorted(vals))
+
+
+def run(args) -> int:
+    from crutchenv import perturb as pt
+    from crutchenv.controller import GaitController
+    from crutchenv.env import ACCURATE_PHYSICS, CONTROL_PERIOD
+    from crutchenv.solution import Solution
+
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    cycles = args.cycles if args.cycles is not None else (2 if args.quick else pt.BATTERY_CYCLES)
+    if cycles < 1:
+        raise ValueError(f"--cycles must be >= 1, got {cycles}")
+    impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
+    physics = {} if args.fast_physics else dict(ACCURATE_PHYSICS)
+    labels = _labels(args.solutions)
+    solutions = {label: Solution.load(path) for label, path in zip(labels, args.solutions)}
+    trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
+              for label, sol in solutions.items()}
+
+    controllers, gains_info = {}, {}
+    for label, sol in solutions.items():
+        t0 = time.perf_counter()
+        ctrl = GaitController(sol, dt=CONTROL_PERIOD, cache_dir=args.gains_cache)
+        g = ctrl.gains
+        controllers[label] = ctrl
+        gains_info[label] = {"compute_s": g.compute_time, "wall_s": time.perf_counter() - t0,
+                             "closed_loop_rho": g.closed_loop_rho,
+                             "open_loop_rho": g.open_loop_rho, "knots": len(g.t)}
+        print(f"crutchgait perturb: {label}: controller gains in "
+              f"{time.perf_counter() - t0:.2f} s (linear one-cycle growth "
+              f"{g.open_loop_rho:.3g} open loop, {g.closed_loop_rho:.3g} closed loop)",
+              file=sys.stderr, flush=True)
+    total = sum(len(t) for t in trials.values())
+    print(f"crutchgait perturb: {total} trials, {workers} worker(s), "
+          f"{'fast 2 ms RK4' if args.fast_physics else 'accurate 0.05 ms Euler'} physics, "
+          f"{pt.SETTLE_CYCLES} + 1 + {cycles} cycles each", file=sys.stderr, flush=True)
+
+    def progress(done, n, label, r):
+        print(f"[{done:>{len(str(n))}}/{n}] {label}: {r['name']}: "
+              f"{'survived' if r['survived'] else _mark(r)} ({r['wall_s']:.1f} s)",
+              file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    results = run_battery(solutions, trials, controllers, physics, cycles, workers, progress)
+    wall = time.perf_counter() - t0
+    print_tables(labels, trials, results)
+    print(f"\nwall time {wall:.1f} s for {total} trials ({workers} worker(s))")
+
+    if args.json is not None:
+        doc = {
+            "kind": "crutchgait.perturb", "version": 1,
+            "physics": physics or {"timestep": "model default", "integrator": "model default"},
+            "settle_cycles": pt.SETTLE_CYCLES, "cycles_after": cycles,
+            "push_duration_s": pt.PUSH_DURATION, "impulses_Ns": list(impulses),
+            "workers": workers, "wall_s": wall,
+            "solutions": {label: {"path": str(path), "controller": gains_info[label],
+                                  "summary": summarize(results[label]),
+                                  "trials": results[label]}
+                          for label, path in zip(labels, args.solutions)},
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=2))
+        tmp.replace(args.json)
+        print(f"wrote {args.json}")
+    return 0
