@@ -390,9 +390,9 @@ def _cocontraction(dyn: _Dynamics, s_ref: np.ndarray, u: np.ndarray,
             inc = np.maximum(0.0, floor - u[k, acts])
             r = float(tq[j, acts] @ inc)
             opp = acts[tq[j, acts] * r < 0]
-            inc_opp = abs(r) / np.abs(tq[j, opp]).sum()
             du[k, acts] = inc
-            du[k, opp] += inc_opp
+            if len(opp):
+                du[k, opp] += abs(r) / np.abs(tq[j, opp]).sum()
     return np.minimum(du, 1.0 - u)
 
 
@@ -651,6 +651,14 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
         E = _periodic_orbit(A, B, c, K, k_ff, S, u_ff)
         heights = H + np.einsum("kjs,ks->kj", C, E)
         short = swing & (heights < 0.5 * H_target)
+        if it == 1:
+            first = (K, k_ff, S, sweeps, heights)
+        if not np.all(np.abs(E[:, :NQ - 1]) < 0.5):
+            # the bounded linear loop does not settle on an orbit near the
+            # reference (the excitations saturate): weighing clearance more
+            # would not help; keep the plain design
+            K, k_ff, S, sweeps, heights = first
+            break
         if not short.any() or it > clearance_iterations:
             break
         W[short] *= 3.0      # penalty continuation: weigh the short knots more

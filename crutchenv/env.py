@@ -27,22 +27,17 @@ The reference is used as it is, whatever the other model arguments
 planned gait (``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
-The simulation: MuJoCo with the model's RK4 at 2 ms steps, 5 steps per 10 ms
-control step (100 Hz).  **Physics caveat**: the contact law's friction,
-``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very stiff viscous
-mode (eigenvalues down to about -4.5e4 /s under load), far outside RK4's
-stability region at 1-2 ms: in this default simulation a loaded crutch tip or
-foot chatters between full forward and full backward friction (full sliding
-friction on about 85 % of the loaded crutch-tip steps of the 0.6 m/s gait),
-so it slides (7 cm more than a converged simulation in the first 0.45 s of
-crutch stance, where that one slides about 1 mm) and the body motion drifts
-(0.11 rad of hip angle in 0.45 s); the stabilizing controller of
-:mod:`crutchenv.controller`, which walks 20 cycles in the faithful
-simulation, falls within a cycle here.  Fast, fine for learning
-experiments, but not faithful to the model.  ``CrutchGaitEnv(**ACCURATE_PHYSICS)``
-(semi-implicit Euler at 0.05 ms, 200 steps per control step; within 0.5 mm /
-0.5 mrad of a converged simulation over 0.45 s) is the faithful one, about
-7x slower; the perturbation battery (``crutchgait perturb``) uses it.
+The simulation: MuJoCo with the model's own step, semi-implicit Euler at
+0.05 ms, 200 steps per 10 ms control step (100 Hz).  Why so fine: the contact
+law's friction, ``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very
+stiff viscous mode (eigenvalues down to about -4.5e4 /s under load).  At 1-2 ms
+RK4 a loaded crutch tip or foot chatters between full forward and full backward
+friction and slides (7 cm more than a converged simulation in the first 0.45 s
+of crutch stance of the 0.6 m/s gait), and the body drifts (0.11 rad of hip
+angle in 0.45 s); at 0.05 ms Euler the motion stays within 0.5 mm / 0.5 mrad of
+a converged simulation over that time.  ``timestep=2e-3, integrator="RK4"``
+is about 5x faster and fine for exploratory learning, but not faithful to the
+model.  ``ACCURATE_PHYSICS`` names the default explicitly.
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
@@ -58,8 +53,8 @@ Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
 | 4   | shoulder flexors                     | shoulder_flexors     | shoulder | flexes (arms fwd) |
 | 5   | shoulder extensors                   | shoulder_extensors   | shoulder | extends           |
 
-Excitations are held for ``frame_skip`` simulation steps (default 5 x 2 ms:
-100 Hz control; with another ``timestep``, as many steps as make 10 ms).
+Excitations are held for ``frame_skip`` simulation steps (default: as many
+steps as make 10 ms, i.e. 200 x 0.05 ms: 100 Hz control).
 
 ## Observation Space
 ``Box(-inf, inf, (15,), float64)``, or ``(17,)`` with a reference gait.  The
@@ -147,9 +142,9 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
 | `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped reference gait of `sci`, `crutchenv/data/<sci>.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
-| `frame_skip`               | int           | `None`       | simulation steps per control step; default 100 Hz control: 5 steps of the model's 2 ms, else round(0.01 s / timestep) |
-| `timestep`                 | float         | `None`       | simulation step (s); default the model's 2 ms |
-| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's RK4 (see the physics caveat; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`) |
+| `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
+| `timestep`                 | float         | `None`       | simulation step (s); default the model's 0.05 ms |
+| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's semi-implicit Euler (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`) |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -176,9 +171,9 @@ m, negative in contact), ``activations`` (6), ``time`` (s since reset),
 when the state diverged).
 
 ## Version History
-* v0: initial version; the model's step is 2 ms RK4 and the default
-  ``frame_skip`` 5 (10 ms control; they were 1 ms and 10); ``timestep`` and
-  ``integrator`` arguments; the default reference is ``crutchenv/data/<sci>.npz``.
+* v0: initial version; the model's step is 0.05 ms semi-implicit Euler and the
+  default control period 10 ms; ``timestep`` and ``integrator`` arguments; the
+  default reference is ``crutchenv/data/<sci>.npz``.
 """
 
 from __future__ import annotations

@@ -136,8 +136,8 @@ def test_default_reference_high_falls_back_to_stand_while_missing():
 
 def test_physics_arguments_and_default_control_rate():
     env = CrutchGaitEnv(reference="stand")
-    assert env.model.opt.timestep == 0.002 and env.frame_skip == 5
-    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert env.model.opt.timestep == 5e-5 and env.frame_skip == 200
+    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     fine = CrutchGaitEnv(reference="stand", **ACCURATE_PHYSICS)
     assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"]
     assert fine.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER

@@ -78,8 +78,8 @@ def test_compiled_parameters_equal_model_md_tables(model):
     jp = p["joint_passive"]
     assert jp == {"joints": ["hip", "shoulder"], "k1": [1, 1], "b": [1, 1],
                   "k2": [10000, 10000], "qmin_deg": [-30, -60], "qmax_deg": [160, 120]}
-    assert model.opt.timestep == 0.002
-    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert model.opt.timestep == 5e-5
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(model.nu)]
     assert tuple(names) == ACTUATORS
     assert [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
@@ -158,7 +158,6 @@ def _locked(pose: dict, **kw) -> mujoco.MjModel:
     """The model with its three hinges held at ``pose`` (rad) by stiff joint
     equality constraints: a rigid body on the two root slides."""
     spec = crutchenv.load_spec(**kw)
-    spec.option.timestep = 0.001   # MuJoCo clamps solref to >= 2 timesteps: keep the locks stiff
     for joint in HINGES:
         eq = spec.add_equality()
         eq.type = mujoco.mjtEq.mjEQ_JOINT
@@ -271,6 +270,8 @@ def test_free_fall_without_contact_gains_exactly_g(rng):
     mass accelerates at exactly -g (velocity -g T, height -g T^2 / 2); with zero
     controls the activations stay 0."""
     m = crutchenv.load_model(contact="none")
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4   # exact for constant acceleration
+    m.opt.timestep = 1e-3
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     d.qvel[2:] = rng.uniform(-1.0, 1.0, 3)

@@ -25,7 +25,7 @@ The simulation is the faithful one (semi-implicit Euler at 0.05 ms,
 crutchenv.env.ACCURATE_PHYSICS); --fast-physics uses the environment's
 default 2 ms RK4, in which the crutch tips and feet slide (see the physics
 caveat in crutchenv/env.py).  The full battery of one low-SCI solution is 48
-trials, about 1.5 s of CPU each.
+trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
     crutchgait perturb crutchenv/data/low.npz --json results/perturb_low.json
@@ -185,6 +185,12 @@ def print_tables(labels: list[str], trials: dict, results: dict, out=sys.stdout)
     print("survived".ljust(kw) + "".join(
         f"{sum(r['survived'] for r in results[label])}/{len(results[label])}".rjust(cw)
         for label in labels), file=out)
+    for label in labels:
+        base = by_name[label].get("baseline")
+        if base is not None and not base["survived"]:
+            print(f"note: {label}: the unperturbed baseline did not survive; the controller "
+                  f"does not walk this gait, so its other trials say nothing about "
+                  f"robustness", file=out)
 
 
 # ----------------------------------------------------------------------------- run

@@ -90,7 +90,7 @@ def _plot(ax, rows, key, x_axis, line_axis, xpos, numeric, label_y) -> None:
     groups = _unique(r[line_axis] for r in rows) if line_axis else [None]
     colors = itertools.cycle([f"C{i}" for i in range(10)])
     any_failed = False
-    for g in groups:
+    for k, g in enumerate(groups):
         sel = [r for r in rows if line_axis is None or _label(r[line_axis]) == _label(g)]
         pts = sorted((xpos[_label(r[x_axis])], _value(r, key)) for r in sel
                      if r.get("success") and _value(r, key) is not None)
@@ -102,9 +102,10 @@ def _plot(ax, rows, key, x_axis, line_axis, xpos, numeric, label_y) -> None:
             ax.plot(xs, ys, "o-", color=color, ms=4, label=label)
         elif label:
             ax.plot([], [], "o-", color=color, ms=4, label=label)
-        if failed_x:  # at the bottom edge, in the line's colour
+        if failed_x:  # near the bottom edge, in the line's colour, one row per line
             any_failed = True
-            ax.plot(failed_x, [0.03] * len(failed_x), "x", color=color, ms=7, mew=1.5,
+            ax.plot(failed_x, [0.03 + 0.035 * k] * len(failed_x), "x", color=color, ms=7,
+                    mew=1.5,
                     transform=ax.get_xaxis_transform(), clip_on=False)
     if any_failed:
         ax.plot([], [], "x", color="0.3", ms=7, mew=1.5, label="did not converge")

@@ -1,0 +1,95 @@
+"""The high-SCI case and the default continuation paths (issue 5).
+
+Real IPOPT solves at small meshes, warm-started from the shipped reference
+gaits (crutchenv/data/low.npz at 0.6 m/s, high.npz at 0.3 m/s).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import crutchenv
+from crutchenv.references import load_reference
+from optimize import model_functions
+from optimize.paths import OutsideRangeError, check_range, solve_default
+from optimize.solve import Optimizer, SolveOptions
+
+NODES = 40
+
+
+@pytest.fixture(scope="module")
+def optimizer():
+    return Optimizer(print_every=0, printer=lambda s: None)
+
+
+def _check_gait(solution, speed):
+    """Constraints, periodicity and speed hold; heights respect the phases."""
+    assert solution.success, solution.status
+    assert solution.diagnostics["constraint_violation"] <= 1e-6
+    x = solution.x
+    np.testing.assert_allclose(x[-1, 1:], x[0, 1:], atol=1e-6)
+    assert (x[-1, 0] - x[0, 0]) / solution.t[-1] == pytest.approx(speed, rel=1e-6)
+    model = crutchenv.load_model(sci=solution.options["sci"],
+                                 hip_strength=solution.options["hip_strength"])
+    heights = np.asarray(model_functions(model).contact_heights.map(len(x))(x[:, :5].T))
+    for k, (tip_on, foot_on) in enumerate(solution.phase_contacts):
+        nodes = slice(solution.phase_start_nodes[k] + 1, solution.phase_start_nodes[k + 1])
+        for row, on in ((0, foot_on), (1, tip_on)):
+            h = heights[row, nodes]
+            assert np.all(h <= 1e-7) if on else np.all(h >= -1e-7)
+
+
+def test_high_sci_converges_on_the_default_path(optimizer):
+    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=NODES),
+                             optimizer=optimizer)
+    _check_gait(solution, 0.3)
+    # exactly zero active hip force: the compiled model has zero strength
+    model = crutchenv.load_model(sci="high")
+    for muscle in crutchenv.MUSCLES:
+        assert crutchenv.model.actuator_parameters(model, muscle)["strength"] == 0.0
+
+
+def test_shipped_high_reference_has_no_hip_muscle_force():
+    solution = load_reference("high")
+    model = crutchenv.load_model(sci="high")
+    solution.check_model(crutchenv.model_parameters(model))
+    f = model_functions(model)
+    x = solution.x.T
+    forces = np.asarray(f.muscle_forces.map(x.shape[1])(x[:5], x[5:10], x[10:]))
+    zero_act = x.copy()
+    zero_act[10:14] = 0.0
+    passive = np.asarray(f.muscle_forces.map(x.shape[1])(x[:5], x[5:10], zero_act[10:]))
+    np.testing.assert_array_equal(forces, passive)
+
+
+def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
+    """From the low-SCI reference alone: down in speed, down the strength ladder."""
+    messages = []
+    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=NODES),
+                             optimizer=optimizer, printer=messages.append,
+                             references=("low",))
+    _check_gait(solution, 0.3)
+    steps = solution.diagnostics["path"]
+    assert any("hip strength 0.010" in s for s in steps)
+    assert any("speed 0.300" in s for s in steps)
+
+
+def test_speed_outside_the_range_is_refused():
+    with pytest.raises(OutsideRangeError, match="0.3-0.32 m/s"):
+        check_range(SolveOptions(sci="high", speed=0.6))
+    check_range(SolveOptions(sci="low", speed=0.6))          # inside: no error
+    check_range(SolveOptions(hip_strength=0.5, speed=0.6))   # unmapped: not checked
+
+
+def test_cli_outside_range_exits_nonzero(tmp_path):
+    out = tmp_path / "high.npz"
+    result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--sci", "high",
+                             "--speed", "0.6", "-o", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    assert "outside the range" in result.stderr and "0.3-0.32" in result.stderr
+    assert not out.exists()
