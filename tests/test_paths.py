@@ -66,10 +66,15 @@ def test_shipped_high_reference_has_no_hip_muscle_force():
     np.testing.assert_array_equal(forces, passive)
 
 
+@pytest.mark.slow
 def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
-    """From the low-SCI reference alone: down in speed, down the strength ladder."""
+    """From the low-SCI reference alone: down in speed, down the strength ladder.
+
+    At the reference mesh (100 nodes): at 40-60 nodes the last rungs (0.01 -> 0)
+    stall, so the small-mesh high-SCI case is reached from the shipped high
+    reference instead (test above).  About 2-3 minutes."""
     messages = []
-    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=NODES),
+    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=100),
                              optimizer=optimizer, printer=messages.append,
                              references=("low",))
     _check_gait(solution, 0.3)
