@@ -133,7 +133,7 @@ NU = 6
 DEFAULT_STATE_SCALE = (0.02, 0.05, 0.05, 0.05,
                        0.2, 0.2, 0.5, 0.5, 0.5,
                        1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-DEFAULT_CONTROL_SCALE = 0.3       # excitation
+DEFAULT_CONTROL_SCALE = 0.2       # excitation
 DEFAULT_HEIGHT_SCALE = 0.005      # m, height error of a swinging contact considered large
 DEFAULT_CLEARANCE = (0.01, 0.01)  # m, extra mid-swing clearance of (foot, crutch tip)
 DEFAULT_COCONTRACTION = 0.05      # least excitation of the nominal (balanced by antagonists)

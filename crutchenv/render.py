@@ -62,6 +62,7 @@ TIP_RGBA = (0.55, 0.20, 0.80, 1.0)
 MARK_RGBA = (0.15, 0.15, 0.15, 1.0)
 HALF_MARK_RGBA = (0.45, 0.45, 0.45, 1.0)
 BACKDROP_RGBA = (0.40, 0.50, 0.62, 1.0)
+BACKDROP_Y = 9.0      # m behind the walkway (x axis), a sky-coloured wall
 
 
 class RenderError(RuntimeError):
@@ -312,7 +313,7 @@ def _add_ground_decor(scene: mujoco.MjvScene, center_x: float, half_span: float,
                       s: float) -> list[float]:
     """Distance marks across the walkway and a backdrop; returns the mark x (m)."""
     _add_geom(scene, mujoco.mjtGeom.mjGEOM_BOX, (60.0 * s, 0.01, 8.0 * s),
-              (center_x, 9.0 * s, 6.0 * s), BACKDROP_RGBA)
+              (center_x, BACKDROP_Y * s, 6.0 * s), BACKDROP_RGBA)
     k0 = math.floor((center_x - half_span) / MARK_SPACING)
     k1 = math.ceil((center_x + half_span) / MARK_SPACING)
     marks = []
@@ -325,6 +326,18 @@ def _add_ground_decor(scene: mujoco.MjvScene, center_x: float, half_span: float,
         if whole:
             marks.append(x)
     return marks
+
+
+def _clip_at_backdrop(scene: mujoco.MjvScene, s: float) -> None:
+    """Move the far clipping plane just behind the backdrop (side view only).
+
+    Nothing beyond it is visible, and the infinite floor plane's far part is
+    most of a software rasterizer's work: this saves about a quarter of it.
+    """
+    for cam in scene.camera:
+        far = BACKDROP_Y * s - float(cam.pos[1]) + 2.0 * s
+        if cam.frustum_near < far < cam.frustum_far:
+            cam.frustum_far = far
 
 
 def _project(scene: mujoco.MjvScene, points: np.ndarray, width: int,
@@ -524,6 +537,8 @@ def iter_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: in
             renderer.update_scene(data, camera=cam)
             scene = renderer.scene
             scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+            if follow and marks:
+                _clip_at_backdrop(scene, s)
             labels = []
             if marks:
                 center = float(scene.camera[0].pos[0])

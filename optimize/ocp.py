@@ -266,8 +266,11 @@ class GaitProblem:
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Scaled lower and upper bounds of the decision vector."""
         b = self.bounds
-        x_lo = np.concatenate([b.q_lo, -b.qd_max, np.zeros(6)])
-        x_hi = np.concatenate([b.q_hi, b.qd_max, np.ones(6)])
+        # Activations are not bounded: with u in [0, 1] the activation dynamics keep
+        # them in [0, 1], and bounds at 0 next to u = 0 make the constraints linearly
+        # dependent (IPOPT then creeps for thousands of iterations).
+        x_lo = np.concatenate([b.q_lo, -b.qd_max, np.full(6, -np.inf)])
+        x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, np.inf)])
         lo, hi = {}, {}
         N, P = self.N, len(self.phases)
         for name, cols, l, u in (("x", N + 1, x_lo, x_hi), ("x_mid", N, x_lo, x_hi),

@@ -39,10 +39,11 @@ SLOW_SPEED = 0.3        # m/s: where the strength continuation to 0 converges
 STRENGTH_LADDER = (1.0, 0.75, 0.5, 0.35, 0.25, 0.15, 0.1, 0.06, 0.03, 0.01, 0.0)
 MAX_HALVINGS = 2
 STEP_MAX_ITER = 1500    # IPOPT iterations allowed per continuation step
+STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved instead)
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.3, 1.0), "high": (0.3, 0.32)}
+KNOWN_RANGES = {"low": (0.2, 1.2), "high": (0.3, 0.32)}
 
 
 class OutsideRangeError(ValueError):
@@ -95,8 +96,10 @@ class _Path:
         self.printer(msg)
 
     def step(self, options: SolveOptions, guess: Solution, label: str) -> Solution:
-        trial = self.optimizer.solve(options.replace(max_iter=min(options.max_iter,
-                                                                  STEP_MAX_ITER)), guess=guess)
+        limited = options.replace(max_iter=min(options.max_iter, STEP_MAX_ITER),
+                                  max_wall_time=options.max_wall_time or STEP_MAX_WALL_TIME)
+        trial = self.optimizer.solve(limited, guess=guess)
+        trial.options = options.to_dict()   # the limits do not change the problem
         self.say(f"path: {label}: {trial.status} ({trial.iterations} it, "
                  f"{trial.solve_time:.1f} s)")
         return trial

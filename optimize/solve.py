@@ -25,7 +25,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from crutchenv.model import load_model, model_parameters
+from crutchenv.model import hip_strengths, load_model, model_parameters
 from crutchenv.solution import Solution, package_versions
 
 from .dynamics import model_functions
@@ -45,7 +45,8 @@ class SolveOptions:
     ("trapezoidal" or "hermite-simpson"), ``phases`` ("swing-through" or "paper"),
     ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
     None lets a point that touches the ground slide freely).
-    Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``rate_weight``
+    Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``max_wall_time``
+    (s per stage, None = unlimited), ``rate_weight``
     (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
     full-cost stage; 0 gives the pure effort cost).
     """
@@ -62,6 +63,7 @@ class SolveOptions:
     max_slip: float | None = 0.05
     tol: float = 1e-6
     max_iter: int = 3000
+    max_wall_time: float | None = None
     rate_weight: float = 1e-3
     final_rate_weight: float = 1e-6
 
@@ -75,7 +77,12 @@ class SolveOptions:
             raise ValueError(f"nodes must be an integer >= 8, got {self.nodes!r}")
         if self.tol <= 0 or self.max_iter < 1:
             raise ValueError("tol must be > 0 and max_iter >= 1")
+        if self.max_slip is not None and not self.max_slip > 0:
+            raise ValueError(f"max_slip must be > 0 (m/s) or None, got {self.max_slip!r}")
+        if self.max_wall_time is not None and not self.max_wall_time > 0:
+            raise ValueError(f"max_wall_time must be > 0 (s) or None, got {self.max_wall_time!r}")
         sequence(self.phases)
+        hip_strengths(self.sci, self.hip_strength)     # ValueError naming the argument
 
     def model_kwargs(self) -> dict:
         """The arguments of ``crutchenv.load_model`` for this solve."""
@@ -170,17 +177,19 @@ class Optimizer:
         return self._problem
 
     def _solver(self, problem: GaitProblem, options: SolveOptions, stage: str):
-        key = (stage, options.tol, options.max_iter)
+        key = (stage, options.tol, options.max_iter, options.max_wall_time)
         if key not in self._solvers:
             cb = _Progress(problem.nw, problem.g.shape[0], problem.lbg, problem.ubg,
                            self.print_every, stage, self.printer)
             opts = {
-                "ipopt.tol": options.tol, "ipopt.constr_viol_tol": options.tol,
+                "ipopt.tol": options.tol, "ipopt.constr_viol_tol": 0.1 * options.tol,
                 "ipopt.max_iter": options.max_iter, "ipopt.print_level": 0,
                 "ipopt.sb": "yes", "ipopt.linear_solver": "mumps", "print_time": False,
                 "ipopt.mumps_pivot_order": 5,  # METIS: ~2.5x faster than the default here
                 "iteration_callback": cb, "iteration_callback_step": 1,
             }
+            if options.max_wall_time is not None:
+                opts["ipopt.max_wall_time"] = float(options.max_wall_time)
             if stage == "warm":
                 opts.update({"ipopt.mu_init": 1e-4, "ipopt.warm_start_init_point": "yes",
                              "ipopt.warm_start_bound_push": 1e-6,

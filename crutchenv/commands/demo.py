@@ -5,10 +5,11 @@ speed, 0.3 m/s by default: the speed where this formulation finds both gaits
 (high SCI converges only at 0.30-0.32 m/s, see the README), with the default
 100 trapezoidal nodes and effort cost:
 
-1. solve into solutions/<case>.npz along the default path (optimize/paths.py:
-   warm-started continuation from the shipped reference gaits; with --speed
-   0.6 low SCI is solved cold from the key-pose guess), or reuse a file that is
-   there and still valid (converged, same options, same model parameters);
+1. solve into solutions/<case>.npz along the default path from the shipped
+   low-SCI gait (optimize/paths.py: warm-started continuation, down in speed
+   and, for high SCI, down the hip-strength ladder; about a minute each; with
+   --speed 0.6 low SCI is solved cold from the key-pose guess), or reuse a file
+   that is there and still valid (converged, same options, same model);
 2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
 3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
 4. print a table comparing the gaits, and write figures/compare_plots.png.
@@ -76,9 +77,12 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
         _say(f"{case}: reusing {path}")
         return solution, path
     _say(f"{case}: solving (sci={case}, {options.speed} m/s, {options.nodes} nodes)")
+    # A genuine solve, not the shipped gait: low SCI cold (0.6 m/s) or down in speed from
+    # the low reference; high SCI along the from-scratch path (down the strength ladder).
     cold = case == "low" and speed == 0.6
     solution = (optimizer.solve(options) if cold
-                else solve_default(options, optimizer=optimizer, printer=_say))
+                else solve_default(options, optimizer=optimizer, printer=_say,
+                                   references=("low",)))
     if not solution.success:
         failed = folder / f"{case}.failed.npz"
         solution.save(failed)
