@@ -58,6 +58,29 @@ static inline int cg_read_number(const mjModel* m, int instance, const char* plu
   return 0;
 }
 
+// Split the whitespace-separated names of config `key` (up to `max` names of
+// fewer than 64 characters are stored); returns how many names there are.
+static inline int cg_split_names(const mjModel* m, int instance, const char* key,
+                                 char names[][64], int max) {
+  const char* text = mj_getPluginConfig(m, instance, key);
+  int n = 0;
+  if (!text) return 0;
+  const char* p = text;
+  while (*p) {
+    while (*p == ' ' || *p == '\t' || *p == '\n') p++;
+    if (!*p) break;
+    int len = 0;
+    while (p[len] && p[len] != ' ' && p[len] != '\t' && p[len] != '\n') len++;
+    if (n < max && len < 64) {
+      memcpy(names[n], p, len);
+      names[n][len] = 0;
+    }
+    n++;
+    p += len;
+  }
+  return n;
+}
+
 // Smooth maximum of y and 0: 0.5*(y + sqrt(y^2 + eps^2)).  Always > 0 for eps > 0,
 // tends to max(0, y) as eps -> 0.  The CasADi side uses the same formula.
 static inline mjtNum cg_softplus(mjtNum y, mjtNum eps) {

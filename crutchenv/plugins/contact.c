@@ -10,7 +10,6 @@
 // at `ground_x` breakpoints (constant beyond the ends), or one flat height
 // when `ground_x` is empty.  y is measured vertically; yd = vz - slope*vx.
 // plugin_state holds, per site, [Fx, Fy, y] of the last evaluation.
-#include <ctype.h>
 #include <stdio.h>
 
 #include "common.h"
@@ -35,23 +34,7 @@ static const char* contact_attributes[] = {
 
 // Split the whitespace-separated names of config 'sites'; returns the count.
 static int contact_site_names(const mjModel* m, int instance, char names[][64], int max) {
-  const char* text = mj_getPluginConfig(m, instance, "sites");
-  int n = 0;
-  if (!text) return 0;
-  const char* p = text;
-  while (*p) {
-    while (*p && isspace((unsigned char)*p)) p++;
-    if (!*p) break;
-    int len = 0;
-    while (p[len] && !isspace((unsigned char)p[len])) len++;
-    if (n < max && len < 64) {
-      memcpy(names[n], p, len);
-      names[n][len] = 0;
-    }
-    n++;
-    p += len;
-  }
-  return n;
+  return cg_split_names(m, instance, "sites", names, max);
 }
 
 static int contact_nstate(const mjModel* m, int instance) {

@@ -3,7 +3,6 @@
 //   M = -K1*q - B*qdot + K2*max(0, qmin - q)^2 - K2*max(0, q - qmax)^2   (N m)
 // q in rad; the range is configured in degrees (qmin_deg, qmax_deg).
 // plugin_state holds the last moment of each joint.
-#include <ctype.h>
 
 #include "common.h"
 
@@ -21,23 +20,7 @@ static const char* passive_attributes[] = {"joints", "k1", "b", "k2", "qmin_deg"
 #define PASSIVE_NATTR (sizeof(passive_attributes) / sizeof(passive_attributes[0]))
 
 static int passive_joint_names(const mjModel* m, int instance, char names[][64], int max) {
-  const char* text = mj_getPluginConfig(m, instance, "joints");
-  int n = 0;
-  if (!text) return 0;
-  const char* p = text;
-  while (*p) {
-    while (*p && isspace((unsigned char)*p)) p++;
-    if (!*p) break;
-    int len = 0;
-    while (p[len] && !isspace((unsigned char)p[len])) len++;
-    if (n < max && len < 64) {
-      memcpy(names[n], p, len);
-      names[n][len] = 0;
-    }
-    n++;
-    p += len;
-  }
-  return n;
+  return cg_split_names(m, instance, "joints", names, max);
 }
 
 static int passive_nstate(const mjModel* m, int instance) {
