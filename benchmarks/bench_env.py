@@ -4,13 +4,12 @@ Both environments come from ``gymnasium.make`` (with its default wrappers) and
 take random actions (``action_space.sample()``, seeded), resetting on
 termination or truncation; the sampling time is included, as for any agent.
 To be fair on a shared machine, they run interleaved in rounds (default 5
-rounds of 2,000 steps each: 10,000 steps per environment).  A third row runs
-CrutchGait-v0 at Walker2d's control period (``frame_skip=4`` of the 2 ms
-steps, dt 8 ms) for a like-for-like comparison, a fourth the faithful
-simulation ``ACCURATE_PHYSICS`` (Euler at 0.05 ms, 200 steps per 10 ms
-control step; see the physics caveat in crutchenv/env.py), with fewer steps.
-Also printed: the simulated time per wall second and the raw simulation speed
-of the crutch-gait model (``mj_step`` alone, the model's RK4 at 2 ms, random
+rounds of 2,000 steps each: 10,000 steps per environment).  The default
+CrutchGait-v0 steps the model's faithful semi-implicit Euler at 0.05 ms (200
+steps per 10 ms control step, see the simulation paragraph of crutchenv/env.py);
+a third row runs the fast, unfaithful setting (RK4 at 2 ms, 5 steps per control
+step).  Also printed: the simulated time per wall second and the raw simulation
+speed of the crutch-gait model (``mj_step`` alone at the model's step, random
 excitations held for one 10 ms control step).  Target: CrutchGait-v0 at least
 as many steps per second as Walker2d-v5.
 
@@ -32,13 +31,12 @@ import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
 from crutchenv.env import ACCURATE_PHYSICS
 
 # (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
-# control, 5 RK4 steps of 2 ms), Walker2d-v5 (125 Hz), CrutchGait-v0 at Walker's
-# control period (frame_skip 4: dt 0.008 s) and the faithful simulation (200
-# Euler steps of 0.05 ms per control step; a tenth of the steps)
-ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
+# control, 200 Euler steps of 0.05 ms; a fifth of the steps), Walker2d-v5 (125 Hz)
+# and the fast setting (5 RK4 steps of 2 ms per control step)
+FAST = {"timestep": 2e-3, "integrator": "RK4"}
+ENVS = (("CrutchGait-v0", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
-        ("CrutchGait fs=4", "CrutchGait-v0", {"frame_skip": 4}, 1.0),
-        ("CrutchGait accur.", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.1))
+        ("CrutchGait fast", "CrutchGait-v0", FAST, 1.0))
 
 
 def run_steps(env: gym.Env, n: int) -> float:
@@ -51,9 +49,10 @@ def run_steps(env: gym.Env, n: int) -> float:
     return time.perf_counter() - t0
 
 
-def raw_simulation_speed(n_control: int, frame_skip: int = 5) -> float:
+def raw_simulation_speed(n_control: int) -> float:
     """Simulated seconds per wall second of mj_step alone on the crutch-gait model."""
     m = crutchenv.load_model()
+    frame_skip = max(1, round(0.01 / m.opt.timestep))       # one 10 ms control step
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     rng = np.random.default_rng(0)
@@ -102,9 +101,9 @@ def main() -> None:
               f"{rate[name] * dt:>15.1f}")
     raw = raw_simulation_speed(per_round)
     h = crutchenv.load_model().opt.timestep
-    print(f"raw mj_step of the crutch-gait model (RK4, {h * 1000:g} ms): {raw:.1f} "
+    print(f"raw mj_step of the crutch-gait model ({h * 1000:g} ms steps): {raw:.1f} "
           f"simulated s per wall s")
-    for label in (ENVS[0][0], ENVS[2][0], ENVS[3][0]):
+    for label in (ENVS[0][0], ENVS[2][0]):
         ratio = rate[label] / rate["Walker2d-v5"]
         verdict = "meets" if ratio >= 1.0 else "misses"
         print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target >= 1)")

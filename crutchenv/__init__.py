@@ -30,12 +30,19 @@ except (RuntimeError, AttributeError, OSError) as _exc:
         os.environ["MUJOCO_GL"] = _requested
 
 from . import plugins  # noqa: E402
-from .model import (ACTUATORS, JOINTS, MUSCLES, SITES, load_model, load_spec,
-                    model_parameters, mjcf_path, plugin_outputs)
+from .model import (ACTUATORS, JOINTS, MUSCLES, SITES, load_model, load_spec,  # noqa: E402
+                    model_parameters, mjcf_path, plugin_outputs, plugin_state_layout)
 
-plugins.load()
+# Build and load the plugin library now, so any crutch-gait MJCF compiles.  If that
+# fails (no compiler...), keep the package importable (`crutchgait doctor` must run);
+# load_model raises the same PluginError, with the fix, when a model is needed.
+PLUGIN_ERROR = None
+try:
+    plugins.load()
+except plugins.PluginError as _exc:
+    PLUGIN_ERROR = str(_exc)
 
 __all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
-           "model_parameters", "mjcf_path", "plugin_outputs", "plugins"]
+           "model_parameters", "mjcf_path", "plugin_outputs", "plugin_state_layout", "plugins", "PLUGIN_ERROR"]
 __version__ = "0.1.0"
 from .env import register_envs as _register_envs; _register_envs()  # noqa: E402,E702

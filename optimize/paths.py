@@ -25,6 +25,7 @@ The path taken is recorded in ``solution.diagnostics["path"]``.
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable
 
 import numpy as np
@@ -144,13 +145,16 @@ def _reference(name: str) -> Solution | None:
 def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
                   printer: Callable[[str], None] | None = None,
                   references: tuple[str, ...] = ("low", "high"),
-                  check: bool = True) -> Solution:
+                  check: bool = True, start: Solution | None = None) -> Solution:
     """Solve `options` along the default path; returns the final Solution.
 
     `references` names the shipped reference gaits the path may start from
     (``("low",)`` forces the from-scratch route for reduced strength).
     With `check`, a reference case outside its known speed range is refused at
     once (:func:`check_range`) instead of failing after minutes of solves.
+    `start` replaces the shipped low-SCI reference by another converged
+    full-strength solution of the same phase sequence (e.g. one at the target
+    speed already).  ``solution.solve_time`` is the time of the whole path.
 
     ``solution.success`` is False if a step could not be completed;
     ``diagnostics["path"]`` lists the steps and, on failure,
@@ -158,23 +162,26 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     """
     if check:
         check_range(options)
+    t_start = time.perf_counter()
     optimizer = optimizer or Optimizer()
     path = _Path(optimizer, printer or optimizer.printer)
     strength = target_strength(options)
-    low = _reference("low") if "low" in references else None
+    low = start if start is not None else _reference("low") if "low" in references else None
     high = _reference("high") if "high" in references else None
     use_high = high is not None and strength is not None and strength < 0.5
-    start = high if use_high else low
-    if start is not None and start.options.get("phases") != options.phases:
-        start = None
-    if start is None:
+    first = high if use_high else low
+    if first is not None and first.options.get("phases") != options.phases:
+        first = None
+    if first is None:
         path.say("path: cold solve of low SCI at 0.6 m/s (no matching shipped reference)")
-        start = optimizer.solve(options.replace(sci="low", hip_strength=None, speed=0.6))
+        first = optimizer.solve(options.replace(sci="low", hip_strength=None, speed=0.6))
         start_strength = 1.0
     else:
-        path.say(f"path: start from the shipped reference {'high' if use_high else 'low'}")
+        origin = ("the given solution" if first is start else
+                  f"the shipped reference {'high' if use_high else 'low'}")
+        path.say(f"path: start from {origin} ({first.options['speed']} m/s)")
         start_strength = 0.0 if use_high else 1.0
-    solution = start
+    solution = first
     base = _with_strength(options.replace(speed=solution.options["speed"]), start_strength)
     if solution.success and solution.options != base.to_dict():
         solution = path.step(base, solution, "re-solve with the requested settings")
@@ -193,6 +200,8 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     if solution.success and solution.options != options.to_dict():
         solution = path.step(options, solution, "final")
     solution.diagnostics["path"] = path.log
+    solution.diagnostics["last_step_time"] = solution.solve_time
+    solution.solve_time = time.perf_counter() - t_start
     if not solution.success:
         solution.diagnostics["range_note"] = range_note(options, strength)
     return solution

@@ -437,24 +437,29 @@ def test_missing_or_broken_library_raises_plugin_error(tmp_path):
 
 
 def test_no_compiler_says_install_one(tmp_path):
-    """With no C compiler and an empty cache, importing crutchenv raises
-    PluginError telling the user to install a compiler."""
+    """With no C compiler and an empty cache, ``import crutchenv`` still works
+    (so ``crutchgait doctor`` can report), records the problem, and load_model
+    raises PluginError telling the user to install a compiler."""
     empty_bin = tmp_path / "bin"
     empty_bin.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("CC", "PATH")}
     env.update(CC=str(tmp_path / "no-such-cc"), PATH=str(empty_bin),
                CRUTCHGAIT_CACHE=str(tmp_path / "cache"))
     r = _fresh_python("""
+        import crutchenv
+        print("RECORDED |", crutchenv.PLUGIN_ERROR)
         try:
-            import crutchenv
+            crutchenv.load_model()
         except Exception as e:
             print(type(e).__name__, "|", e)
         else:
-            print("IMPORTED")
+            print("LOADED")
         """, env=env)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith("PluginError |"), r.stdout
-    assert "no C compiler" in r.stdout and "Install" in r.stdout, r.stdout
+    recorded, raised = r.stdout.strip().split("\n")[-2:]
+    assert recorded.startswith("RECORDED |") and "no C compiler" in recorded, r.stdout
+    assert raised.startswith("PluginError |"), r.stdout
+    assert "no C compiler" in raised and "Install" in raised, r.stdout
     assert not any((tmp_path / "cache").rglob("*.so"))
 
 

@@ -64,7 +64,7 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
-def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
+def _solve(case: str, folder: Path, force: bool, optimizer, speed: float, start=None):
     from crutchenv.model import load_model, model_parameters
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
@@ -82,7 +82,7 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
     cold = case == "low" and speed == 0.6
     solution = (optimizer.solve(options) if cold
                 else solve_default(options, optimizer=optimizer, printer=_say,
-                                   references=("low",)))
+                                   references=("low",), start=start))
     if not solution.success:
         failed = folder / f"{case}.failed.npz"
         solution.save(failed)
@@ -125,7 +125,7 @@ def _render(case, solution, path: Path, args) -> None:
     strobe = args.figures / f"{case}_strobe.png"
     plots = args.figures / f"{case}_plots.png"
     if not _fresh(strobe, path, args.force):
-        figures.strobe([solution], strobe, labels=[f"{case} SCI"])
+        figures.strobe([solution], strobe, labels=[f"{case} SCI"], spread=0.25)
         figures.plots([solution], plots, labels=[f"{case} SCI"])
         _say(f"{case}: wrote {strobe} and {plots}")
     if args.no_video:
@@ -154,7 +154,9 @@ def run(args) -> int:
     done, failed = {}, []
     for case in cases:
         try:
-            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed)
+            low = done.get("low", (None,))[0]     # high SCI starts from the low gait
+            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed,
+                                    start=low if case == "high" else None)
         except ValueError as exc:          # e.g. a speed outside the known range
             _say(f"{case}: {exc}")
             failed.append(case)
