@@ -105,7 +105,11 @@ STATE_NAMES = (
 NQ, NV, NA, NU = 5, 5, 6, 6
 NX = NQ + NV + NA
 
-U_TOL = 1e-6  # tolerance on the [0, 1] bounds of excitations/activations
+U_TOL = 1e-6  # tolerance on the [0, 1] bounds of the excitations
+# Activations of a discrete solution may leave [0, 1] slightly: the trapezoidal
+# rule lets a fast deactivation undershoot 0 where an interval is longer than
+# 2 Tdeact (a few 1e-4 at coarse meshes).  Larger excursions mean a broken file.
+ACT_TOL = 1e-2
 TIME_RTOL = 1e-9  # relative tolerance of the phase-duration bookkeeping
 
 _REGEN = "re-run `crutchgait optimize ...` to regenerate it"
@@ -206,9 +210,10 @@ def _describe(name: str, idx: tuple) -> str:
     return f" (node {idx[0]}, {cols[idx[1]]})"
 
 
-def _check_unit_interval(name: str, arr: np.ndarray, cols: Sequence[str]) -> None:
-    """Check that all entries lie in [0, 1] up to U_TOL."""
-    bad = (arr < -U_TOL) | (arr > 1 + U_TOL)
+def _check_unit_interval(name: str, arr: np.ndarray, cols: Sequence[str],
+                         tol: float = U_TOL) -> None:
+    """Check that all entries lie in [0, 1] up to `tol`."""
+    bad = (arr < -tol) | (arr > 1 + tol)
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
         raise SolutionError(
@@ -428,7 +433,7 @@ class Solution:
         self._validate_time()
         self._validate_phases()
         _check_unit_interval("u", self.u, CONTROL_NAMES)
-        _check_unit_interval("x[:, act]", self.x[:, NQ + NV:], STATE_NAMES[NQ + NV:])
+        _check_unit_interval("x[:, act]", self.x[:, NQ + NV:], STATE_NAMES[NQ + NV:], ACT_TOL)
         self._validate_scalars()
         self._validate_extra()
 

@@ -54,6 +54,7 @@ class Bounds:
     qd_max: np.ndarray = field(default_factory=lambda: np.array(
         [5.0, 3.0, 15.0, 20.0, 500 * _DEG]))
     qdd_max: float = 2000.0
+    activation_margin: float = 0.005   # activations in [-margin, 1 + margin]
     duration: tuple[float, float] = (0.02, 2.0)
 
 
@@ -266,11 +267,13 @@ class GaitProblem:
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Scaled lower and upper bounds of the decision vector."""
         b = self.bounds
-        # Activations are not bounded: with u in [0, 1] the activation dynamics keep
-        # them in [0, 1], and bounds at 0 next to u = 0 make the constraints linearly
-        # dependent (IPOPT then creeps for thousands of iterations).
-        x_lo = np.concatenate([b.q_lo, -b.qd_max, np.full(6, -np.inf)])
-        x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, np.inf)])
+        # Activations get bounds a little outside [0, 1]: with u in [0, 1] the exact
+        # dynamics keep them inside, but the trapezoidal rule lets a fast deactivation
+        # undershoot 0 on long intervals; bounds exactly at 0, next to u = 0, made IPOPT
+        # creep for thousands of iterations, and no bound would let a negative
+        # activation push.
+        x_lo = np.concatenate([b.q_lo, -b.qd_max, np.full(6, -b.activation_margin)])
+        x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, 1 + b.activation_margin)])
         lo, hi = {}, {}
         N, P = self.N, len(self.phases)
         for name, cols, l, u in (("x", N + 1, x_lo, x_hi), ("x_mid", N, x_lo, x_hi),

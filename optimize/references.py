@@ -3,10 +3,12 @@
     python -m optimize.references            # both
     python -m optimize.references low        # one
 
-"low" is a cold solve from the key-pose guess at the default options; "high"
-follows the from-scratch default path (:func:`optimize.paths.solve_default`:
-from the freshly written "low", down in speed to 0.3 m/s, down in hip strength
-to 0; several minutes).  A case is written only if it converged.
+"low" is a cold solve from the key-pose guess at the default options.  "high"
+is warm-started from the current ``high.npz`` (continuation across a model
+change), or, if that is missing or fails, follows the from-scratch default path
+(:func:`optimize.paths.solve_default`: from the freshly written "low", down in
+speed to 0.3 m/s, down the hip-strength ladder to 0; minutes, and for some
+formulations it stalls near strength 0.07, see the README).  A case is written only if it converged.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ def regenerate(names=NAMES, printer=print) -> dict:
     out = {}
     for name in names:
         options = SolveOptions(**SETTINGS[name])
-        solution = (optimizer.solve(options) if name == "low"
-                    else solve_default(options, optimizer=optimizer, printer=printer,
-                                       references=("low",)))
+        if name == "low":
+            solution = optimizer.solve(options)
+        else:
+            solution = _regenerate_high(options, optimizer, printer)
         if not solution.success:
             raise RuntimeError(f"reference {name!r} did not converge: {solution.status}")
         path = reference_path(name)
@@ -35,6 +38,28 @@ def regenerate(names=NAMES, printer=print) -> dict:
         printer(f"wrote {path}: J={solution.objective:.4f}, cycle {solution.cycle_time:.3f} s")
         out[name] = solution
     return out
+
+
+
+def _regenerate_high(options: SolveOptions, optimizer: Optimizer, printer) -> "Solution":
+    """High SCI: warm from the current shipped gait (continuation across the model
+    change), else along the from-scratch path."""
+    from crutchenv.solution import Solution, SolutionError
+
+    from .paths import solve_default
+    path = reference_path("high")
+    if path.exists():
+        try:
+            previous = Solution.load(path)
+        except SolutionError:
+            previous = None
+        if previous is not None:
+            printer(f"high: warm start from the current {path.name}")
+            solution = optimizer.solve(options, guess=previous)
+            if solution.success:
+                return solution
+            printer(f"high: {solution.status}; trying the from-scratch path")
+    return solve_default(options, optimizer=optimizer, printer=printer, references=("low",))
 
 
 if __name__ == "__main__":

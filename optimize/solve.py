@@ -249,14 +249,12 @@ class Optimizer:
         v = problem.unpack(w)
         durations = v["durations"]
         t = node_times(durations, problem.intervals)
+        # u is bounded (IPOPT may sit 1e-8 outside); activations are stored as solved
         u = np.clip(v["u"].T, 0.0, 1.0)
         x = v["x"].T.copy()
-        x[:, 10:] = np.clip(x[:, 10:], 0.0, 1.0)
         extra = {"qdd": v["qdd"].T}
         if problem.method == "hermite-simpson":
-            xm = v["x_mid"].T.copy()
-            xm[:, 10:] = np.clip(xm[:, 10:], 0.0, 1.0)
-            extra.update({"x_mid": xm, "u_mid": np.clip(v["u_mid"].T, 0, 1),
+            extra.update({"x_mid": v["x_mid"].T.copy(), "u_mid": np.clip(v["u_mid"].T, 0, 1),
                           "qdd_mid": v["qdd_mid"].T})
         last = records[-1]
         success = last["status"] == "Solve_Succeeded" and last["stage"] == "effort"

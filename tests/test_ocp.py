@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from crutchenv.model import load_model, model_parameters
-from crutchenv.solution import Solution, compare_params
+from crutchenv.solution import ACT_TOL, Solution, compare_params
 from optimize import model_functions
 from optimize.solve import Optimizer, SolveOptions
 
@@ -164,7 +164,9 @@ def check_solution(solution: Solution) -> dict:
     assert (x[-1, 0] - x[0, 0]) / t[-1] == pytest.approx(opts["speed"], abs=SPEED_TOL)
     # bounds
     assert (u >= 0).all() and (u <= 1).all()
-    assert (x[:, 10:] >= 0).all() and (x[:, 10:] <= 1).all()
+    # activations are not bounded in the NLP; the dynamics keep them in [0, 1] up to
+    # the trapezoidal rule's small undershoot of fast deactivation (ACT_TOL)
+    assert (x[:, 10:] >= -ACT_TOL).all() and (x[:, 10:] <= 1 + ACT_TOL).all()
     d = solution.phase_durations
     assert (d >= DURATION_BOUNDS[0] - 1e-9).all() and (d <= DURATION_BOUNDS[1] + 1e-9).all()
     assert d.sum() == pytest.approx(t[-1], rel=1e-12)

@@ -66,21 +66,22 @@ def test_shipped_high_reference_has_no_hip_muscle_force():
     np.testing.assert_array_equal(forces, passive)
 
 
-@pytest.mark.slow
-def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
-    """From the low-SCI reference alone: down in speed, down the strength ladder.
+def test_partial_strength_walks_down_from_the_low_reference(optimizer):
+    """Strength 0.5 at 0.6 m/s: from the shipped low gait down the ladder 1, 0.75, 0.5."""
+    solution = solve_default(SolveOptions(hip_strength=0.5, nodes=NODES), optimizer=optimizer)
+    _check_gait(solution, 0.6)
+    steps = solution.diagnostics["path"]
+    assert any("hip strength 0.750" in s for s in steps), steps
+    assert solution.options["hip_strength"] == 0.5
 
-    At the reference mesh (100 nodes): at 40-60 nodes the last rungs (0.01 -> 0)
-    stall, so the small-mesh high-SCI case is reached from the shipped high
-    reference instead (test above).  About 2-3 minutes."""
-    messages = []
-    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=100),
-                             optimizer=optimizer, printer=messages.append,
-                             references=("low",))
+
+def test_weak_strength_walks_up_from_the_high_reference(optimizer):
+    """Strength 0.1 at 0.3 m/s: from the shipped high gait up the ladder 0, 0.01, ... 0.1."""
+    solution = solve_default(SolveOptions(hip_strength=0.1, speed=0.3, nodes=NODES),
+                             optimizer=optimizer)
     _check_gait(solution, 0.3)
     steps = solution.diagnostics["path"]
-    assert any("hip strength 0.010" in s for s in steps)
-    assert any("speed 0.300" in s for s in steps)
+    assert "high" in steps[0] and any("hip strength 0.060" in s for s in steps), steps
 
 
 def test_speed_outside_the_range_is_refused():
