@@ -54,7 +54,7 @@ class Bounds:
     qd_max: np.ndarray = field(default_factory=lambda: np.array(
         [5.0, 3.0, 15.0, 20.0, 500 * _DEG]))
     qdd_max: float = 2000.0
-    activation_margin: float = 0.005   # activations in [-margin, 1 + margin]
+    activation_margin: float = 0.0     # activations in [-margin, 1 + margin]
     duration: tuple[float, float] = (0.02, 2.0)
 
 
@@ -267,11 +267,11 @@ class GaitProblem:
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Scaled lower and upper bounds of the decision vector."""
         b = self.bounds
-        # Activations get bounds a little outside [0, 1]: with u in [0, 1] the exact
-        # dynamics keep them inside, but the trapezoidal rule lets a fast deactivation
-        # undershoot 0 on long intervals; bounds exactly at 0, next to u = 0, made IPOPT
-        # creep for thousands of iterations, and no bound would let a negative
-        # activation push.
+        # Activations are bounded to [0, 1] (no negative, pushing activation), with an
+        # optional margin: the trapezoidal rule lets a fast deactivation undershoot 0 on
+        # long intervals, and bounds at exactly 0 next to u = 0 can make IPOPT creep (a
+        # margin of 0.005 avoided that, but changed which local optima the
+        # continuation paths reach: see the README).
         x_lo = np.concatenate([b.q_lo, -b.qd_max, np.full(6, -b.activation_margin)])
         x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, 1 + b.activation_margin)])
         lo, hi = {}, {}

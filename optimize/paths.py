@@ -44,7 +44,7 @@ STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved 
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.2, 1.2), "high": (0.3, 0.32)}
+KNOWN_RANGES = {"low": (0.2, 1.0), "high": (0.3, 0.32)}
 
 
 class OutsideRangeError(ValueError):

@@ -182,7 +182,7 @@ class Optimizer:
             cb = _Progress(problem.nw, problem.g.shape[0], problem.lbg, problem.ubg,
                            self.print_every, stage, self.printer)
             opts = {
-                "ipopt.tol": options.tol, "ipopt.constr_viol_tol": 0.1 * options.tol,
+                "ipopt.tol": options.tol, "ipopt.constr_viol_tol": options.tol,
                 "ipopt.max_iter": options.max_iter, "ipopt.print_level": 0,
                 "ipopt.sb": "yes", "ipopt.linear_solver": "mumps", "print_time": False,
                 "ipopt.mumps_pivot_order": 5,  # METIS: ~2.5x faster than the default here

@@ -3,7 +3,7 @@
 Without --guess, low SCI at 0.6 m/s is solved cold from the key-pose guess;
 other cases (other speeds, partial hip strength, --sci high) follow the default
 continuation path from the shipped reference gaits (optimize/paths.py).  Known
-speed ranges (default body): low SCI 0.2-1.2 m/s, high SCI 0.30-0.32 m/s; a
+speed ranges (default body): low SCI 0.2-1.0 m/s, high SCI 0.30-0.32 m/s; a
 request outside them is refused (exit 2) unless --outside-range is given.
 
 The cycle starts at crutch strike and has four phases (double support, crutch
