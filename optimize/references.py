@@ -4,11 +4,10 @@
     python -m optimize.references low        # one
 
 "low" is a cold solve from the key-pose guess at the default options.  "high"
-is warm-started from the current ``high.npz`` (continuation across a model
-change), or, if that is missing or fails, follows the from-scratch default path
-(:func:`optimize.paths.solve_default`: from the freshly written "low", down in
-speed to 0.3 m/s, down the hip-strength ladder to 0; minutes, and for some
-formulations it stalls near strength 0.07, see the README).  A case is written only if it converged.
+follows the from-scratch default path (:func:`optimize.paths.solve_default`:
+from the freshly written "low", down in speed to 0.3 m/s, down the
+hip-strength ladder to 0; about 80 s), and if that fails is warm-started from
+the current ``high.npz`` (continuation across the model change).  A case is written only if it converged.
 """
 
 from __future__ import annotations
@@ -42,25 +41,24 @@ def regenerate(names=NAMES, printer=print) -> dict:
 
 
 def _regenerate_high(options: SolveOptions, optimizer: Optimizer, printer) -> "Solution":
-    """High SCI: warm from the current shipped gait (continuation across the model
-    change), else along the from-scratch path."""
+    """High SCI: the from-scratch path (from the freshly written low gait); if that
+    fails, a warm start from the current shipped gait (continuation across the
+    model change)."""
     from crutchenv.solution import Solution, SolutionError
 
     from .paths import solve_default
+    solution = solve_default(options, optimizer=optimizer, printer=printer,
+                             references=("low",))
     path = reference_path("high")
-    if path.exists():
-        try:
-            previous = Solution.load(path)
-        except SolutionError:
-            previous = None
-        if previous is not None:
-            printer(f"high: warm start from the current {path.name}")
-            solution = optimizer.solve(options, guess=previous)
-            if solution.success:
-                return solution
-            printer(f"high: {solution.status}; trying the from-scratch path")
-    return solve_default(options, optimizer=optimizer, printer=printer, references=("low",))
-
+    if solution.success or not path.exists():
+        return solution
+    printer(f"high: the from-scratch path ended with {solution.status}; warm start from "
+            f"the current {path.name}")
+    try:
+        previous = Solution.load(path)
+    except SolutionError:
+        return solution
+    return optimizer.solve(options, guess=previous)
 
 if __name__ == "__main__":
     regenerate(sys.argv[1:] or NAMES)

@@ -84,6 +84,20 @@ def test_weak_strength_walks_up_from_the_high_reference(optimizer):
     assert "high" in steps[0] and any("hip strength 0.060" in s for s in steps), steps
 
 
+@pytest.mark.slow
+def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
+    """From the low-SCI reference alone: down in speed to 0.3 m/s, then down the
+    strength ladder to 0 (how high.npz is regenerated).  At the reference mesh of
+    100 nodes (about 80 s): at 40-60 nodes the last rungs (0.01 -> 0) stall, so the
+    small-mesh high-SCI case is reached from the shipped high gait (test above)."""
+    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=100),
+                             optimizer=optimizer, references=("low",))
+    _check_gait(solution, 0.3)
+    steps = solution.diagnostics["path"]
+    assert any("hip strength 0.010" in s for s in steps), steps
+    assert any("speed 0.300" in s for s in steps), steps
+
+
 def test_speed_outside_the_range_is_refused():
     with pytest.raises(OutsideRangeError, match="0.3-0.32 m/s"):
         check_range(SolveOptions(sci="high", speed=0.6))
