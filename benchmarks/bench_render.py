@@ -79,8 +79,7 @@ def main() -> None:
     args = ap.parse_args()
 
     sol = Solution.load(args.solution) if args.solution else synthetic_solution()
-    model = crutchenv.load_model(**{k: sol.options[k] for k in render.MODEL_OPTIONS
-                                    if sol.options.get(k) is not None})
+    model = crutchenv.model.load_model_for(sol)
     fps = 30.0
     cycles = args.frames / (fps * sol.cycle_time)
     w, h = args.width, args.height

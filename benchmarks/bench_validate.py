@@ -21,7 +21,7 @@ import argparse
 import time
 
 from crutchenv.model import load_model
-from crutchenv.replay import model_kwargs, replay
+from crutchenv.replay import replay
 from crutchenv.solution import Solution
 from optimize.validate import validate
 
@@ -51,7 +51,7 @@ def main() -> None:
         solution = Optimizer(print_every=0).solve(SolveOptions(nodes=100))
         print(f"solved the reference case (cold, 100 nodes): {time.perf_counter() - t0:.1f} s, "
               f"{solution.status}")
-    model = load_model(**model_kwargs(solution))
+    model = load_model(**solution.model_kwargs())
     print(f"solution: {solution.n_nodes} nodes, {solution.options.get('method')}, cycle "
           f"{solution.cycle_time:.3f} s")
     print(f"{'what':<28}{'wall s':>9}{'cpu s':>9}")

@@ -153,13 +153,7 @@ def model_for_reference(reference: Solution, **overrides) -> mujoco.MjModel:
     """The model the reference was solved with, from its ``options`` (sci,
     hip_strength, mass, height, crutch_length), with ``overrides`` (arguments of
     :func:`crutchenv.load_model`) on top."""
-    opts = reference.options or {}
-    kwargs = {"sci": opts.get("sci", "low"), "hip_strength": opts.get("hip_strength"),
-              "mass": opts.get("mass", _model.REFERENCE_MASS),
-              "height": opts.get("height", _model.REFERENCE_HEIGHT),
-              "crutch_length": opts.get("crutch_length")}
-    kwargs.update(overrides)
-    return _model.load_model(**kwargs)
+    return _model.load_model_for(reference, **overrides)
 
 
 def _locate(t_nodes: np.ndarray, tc) -> tuple[np.ndarray, np.ndarray]:

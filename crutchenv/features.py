@@ -10,15 +10,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .model import ACTUATORS, load_model
+from .model import ACTUATORS, load_model_for
 from .solution import Solution
-
-MODEL_KEYS = ("sci", "hip_strength", "mass", "height", "crutch_length")
-
-
-def model_for(solution: Solution) -> mujoco.MjModel:
-    """The model a solution was solved with, rebuilt from its options."""
-    return load_model(**{k: solution.options[k] for k in MODEL_KEYS if k in solution.options})
 
 
 def node_forces(solution: Solution, model: mujoco.MjModel) -> dict[str, np.ndarray]:
@@ -41,7 +34,7 @@ def _range_deg(values: np.ndarray) -> list[float]:
 
 def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> dict:
     """Scalar features of one gait cycle (JSON-serializable)."""
-    model = model if model is not None else model_for(solution)
+    model = model if model is not None else load_model_for(solution)
     weight = float(np.sum(model.body_mass) * np.linalg.norm(model.opt.gravity))
     forces = node_forces(solution, model)
     durations = dict(zip(solution.phase_names, solution.phase_durations.tolist()))

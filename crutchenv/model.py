@@ -277,6 +277,12 @@ def load_model(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS
     return spec.compile()
 
 
+def load_model_for(solution, **overrides) -> mujoco.MjModel:
+    """The model a :class:`crutchenv.solution.Solution` was solved with (its
+    recorded options), with ``overrides`` (arguments of :func:`load_model`) on top."""
+    return load_model(**{**solution.model_kwargs(), **overrides})
+
+
 # ----------------------------------------------------------------------------- reading
 
 def plugin_config(model: mujoco.MjModel, instance: int) -> dict[str, str]:

@@ -817,7 +817,6 @@ def _playback_grf(model, qpos, qvel, act) -> dict[str, np.ndarray]:
     return out
 
 
-MODEL_OPTIONS = ("sci", "hip_strength", "mass", "height", "crutch_length")
 
 
 def model_for(solution: Solution) -> mujoco.MjModel:
@@ -827,9 +826,7 @@ def model_for(solution: Solution) -> mujoco.MjModel:
     ones keep their defaults).  Warns if the compiled model's parameters
     differ from the ones the solution was solved with.
     """
-    opts = {k: solution.options[k] for k in MODEL_OPTIONS
-            if solution.options.get(k) is not None}
-    model = _model.load_model(**opts)
+    model = _model.load_model_for(solution)
     if solution.model_params:
         try:
             solution.check_model(_model.model_parameters(model))

@@ -58,7 +58,6 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
                "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
                "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
-MODEL_OPTION_KEYS = ("sci", "hip_strength", "mass", "height", "crutch_length")
 # parameters that differ, by construction, between a plugin-contact solution and
 # the same model with MuJoCo's native contacts (crutchenv.model._set_contact_mode)
 NATIVE_CONTACT_DIFFERENCES = (("contact", "stiffness"), ("contact", "offground_stiffness"),
@@ -154,11 +153,6 @@ def control_schedule(solution: Solution, dt: float = 1e-4) -> ControlSchedule:
 
 
 # ----------------------------------------------------------------------------- model
-
-def model_kwargs(solution: Solution) -> dict:
-    """``crutchenv.load_model`` arguments recorded in ``solution.options``."""
-    return {k: solution.options[k] for k in MODEL_OPTION_KEYS if k in solution.options}
-
 
 def _masked(params: dict, reference: dict, paths) -> dict:
     """Copy of ``params`` with the entries at ``paths`` taken from ``reference``."""
@@ -374,7 +368,7 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
         raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got "
                          f"{integrator!r}")
     if model is None:
-        model = load_model(**model_kwargs(solution), contact=contact)
+        model = load_model(**solution.model_kwargs(), contact=contact)
     diffs = check_replay_model(solution, model, contact, allow_mismatch)
     m = copy.deepcopy(model)     # the caller's model keeps its timestep and integrator
     m.opt.integrator = INTEGRATORS[integrator]

@@ -105,6 +105,8 @@ STATE_NAMES = (
 NQ, NV, NA, NU = 5, 5, 6, 6
 NX = NQ + NV + NA
 
+# solve options that are arguments of crutchenv.load_model
+MODEL_OPTION_KEYS = ("sci", "hip_strength", "mass", "height", "crutch_length")
 U_TOL = 1e-6  # tolerance on the [0, 1] bounds of the excitations
 # Activations of a discrete solution may leave [0, 1] slightly: the trapezoidal
 # rule lets a fast deactivation undershoot 0 where an interval is longer than
@@ -661,6 +663,10 @@ class Solution:
         return n0 + i, w
 
     # ---- model compatibility -------------------------------------------
+
+    def model_kwargs(self) -> dict:
+        """The ``crutchenv.load_model`` arguments recorded in ``options``."""
+        return {k: self.options[k] for k in MODEL_OPTION_KEYS if k in self.options}
 
     def check_model(self, params: dict, rtol: float = 1e-9, max_listed: int = 10) -> None:
         """Raise :class:`SolutionError` if ``params`` differ from ``model_params``.

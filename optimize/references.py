@@ -16,12 +16,14 @@ import sys
 
 from crutchenv.references import NAMES, SETTINGS, reference_path
 
+from crutchenv.solution import Solution, SolutionError
+
+from .paths import solve_default
 from .solve import Optimizer, SolveOptions
 
 
 def regenerate(names=NAMES, printer=print) -> dict:
     """Solve and write the reference cases; returns {name: Solution}."""
-    from .paths import solve_default
     optimizer = Optimizer(print_every=0)
     out = {}
     for name in names:
@@ -40,13 +42,10 @@ def regenerate(names=NAMES, printer=print) -> dict:
 
 
 
-def _regenerate_high(options: SolveOptions, optimizer: Optimizer, printer) -> "Solution":
+def _regenerate_high(options: SolveOptions, optimizer: Optimizer, printer) -> Solution:
     """High SCI: the from-scratch path (from the freshly written low gait); if that
     fails, a warm start from the current shipped gait (continuation across the
     model change)."""
-    from crutchenv.solution import Solution, SolutionError
-
-    from .paths import solve_default
     solution = solve_default(options, optimizer=optimizer, printer=printer,
                              references=("low",))
     path = reference_path("high")

@@ -51,7 +51,7 @@ import numpy as np
 
 from crutchenv.model import load_model
 from crutchenv.replay import (ContactReader, FallCriteria, Replay, control_schedule,
-                              model_kwargs, replay, replay_intervals)
+                              replay, replay_intervals)
 from crutchenv.solution import ANGLE_COORDS, COORD_NAMES, CONTROL_NAMES, STATE_NAMES, Solution
 
 from .dynamics import model_functions
@@ -384,7 +384,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     if not integrate:
         tol["model_integration_mm"] = tol["model_integration_deg"] = None
     wall0 = time.perf_counter()
-    model = model if model is not None else load_model(**model_kwargs(solution))
+    model = model if model is not None else load_model(**solution.model_kwargs())
     rep = replay(solution, model, cycles=cycles, dt=dt, allow_mismatch=allow_mismatch,
                  fall=fall)
     functions = model_functions(model)
@@ -429,7 +429,7 @@ def _model_integration(solution, rep, functions, dt) -> dict:
 def _native(solution, rep_plugin, grf_ref, cycles, dt, fall) -> dict:
     """The replay with MuJoCo's native contacts, and its difference from the
     plugin replay over the first cycle."""
-    native_model = load_model(**model_kwargs(solution), contact="native")
+    native_model = load_model(**solution.model_kwargs(), contact="native")
     rep = replay(solution, native_model, cycles=cycles, dt=dt, contact="native", fall=fall)
     out = replay_report(solution, rep, grf_ref)
     n1, s1 = rep.nodes_reached(0)
@@ -577,7 +577,7 @@ def refine(solution: Solution, nodes=(50, 100, 200),
                    "status": sol.status, "iterations": sol.iterations, "solve_s": solve_s,
                    "objective": sol.objective, "cycle_time_s": sol.cycle_time,
                    "crutch_stance_fraction": sol.crutch_stance_fraction}
-            model = load_model(**model_kwargs(sol))
+            model = load_model(**sol.model_kwargs())
             rep = replay(sol, model, cycles=1, dt=dt)
             nodes_ok, samples = rep.nodes_reached(0)
             dev = _deviation(rep.x[samples], sol.x[nodes_ok])
