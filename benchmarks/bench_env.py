@@ -28,15 +28,14 @@ import mujoco
 import numpy as np
 
 import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
-from crutchenv.env import ACCURATE_PHYSICS
+from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS
 
 # (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
 # control, 200 Euler steps of 0.05 ms; a fifth of the steps), Walker2d-v5 (125 Hz)
 # and the fast setting (5 RK4 steps of 2 ms per control step)
-FAST = {"timestep": 2e-3, "integrator": "RK4"}
 ENVS = (("CrutchGait-v0", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
-        ("CrutchGait fast", "CrutchGait-v0", FAST, 1.0))
+        ("CrutchGait fast", "CrutchGait-v0", FAST_PHYSICS, 1.0))
 
 
 def run_steps(env: gym.Env, n: int) -> float:

@@ -201,7 +201,8 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
                "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
 # the simulation settings faithful to the contact law (see the physics caveat)
-ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}
+ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # the default: faithful
+FAST_PHYSICS = {"timestep": 2e-3, "integrator": "RK4"}        # ~5x faster; contacts slide
 MAX_EPISODE_STEPS = 1000
 DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
 NQ, NV, NA = 5, 5, 6
@@ -737,5 +738,5 @@ def register_envs() -> None:
 
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
-           "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "INTEGRATORS",
+           "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "FAST_PHYSICS", "INTEGRATORS",
            "CONTROL_PERIOD"]

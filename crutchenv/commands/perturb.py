@@ -22,9 +22,9 @@ all of it.  Progress goes to stderr.  The trials run in parallel, one process
 per core by default (--workers 1: serially).
 
 The simulation is the faithful one (semi-implicit Euler at 0.05 ms,
-crutchenv.env.ACCURATE_PHYSICS); --fast-physics uses the environment's
-default 2 ms RK4, in which the crutch tips and feet slide (see the physics
-caveat in crutchenv/env.py).  The full battery of one low-SCI solution is 48
+crutchenv.env.ACCURATE_PHYSICS, the environment's default); --fast-physics
+uses 2 ms RK4 (FAST_PHYSICS), in which the crutch tips and feet slide (see the
+simulation paragraph of crutchenv/env.py).  The full battery of one low-SCI solution is 48
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
@@ -58,8 +58,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--impulses", type=str, default=None, metavar="J,J,...",
                         help="push impulses, N s (default 5,10,20,40,80)")
     parser.add_argument("--fast-physics", action="store_true",
-                        help="simulate with the environment's default 2 ms RK4 (fast, "
-                             "but the contacts slide) instead of 0.05 ms Euler")
+                        help="simulate with 2 ms RK4 (crutchenv.env.FAST_PHYSICS: fast, "
+                             "but the contacts slide) instead of the default 0.05 ms Euler")
     parser.add_argument("--gains-cache", type=Path, default=None, metavar="DIR",
                         help="keep the controller gains in DIR (gains_<hash>.npz) and "
                              "reuse them on later runs")
@@ -211,7 +211,7 @@ def _impulses(text: str | None):
 def run(args) -> int:
     from crutchenv import perturb as pt
     from crutchenv.controller import GaitController
-    from crutchenv.env import ACCURATE_PHYSICS, CONTROL_PERIOD
+    from crutchenv.env import ACCURATE_PHYSICS, CONTROL_PERIOD, FAST_PHYSICS
     from crutchenv.solution import Solution
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -221,7 +221,7 @@ def run(args) -> int:
     if cycles < 1:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
-    physics = {} if args.fast_physics else dict(ACCURATE_PHYSICS)
+    physics = dict(FAST_PHYSICS if args.fast_physics else ACCURATE_PHYSICS)
     labels = _labels(args.solutions)
     solutions = {label: Solution.load(path) for label, path in zip(labels, args.solutions)}
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
