@@ -7,8 +7,9 @@ Rows (low SCI, 0.6 m/s, the reference mesh of 100 nodes unless --nodes):
 3. Hermite-Simpson warm-started from row 1's solution;
 4. trapezoidal warm re-solve at a new speed, 0.6 -> 0.65 m/s, from row 1 with
    the same Optimizer (built problem and solver reused, as in a speed sweep);
-5. high SCI by ``optimize.paths.solve_default`` if that exists (continuation
-   in hip strength; can take minutes: --skip-high).
+5. high SCI at 0.6 m/s by ``optimize.paths.solve_default`` (the default path:
+   a warm re-solve of the shipped high-SCI gait), target < 20 s (issue 5);
+6. high SCI at 0.6 m/s cold from the key-pose guess (--skip-high skips 5-6).
 
 ``build`` is the NLP transcription (GaitProblem), ``total`` the whole call
 (model, build, IPOPT solver creation, all stages), ``ipopt`` the stages alone.
@@ -24,7 +25,7 @@ import time
 
 from optimize.solve import Optimizer, SolveOptions
 
-COLD_TARGET, WARM_TARGET = 15.0, 3.0   # s
+COLD_TARGET, WARM_TARGET, HIGH_TARGET = 15.0, 3.0, 20.0   # s
 
 
 def _row(label: str, solution, total: float, target: float | None) -> dict:
@@ -93,20 +94,16 @@ def main() -> None:
     if args.skip_high:
         notes.append("high SCI skipped (--skip-high)")
     else:
-        try:
-            from optimize.paths import solve_default
-        except ImportError:
-            notes.append("high SCI skipped: optimize.paths.solve_default does not exist yet")
-        else:
-            opt = make()
-            t0 = time.perf_counter()
-            sol = solve_default(SolveOptions(sci="high", speed=0.6, nodes=n), optimizer=opt,
-                                printer=lambda s: None)
-            rows.append(_row(f"high SCI {n}, solve_default", sol, time.perf_counter() - t0,
-                             None))
-            notes.append("high SCI path: " + "; ".join(sol.diagnostics.get("path", [])))
-            if "range_note" in sol.diagnostics:
-                notes.append("high SCI: " + sol.diagnostics["range_note"])
+        from optimize.paths import solve_default
+        high = SolveOptions(sci="high", speed=0.6, nodes=n)
+        t0 = time.perf_counter()
+        sol = solve_default(high, optimizer=make(), printer=lambda s: None)
+        rows.append(_row(f"high SCI {n}, default path", sol, time.perf_counter() - t0,
+                         HIGH_TARGET))
+        _print(rows[-1:])
+        notes.append("high SCI path: " + "; ".join(sol.diagnostics.get("path", [])))
+        sol, t = _timed(make(), high)
+        rows.append(_row(f"high SCI {n}, cold", sol, t, HIGH_TARGET))
     print()
     _print(rows)
     for note in notes:

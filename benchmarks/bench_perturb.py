@@ -31,7 +31,7 @@ from crutchenv.solution import Solution
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("solution", type=Path, nargs="?", default=reference_path("low"))
+    parser.add_argument("solution", type=Path, nargs="?", default=reference_path("low_noslip"))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--quick", action="store_true", help="3 trials, 2 cycles after")
     args = parser.parse_args()

@@ -15,13 +15,14 @@ muscle effort without falling.
 An optimized gait (a :class:`crutchenv.solution.Solution`) can be the
 *reference*: the episode then starts at its crutch strike, the observation
 carries the gait phase, and an optional reward term tracks it.  By default
-(``reference=None``) it is the shipped reference gait of the SCI level,
-:func:`crutchenv.references.reference_path` ``(sci)``: ``crutchenv/data/low.npz``
+(``reference=None``) it is the shipped gait of the SCI level named in
+:data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low_noslip.npz``
 (so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
-gait at 0.6 m/s) and ``crutchenv/data/high.npz``.  Where that file is not
-shipped (yet) -- ``high.npz`` until the high-SCI reference is generated --
-the episode starts from the MJCF keyframe ``stand`` instead, with no phase
-in the observation.  :func:`default_reference_path` tells which.
+gait at 0.6 m/s, its stance contacts held, which the controller stabilizes)
+and ``crutchenv/data/high.npz``.  Where that file is not shipped (a package
+being regenerated), the episode starts from the MJCF keyframe ``stand``
+instead, with no phase in the observation.  :func:`default_reference_path`
+tells which.
 The reference is used as it is, whatever the other model arguments
 (``hip_strength``, ``mass``...): a different body walks the same
 planned gait (``check_reference_model=True`` refuses that instead).
@@ -211,13 +212,13 @@ _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 
 def default_reference_path(sci: str = "low") -> Path | None:
-    """The packaged default reference gait for an SCI level if it is shipped:
-    :func:`crutchenv.references.reference_path` (``crutchenv/data/low.npz``,
-    ``high.npz``); None if that file does not exist (yet) or ``sci`` is not a
-    reference case (``load_model`` then reports the bad ``sci``)."""
-    if sci not in _references.NAMES:
+    """The packaged default reference gait for an SCI level if it is shipped
+    (``crutchenv/data/low_noslip.npz``, ``high.npz``: ``ENV_REFERENCES``); None
+    if that file does not exist or ``sci`` is not a reference case
+    (``load_model`` then reports the bad ``sci``)."""
+    if sci not in _references.ENV_REFERENCES:
         return None
-    path = _references.reference_path(sci)
+    path = _references.reference_path(_references.ENV_REFERENCES[sci])
     return path if path.is_file() else None
 
 

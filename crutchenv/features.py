@@ -14,18 +14,54 @@ from .model import ACTUATORS, load_model_for
 from .solution import Solution
 
 
-def node_forces(solution: Solution, model: mujoco.MjModel) -> dict[str, np.ndarray]:
-    """Ground reaction forces (N) at the nodes: ``foot`` and ``crutch_tip``, (N, 2) [Fx, Fy]."""
+CONTACT_SITES = ("foot", "crutch_tip")
+LOADED_BW = 0.05   # a contact point carries load above this fraction of body weight
+
+
+def node_forces(solution: Solution, model: mujoco.MjModel,
+                velocities: bool = False) -> dict[str, np.ndarray]:
+    """Ground reaction forces (N) at the nodes: ``foot`` and ``crutch_tip``, (N, 2) [Fx, Fy].
+
+    With ``velocities``, also ``foot_velocity`` and ``crutch_tip_velocity``:
+    the points' horizontal velocity (m/s, forward +), (N,).
+    """
     from .model import plugin_outputs
     data = mujoco.MjData(model)
-    out = {"foot": [], "crutch_tip": []}
+    out = {k: [] for k in CONTACT_SITES}
+    vel = {k: [] for k in CONTACT_SITES}
+    jac = np.zeros((3, model.nv))
     for x, u in zip(solution.x, solution.u):
         data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
         mujoco.mj_forward(model, data)
         outputs = plugin_outputs(model, data)
-        out["foot"].append(outputs["grf_foot"])
-        out["crutch_tip"].append(outputs["grf_crutch_tip"])
-    return {k: np.array(v) for k, v in out.items()}
+        for site in CONTACT_SITES:
+            out[site].append(outputs[f"grf_{site}"])
+            if velocities:
+                mujoco.mj_jacSite(model, data, jac, None,
+                                  mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site))
+                vel[site].append(float(jac[0] @ data.qvel))
+    result = {k: np.array(v) for k, v in out.items()}
+    if velocities:
+        result.update({f"{k}_velocity": np.array(v) for k, v in vel.items()})
+    return result
+
+
+def sliding(solution: Solution, forces: dict[str, np.ndarray], weight: float) -> dict:
+    """How much each contact point slides (the smooth friction law needs some slip
+    to make any friction force, and lets a lightly loaded point skate).
+
+    ``friction_work_J``: energy the friction force dissipates over the cycle,
+    integral of |Fx vx| dt (J).  ``loaded_slide_m``: distance the point slides
+    while it carries more than LOADED_BW body weights (m).
+    """
+    t = solution.t
+    work, slide = {}, {}
+    for site in CONTACT_SITES:
+        fx, fy = forces[site][:, 0], forces[site][:, 1]
+        vx = forces[f"{site}_velocity"]
+        work[site] = float(np.trapezoid(np.abs(fx * vx), t))
+        slide[site] = float(np.trapezoid(np.abs(vx) * (fy > LOADED_BW * weight), t))
+    return {"friction_work_J": work, "loaded_slide_m": slide}
 
 
 def _range_deg(values: np.ndarray) -> list[float]:
@@ -36,7 +72,7 @@ def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> di
     """Scalar features of one gait cycle (JSON-serializable)."""
     model = model if model is not None else load_model_for(solution)
     weight = float(np.sum(model.body_mass) * np.linalg.norm(model.opt.gravity))
-    forces = node_forces(solution, model)
+    forces = node_forces(solution, model, velocities=True)
     durations = dict(zip(solution.phase_names, solution.phase_durations.tolist()))
     double_support = {k: v for k, v in durations.items() if k.startswith("double_support")}
     # time-mean activation (trapezoid over the nodes)
@@ -61,6 +97,7 @@ def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> di
         "peak_tip_force_N": float(forces["crutch_tip"][:, 1].max()),
         "peak_foot_force_bw": float(forces["foot"][:, 1].max() / weight),
         "peak_tip_force_bw": float(forces["crutch_tip"][:, 1].max() / weight),
+        **sliding(solution, forces, weight),
         "effort_J": solution.objective,
     }
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from .phases import Phase
 
-PENETRATION = 0.01  # m, contact depth of a supporting point in the guess
+PENETRATION = 0.005  # m, contact depth of a supporting point in the guess
 ACTIVATION = 0.1
 
 _DEG = math.pi / 180

@@ -56,6 +56,12 @@ class Bounds:
     qdd_max: float = 2000.0
     activation_margin: float = 0.0     # activations in [-margin, 1 + margin]
     duration: tuple[float, float] = (0.02, 2.0)
+    # Longest mesh interval, s (None: no limit).  A phase of n intervals lasts at
+    # most n * max_step: the stance contacts ring at a period of about 0.15 s,
+    # which the trapezoidal rule resolves only on short intervals.  It binds on
+    # coarse meshes, where the optimizer otherwise stretches a double support to
+    # the 2 s bound and rests on its unresolved dynamics.
+    max_step: float | None = 0.1
 
 
 class GaitProblem:
@@ -76,7 +82,7 @@ class GaitProblem:
 
     def __init__(self, functions, phases: tuple[Phase, ...], intervals: list[int],
                  method: str = "trapezoidal", p: int = 2, bounds: Bounds | None = None,
-                 max_slip: float | None = 0.05):
+                 max_slip: float | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if len(intervals) != len(phases):
@@ -123,8 +129,12 @@ class GaitProblem:
         F = self._state_derivative(X, U, A, N + 1)
         g, lbg, ubg = [], [], []
 
-        def add(expr, lo, hi):
+        groups = self.constraint_groups = {}   # label -> list of row index arrays
+
+        def add(expr, lo, hi, label):
             expr = ca.vec(expr)
+            start = sum(e.shape[0] for e in g)
+            groups.setdefault(label, []).append(np.arange(start, start + expr.shape[0]))
             g.append(expr)
             lbg.append(np.broadcast_to(lo, expr.shape[0]).astype(float))
             ubg.append(np.broadcast_to(hi, expr.shape[0]).astype(float))
@@ -136,36 +146,37 @@ class GaitProblem:
             H = ca.repmat(h, 16, 1)
             mid = Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (F[:, :-1] - F[:, 1:])
             simpson = X[:, 1:] - X[:, :-1] - H / 6 * (F[:, :-1] + 4 * Fm + F[:, 1:])
-            add(mid / ca.repmat(sx, 1, N), 0, 0)
-            add(simpson / ca.repmat(sx, 1, N), 0, 0)
-            add(self._residual(Xm, Am, N), 0, 0)
+            add(mid / ca.repmat(sx, 1, N), 0, 0, "collocation")
+            add(simpson / ca.repmat(sx, 1, N), 0, 0, "collocation")
+            add(self._residual(Xm, Am, N), 0, 0, "dynamics")
         else:
             H = ca.repmat(h, 16, 1)
             trap = X[:, 1:] - X[:, :-1] - H / 2 * (F[:, :-1] + F[:, 1:])
-            add(trap / ca.repmat(sx, 1, N), 0, 0)
-        add(self._residual(X, A, N + 1), 0, 0)
+            add(trap / ca.repmat(sx, 1, N), 0, 0, "collocation")
+        add(self._residual(X, A, N + 1), 0, 0, "dynamics")
 
         # contact heights by phase
         heights = self.f.contact_heights.map(N + 1)(X[:5, :]) / SCALE_HEIGHT  # rows foot, tip
         for node, rules in self._node_rules().items():
             for row, point in ((0, "foot"), (1, "tip")):
                 lo, hi = {"eq": (0, 0), "on": (-np.inf, 0), "off": (0, np.inf)}[rules[point]]
-                add(heights[row, node], lo, hi)
+                add(heights[row, node], lo, hi, f"{point} height")
         if self.max_slip is not None:
             self._add_no_slip(add, X, self._node_rules())
         if hs:
             mid_heights = self.f.contact_heights.map(N)(Xm[:5, :]) / SCALE_HEIGHT
             for i, phase in enumerate(self._interval_phase()):
                 for row, on in ((0, phase.foot_on), (1, phase.tip_on)):
-                    add(mid_heights[row, i], -np.inf if on else 0, 0 if on else np.inf)
+                    add(mid_heights[row, i], -np.inf if on else 0, 0 if on else np.inf,
+                        "foot height" if row == 0 else "tip height")
         # crutch strike at node 0: tip moving down or still
         _, vel = self.f.contact_kinematics(X[:5, 0], X[5:10, 0])
-        add(vel[1, 1], -np.inf, 0)
+        add(vel[1, 1], -np.inf, 0, "crutch strike")
         # periodicity (all but root_x) and speed
-        add((X[1:, N] - X[1:, 0]) / sx[1:], 0, 0)
-        add(U[:, N] - U[:, 0], 0, 0)
+        add((X[1:, N] - X[1:, 0]) / sx[1:], 0, 0, "periodicity")
+        add(U[:, N] - U[:, 0], 0, 0, "periodicity")
         tf = ca.sum1(T)
-        add(X[0, N] - X[0, 0] - speed * tf, 0, 0)
+        add(X[0, N] - X[0, 0] - speed * tf, 0, 0, "speed")
 
         # cost
         effort = ca.sum1(X[10:16, :] ** self.p)          # 1 x (N+1)
@@ -197,7 +208,7 @@ class GaitProblem:
         for node, rule in rules.items():
             for row, point in ((0, "foot"), (1, "tip")):
                 if rule[point] == "on":
-                    add(vel[row, 2 * node], -self.max_slip, self.max_slip)
+                    add(vel[row, 2 * node], -self.max_slip, self.max_slip, f"{point} slip")
 
     def _var(self, name, shape, scale) -> None:
         """Declare a scaled decision variable block."""
@@ -286,6 +297,8 @@ class GaitProblem:
         lo["x"][0, 0] = hi["x"][0, 0] = 0.0          # root_x(0) = 0
         lo["durations"] = np.full(P, b.duration[0])
         hi["durations"] = np.full(P, b.duration[1])
+        if b.max_step is not None:
+            hi["durations"] = np.minimum(hi["durations"], b.max_step * np.array(self.intervals))
         names = [n for n, _, _ in self._syms]
         return (self.pack({n: lo[n] for n in names}), self.pack({n: hi[n] for n in names}))
 
@@ -293,3 +306,11 @@ class GaitProblem:
         """Max violation of the (scaled) constraints at w."""
         g = np.asarray(ca.Function("g", [self._w, self.nlp["p"]], [self.g])(w, params)).ravel()
         return float(np.max(np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)))
+
+    def violations(self, w: np.ndarray, params) -> dict[str, float]:
+        """Max violation of the (scaled) constraints at w, by constraint group
+        ("collocation", "dynamics", "foot height", "tip slip", "periodicity", ...)."""
+        g = np.asarray(ca.Function("g", [self._w, self.nlp["p"]], [self.g])(w, params)).ravel()
+        viol = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
+        return {label: float(np.max(viol[np.concatenate(rows)]))
+                for label, rows in self.constraint_groups.items()}

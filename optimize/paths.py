@@ -1,22 +1,17 @@
 """Default solution paths: how a case is reached without user help (MODEL.md sec. 9).
 
-A cold solve from the key-pose guess works for low SCI near the default speed.
+Both reference cases converge cold from the key-pose guess at the default
+0.6 m/s (low SCI in about 20 s, high SCI in about 45 s at 100 nodes), and
+their converged gaits are shipped (``crutchenv/data/low.npz``, ``high.npz``).
 Everything else is reached by *continuation*: a chain of warm-started solves,
-each changing one thing a little from a converged neighbour.
-
-With the shipped reference gaits (``crutchenv/data/low.npz``, ``high.npz``):
+each changing one thing a little from a converged neighbour:
 
 1. start from the shipped reference nearest in hip strength (``low`` for a
-   strength >= 0.5, else ``high``) and re-solve it with the requested body,
-   mesh, method and cost exponent;
-2. walk the speed to the requested one in steps of at most ``SPEED_STEP``;
-3. walk the hip strength to the requested one along ``STRENGTH_LADDER``.
-
-From scratch (no shipped ``high``; this is how it is regenerated): from the low
-reference, walk the speed down to ``SLOW_SPEED``, the strength down the ladder
-to the target (slow gaits leave the shoulders time to do the hip muscles'
-work), then the speed up to the requested one.  Faster, the strength
-continuation stalls near 0.2 (the shoulder torques saturate).
+   strength >= 0.5, else ``high``; without one, a cold solve of that case at
+   0.6 m/s) and re-solve it with the requested body, mesh, method and cost;
+2. walk the hip strength to the requested one along ``STRENGTH_LADDER``
+   (down from ``low``, up from ``high``), at the reference speed;
+3. walk the speed to the requested one in steps of at most ``SPEED_STEP``.
 
 A step that fails is retried with half the step, up to ``MAX_HALVINGS`` times.
 The path taken is recorded in ``solution.diagnostics["path"]``.
@@ -30,13 +25,12 @@ from typing import Callable
 
 import numpy as np
 
-from crutchenv.references import reference_path
+from crutchenv.references import SETTINGS, reference_path
 from crutchenv.solution import Solution
 
 from .solve import Optimizer, SolveOptions
 
 SPEED_STEP = 0.05       # m/s
-SLOW_SPEED = 0.3        # m/s: where the strength continuation to 0 converges
 STRENGTH_LADDER = (1.0, 0.75, 0.5, 0.35, 0.25, 0.15, 0.1, 0.06, 0.03, 0.01, 0.0)
 MAX_HALVINGS = 2
 STEP_MAX_ITER = 1500    # IPOPT iterations allowed per continuation step
@@ -44,7 +38,7 @@ STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved 
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.2, 1.0), "high": (0.3, 0.32)}
+KNOWN_RANGES = {"low": (0.2, 1.0), "high": (0.35, 0.66)}
 
 
 class OutsideRangeError(ValueError):
@@ -78,9 +72,13 @@ def target_strength(options: SolveOptions) -> float | None:
     return float(arr[0]) if np.all(arr == arr[0]) else None
 
 
-def _with_strength(options: SolveOptions, strength: float) -> SolveOptions:
-    if strength == 0.0 and options.sci == "high":
-        return options.replace(hip_strength=None)
+def _with_strength(options: SolveOptions, strength: float | None) -> SolveOptions:
+    """`options` with one hip strength for all muscles (0 is high SCI, 1 low SCI);
+    None keeps the options' own strengths."""
+    if strength is None:
+        return options
+    if strength == 0.0:
+        return options.replace(sci="high", hip_strength=None)
     return options.replace(sci="low", hip_strength=None if strength == 1.0 else strength)
 
 
@@ -148,13 +146,13 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
                   check: bool = True, start: Solution | None = None) -> Solution:
     """Solve `options` along the default path; returns the final Solution.
 
-    `references` names the shipped reference gaits the path may start from
-    (``("low",)`` forces the from-scratch route for reduced strength).
-    With `check`, a reference case outside its known speed range is refused at
-    once (:func:`check_range`) instead of failing after minutes of solves.
-    `start` replaces the shipped low-SCI reference by another converged
-    full-strength solution of the same phase sequence (e.g. one at the target
-    speed already).  ``solution.solve_time`` is the time of the whole path.
+    `references` names the shipped reference gaits the path may start from:
+    ``("low",)`` makes every strength walk down from the low-SCI gait (the
+    continuation 1 -> 0).  With `check`, a reference case outside its known
+    speed range is refused at once (:func:`check_range`) instead of failing
+    after minutes of solves.  `start` replaces the shipped reference by another
+    converged solution of the same phase sequence (e.g. one solved just before).
+    ``solution.solve_time`` is the time of the whole path.
 
     ``solution.success`` is False if a step could not be completed;
     ``diagnostics["path"]`` lists the steps and, on failure,
@@ -166,39 +164,21 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     optimizer = optimizer or Optimizer()
     path = _Path(optimizer, printer or optimizer.printer)
     strength = target_strength(options)
-    low = start if start is not None else _reference("low") if "low" in references else None
-    high = _reference("high") if "high" in references else None
-    use_high = high is not None and strength is not None and strength < 0.5
-    first = high if use_high else low
-    if first is not None and first.options.get("phases") != options.phases:
-        first = None
-    if first is None:
-        path.say("path: cold solve of low SCI at 0.6 m/s (no matching shipped reference)")
-        first = optimizer.solve(options.replace(sci="low", hip_strength=None, speed=0.6))
-        start_strength = 1.0
-    else:
-        origin = ("the given solution" if first is start else
-                  f"the shipped reference {'high' if use_high else 'low'}")
-        path.say(f"path: start from {origin} ({first.options['speed']} m/s)")
-        start_strength = 0.0 if use_high else 1.0
-    solution = first
+    solution = _start(options, strength, references, start, optimizer, path)
+    start_strength = target_strength(SolveOptions.from_dict(solution.options))
     base = _with_strength(options.replace(speed=solution.options["speed"]), start_strength)
     if solution.success and solution.options != base.to_dict():
         solution = path.step(base, solution, "re-solve with the requested settings")
-    slow_route = strength is not None and strength < 0.4 and start_strength == 1.0
-    if solution.success and slow_route:
-        v0 = solution.options["speed"]
-        solution = path.walk(solution, lambda v: _with_strength(options.replace(speed=v), 1.0),
-                             _speeds(v0, SLOW_SPEED), "speed")
-    if solution.success and strength is not None and strength != start_strength:
+    if solution.success and None not in (strength, start_strength) and strength != start_strength:
         v = solution.options["speed"]
         solution = path.walk(solution, lambda s: _with_strength(options.replace(speed=v), s),
                              _ladder(start_strength, strength), "hip strength")
     if solution.success:
         solution = path.walk(solution, lambda v: options.replace(speed=v),
                              _speeds(solution.options["speed"], options.speed), "speed")
-    if solution.success and solution.options != options.to_dict():
-        solution = path.step(options, solution, "final")
+    if solution.success and (solution.options != options.to_dict() or len(path.log) == 1):
+        # (a shipped reference asked for as it is is re-solved, not just returned)
+        solution = path.step(options, solution, "final" if len(path.log) > 1 else "re-solve")
     solution.diagnostics["path"] = path.log
     solution.diagnostics["last_step_time"] = solution.solve_time
     solution.solve_time = time.perf_counter() - t_start
@@ -207,15 +187,40 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     return solution
 
 
+def _start(options: SolveOptions, strength: float | None, references, start,
+           optimizer: Optimizer, path: _Path) -> Solution:
+    """The first solution of a path: `start`; else the allowed shipped reference
+    nearest in strength; else a cold solve of the nearest reference case."""
+    if start is not None:
+        path.say(f"path: start from the given solution ({start.options['speed']} m/s)")
+        return start
+    nearest = "high" if strength is not None and strength < 0.5 else "low"
+    for name in sorted(references, key=lambda n: n != nearest):
+        first = _reference(name)
+        if first is not None and first.options.get("phases") == options.phases:
+            path.say(f"path: start from the shipped reference {name} "
+                     f"({first.options['speed']} m/s)")
+            return first
+    ref = SolveOptions(**SETTINGS[nearest])
+    cold = _with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
+    path.say(f"path: cold solve of {nearest} SCI at {ref.speed} m/s from the key-pose guess")
+    solution = optimizer.solve(cold)
+    path.say(f"path: cold solve: {solution.status} ({solution.iterations} it, "
+             f"{solution.solve_time:.1f} s)")
+    return solution
+
+
 def range_note(options: SolveOptions, strength: float | None) -> str:
     """Where the model is known to admit gaits, for failure messages."""
     key = "low" if strength == 1.0 else "high"
     lo, hi = KNOWN_RANGES[key]
     where = "inside" if lo <= options.speed <= hi else "outside"
-    why = ("faster, IPOPT stopped locally infeasible" if key == "low" else
-           "without hip muscles the shoulder torque capacity limits the gait: the shoulder "
-           "extensors must lift the trunk through the closed chain after foot strike, and "
-           "faster gaits leave less time (MODEL.md sec. 9)")
+    why = ("beyond it the speed continuation stops locally infeasible" if key == "low" else
+           "without hip muscles the shoulders are the only active actuators and their torque "
+           "capacity binds: flexors and extensors reach full activation at every speed of "
+           "the range, faster gaits leave them less time (IPOPT finds no gait above 0.66 "
+           "m/s; MODEL.md sec. 9 reports 0.65) and below 0.35 m/s the speed continuation "
+           "stalls")
     return (f"speed {options.speed} m/s is {where} the range where the default path converged "
             f"for {'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}. See the "
             f"README's table 'Reference cases and the feasible speed range'.")

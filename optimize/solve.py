@@ -30,7 +30,7 @@ from crutchenv.solution import Solution, package_versions
 
 from .dynamics import model_functions
 from .guess import key_pose_guess, node_times
-from .ocp import GaitProblem
+from .ocp import Bounds, GaitProblem
 from .phases import intervals_per_phase, sequence
 
 
@@ -44,7 +44,8 @@ class SolveOptions:
     3 fatigue), ``nodes`` (mesh intervals over the cycle), ``method``
     ("trapezoidal" or "hermite-simpson"), ``phases`` ("swing-through" or "paper"),
     ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
-    None lets a point that touches the ground slide freely).
+    None, the default, lets the friction law alone resist sliding),
+    ``max_step`` (s, the longest mesh interval; None for no limit).
     Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``max_wall_time``
     (s per stage, None = unlimited), ``rate_weight``
     (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
@@ -60,7 +61,8 @@ class SolveOptions:
     nodes: int = 100
     method: str = "trapezoidal"
     phases: str = "swing-through"
-    max_slip: float | None = 0.05
+    max_slip: float | None = None
+    max_step: float | None = 0.1
     tol: float = 1e-6
     max_iter: int = 3000
     max_wall_time: float | None = None
@@ -79,6 +81,8 @@ class SolveOptions:
             raise ValueError("tol must be > 0 and max_iter >= 1")
         if self.max_slip is not None and not self.max_slip > 0:
             raise ValueError(f"max_slip must be > 0 (m/s) or None, got {self.max_slip!r}")
+        if self.max_step is not None and not self.max_step > 0:
+            raise ValueError(f"max_step must be > 0 (s) or None, got {self.max_step!r}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 (s) or None, got {self.max_wall_time!r}")
         sequence(self.phases)
@@ -163,13 +167,14 @@ class Optimizer:
         model = model if model is not None else load_model(**options.model_kwargs())
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
-               options.max_slip)
+               options.max_slip, options.max_step)
         if key != self._cache_key:
             t0 = time.perf_counter()
             phases = sequence(options.phases)
             problem = GaitProblem(model_functions(model), phases,
                                   intervals_per_phase(phases, options.nodes),
                                   method=options.method, p=options.p,
+                                  bounds=Bounds(max_step=options.max_step),
                                   max_slip=options.max_slip)
             problem.build_time = time.perf_counter() - t0
             problem.model_params = params

@@ -557,6 +557,8 @@ def refine(solution: Solution, nodes=(50, 100, 200),
     ``order`` gives per method and metric the observed order of convergence
     (minus the log-log slope of the error against the node count; the
     one-cycle drift only over replays that did not fall in the cycle).
+    The longest-interval bound (``max_step``) is lifted for these solves: it
+    binds on coarse meshes and would make each mesh solve a different problem.
     Returns {"rows": [...], "order": {...}}.
 
     Cost: each re-solve takes seconds to a minute (measured warm from the
@@ -566,7 +568,7 @@ def refine(solution: Solution, nodes=(50, 100, 200),
     """
     from .solve import Optimizer, SolveOptions
     optimizer = optimizer or Optimizer(print_every=0, printer=lambda s: None)
-    base = SolveOptions.from_dict(solution.options)
+    base = SolveOptions.from_dict(solution.options).replace(max_step=None)
     rows = []
     for method in methods:
         for n in nodes:

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 @pytest.fixture(scope="module")
 def reference():
-    return load_reference("low")
+    return load_reference("low_noslip")
 
 
 @pytest.fixture(scope="module")
@@ -169,16 +169,16 @@ def test_battery_trials_and_largest_push(reference):
 
 def test_perturb_command_quick_writes_json(tmp_path, capsys):
     out = tmp_path / "perturb.json"
-    code = cli.main(["perturb", str(reference_path("low")), "--quick", "--workers", "2",
+    code = cli.main(["perturb", str(reference_path("low_noslip")), "--quick", "--workers", "2",
                      "--json", str(out)])
     assert code == 0
     doc = json.loads(out.read_text())
-    trials = doc["solutions"]["low"]["trials"]
+    trials = doc["solutions"]["low_noslip"]["trials"]
     assert len(trials) == 3 and all(isinstance(t["survived"], bool) for t in trials)
     by_name = {t["name"]: t for t in trials}
     assert by_name["baseline"]["survived"]
     assert by_name["push -80 N s @ crutch_stance"]["fell"]
-    summary = doc["solutions"]["low"]["summary"]
+    summary = doc["solutions"]["low_noslip"]["summary"]
     assert summary["baseline_survived"] and summary["trials"] == 3
     printed = capsys.readouterr()
     assert "largest push survived" in printed.out and "[3/3]" in printed.err
@@ -186,4 +186,4 @@ def test_perturb_command_quick_writes_json(tmp_path, capsys):
 
 def test_perturb_command_bad_input(tmp_path):
     assert cli.main(["perturb", str(tmp_path / "missing.npz"), "--quick"]) == 2
-    assert cli.main(["perturb", str(reference_path("low")), "--workers", "0"]) == 2
+    assert cli.main(["perturb", str(reference_path("low_noslip")), "--workers", "0"]) == 2

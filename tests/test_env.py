@@ -107,13 +107,13 @@ def test_make_after_import_and_register_idempotent():
 
 
 def test_default_reference_is_the_shipped_low_gait():
-    assert default_reference_path("low") == reference_path("low")
-    assert default_reference_path("low").is_file()     # crutchenv/data/low.npz is shipped
+    assert default_reference_path("low") == reference_path("low_noslip")
+    assert default_reference_path("low").is_file()     # crutchenv/data/low_noslip.npz
     env = gym.make(ENV_ID)
     obs, info = env.reset(seed=0)
     ref = env.unwrapped.reference
     assert ref is not None and obs.shape == (17,) and info["phase"] == 0.0
-    assert ref == load_reference("low")
+    assert ref == load_reference("low_noslip")
     np.testing.assert_allclose(env.unwrapped.data.qpos, ref.x[0, :5], atol=5e-3)
     assert env.unwrapped.target_speed == pytest.approx(ref.speed)
     env.close()

@@ -29,6 +29,8 @@ from crutchenv.solution import ACT_TOL, Solution, compare_params
 from optimize import model_functions
 from optimize.solve import Optimizer, SolveOptions
 
+SMALL_SLIP = 0.05   # m/s: the small low-SCI test problems hold the stance contacts (conftest)
+
 # Scales of the states (MODEL.md sec. 9): q, qd, activations.
 SCALE_X = np.concatenate([[1.0, 1.0, 0.5, 0.5, 0.5], [1.0, 1.0, 2.0, 4.0, 4.0], np.ones(6)])
 DURATION_BOUNDS = (0.02, 2.0)   # s, MODEL.md sec. 9
@@ -194,7 +196,7 @@ def half_hip(low_solution_40):
     steps = []
     guess = low_solution_40
     for strength in (0.75, 0.5):
-        guess = opt.solve(SolveOptions(nodes=40, hip_strength=strength), guess=guess)
+        guess = opt.solve(SolveOptions(nodes=40, hip_strength=strength, max_slip=SMALL_SLIP), guess=guess)
         steps.append(guess)
     return steps
 
@@ -204,8 +206,8 @@ def trap_and_hs_80(low_solution_40):
     """Trapezoidal at 80 nodes (warm from the 40-node solution), then
     Hermite-Simpson at 80 nodes warm-started from it.  ~12 s."""
     opt = quiet_optimizer()
-    trap = opt.solve(SolveOptions(nodes=80), guess=low_solution_40)
-    hs = opt.solve(SolveOptions(nodes=80, method="hermite-simpson"), guess=trap)
+    trap = opt.solve(SolveOptions(nodes=80, max_slip=SMALL_SLIP), guess=low_solution_40)
+    hs = opt.solve(SolveOptions(nodes=80, method="hermite-simpson", max_slip=SMALL_SLIP), guess=trap)
     return trap, hs
 
 
@@ -254,7 +256,8 @@ def test_hip_strength_continuation(half_hip, low_solution_40):
 
 def test_warm_start_new_speed_is_fast(low_solution_40):
     """0.6 -> 0.65 m/s warm-started: converges, one stage, far fewer iterations."""
-    warm = quiet_optimizer().solve(SolveOptions(nodes=40, speed=0.65), guess=low_solution_40)
+    warm = quiet_optimizer().solve(SolveOptions(nodes=40, speed=0.65, max_slip=SMALL_SLIP),
+                                       guess=low_solution_40)
     check_solution(warm)
     assert warm.speed == pytest.approx(0.65, abs=SPEED_TOL)
     assert [s["stage"] for s in warm.diagnostics["stages"]] == ["effort"]
@@ -332,7 +335,8 @@ def test_tight_max_iter_fails_clearly(low_solution_40):
     assert cold.success is False and cold.status == "Maximum_Iterations_Exceeded"
     assert cold.iterations == 5
     assert [s["stage"] for s in cold.diagnostics["stages"]] == ["feasibility"]
-    warm = opt.solve(SolveOptions(nodes=40, speed=0.65, max_iter=3), guess=low_solution_40)
+    warm = opt.solve(SolveOptions(nodes=40, speed=0.65, max_iter=3, max_slip=SMALL_SLIP),
+                     guess=low_solution_40)
     assert warm.success is False and warm.status == "Maximum_Iterations_Exceeded"
     assert [s["stage"] for s in warm.diagnostics["stages"]] == ["effort"]
 

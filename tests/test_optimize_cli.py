@@ -24,10 +24,12 @@ def crutchgait(*args, cwd) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def cli_solve(tmp_path_factory):
-    """One cold CLI solve at 40 nodes with CSV and STO output (~6 s)."""
+    """One cold CLI solve at 40 nodes with CSV and STO output (~6 s), the problem
+    of the shared fixture ``low_solution_40`` (stance contacts held)."""
     cwd = tmp_path_factory.mktemp("cli")
-    proc = crutchgait("optimize", "--nodes", 40, "-o", "tmp/low.npz", "--csv", "tmp/low.csv",
-                      "--sto", "tmp/low.sto", cwd=cwd)
+    proc = crutchgait("optimize", "--nodes", 40, "--cold", "--max-slip", 0.05,
+                      "-o", "tmp/low.npz", "--csv", "tmp/low.csv", "--sto", "tmp/low.sto",
+                      cwd=cwd)
     return proc, cwd
 
 
@@ -96,6 +98,7 @@ def test_warm_start_from_file(low_solution_40_file, tmp_path):
     (["--sci", "mid"], "invalid choice"),
     (["--nodes", "3"], "nodes must be"),
     (["-o", "out.csv"], "must end in .npz"),
+    (["--cold", "--guess", "x.npz"], "exclude each other"),
 ])
 def test_bad_arguments_exit_2(args, message, tmp_path):
     """Bad input: exit 2 with a message on stderr, nothing written."""

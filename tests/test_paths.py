@@ -1,7 +1,8 @@
 """The high-SCI case and the default continuation paths (issue 5).
 
 Real IPOPT solves at small meshes, warm-started from the shipped reference
-gaits (crutchenv/data/low.npz at 0.6 m/s, high.npz at 0.3 m/s).
+gaits (crutchenv/data/low.npz and high.npz, both at 0.6 m/s) or cold from the
+key-pose guess.
 """
 
 from __future__ import annotations
@@ -44,13 +45,22 @@ def _check_gait(solution, speed):
 
 
 def test_high_sci_converges_on_the_default_path(optimizer):
-    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=NODES),
-                             optimizer=optimizer)
-    _check_gait(solution, 0.3)
+    """At the default speed, from the shipped high gait re-solved on the small mesh."""
+    solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer)
+    _check_gait(solution, 0.6)
+    assert "shipped reference high" in solution.diagnostics["path"][0]
     # exactly zero active hip force: the compiled model has zero strength
     model = crutchenv.load_model(sci="high")
     for muscle in crutchenv.MUSCLES:
         assert crutchenv.model.actuator_parameters(model, muscle)["strength"] == 0.0
+
+
+def test_high_sci_converges_cold_from_the_key_pose_guess(optimizer):
+    """No shipped gait at all: the key-pose guess, a feasibility stage, the effort cost."""
+    solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer,
+                             references=())
+    _check_gait(solution, 0.6)
+    assert "cold solve of high SCI" in solution.diagnostics["path"][0]
 
 
 def test_shipped_high_reference_has_no_hip_muscle_force():
@@ -76,40 +86,40 @@ def test_partial_strength_walks_down_from_the_low_reference(optimizer):
 
 
 def test_weak_strength_walks_up_from_the_high_reference(optimizer):
-    """Strength 0.1 at 0.3 m/s: from the shipped high gait up the ladder 0, 0.01, ... 0.1."""
-    solution = solve_default(SolveOptions(hip_strength=0.1, speed=0.3, nodes=NODES),
-                             optimizer=optimizer)
-    _check_gait(solution, 0.3)
+    """Strength 0.1 at 0.6 m/s: from the shipped high gait up the ladder 0, 0.01, ... 0.1."""
+    solution = solve_default(SolveOptions(hip_strength=0.1, nodes=NODES), optimizer=optimizer)
+    _check_gait(solution, 0.6)
     steps = solution.diagnostics["path"]
     assert "high" in steps[0] and any("hip strength 0.060" in s for s in steps), steps
 
 
 @pytest.mark.slow
 def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
-    """From the low-SCI reference alone: down in speed to 0.3 m/s, then down the
-    strength ladder to 0 (how high.npz is regenerated).  At the reference mesh of
-    100 nodes (about 80 s): at 40-60 nodes the last rungs (0.01 -> 0) stall, so the
-    small-mesh high-SCI case is reached from the shipped high gait (test above)."""
-    solution = solve_default(SolveOptions(sci="high", speed=0.3, nodes=100),
-                             optimizer=optimizer, references=("low",))
-    _check_gait(solution, 0.3)
+    """From the low-SCI reference alone, down the whole strength ladder to 0 at
+    0.6 m/s.  At the reference mesh of 100 nodes (about 75 s): at 40-60 nodes the
+    downward ladder stalls near 0.25 (the upward one from high converges, test above)."""
+    solution = solve_default(SolveOptions(sci="high", nodes=100), optimizer=optimizer,
+                             references=("low",))
+    _check_gait(solution, 0.6)
     steps = solution.diagnostics["path"]
+    assert "shipped reference low" in steps[0]
     assert any("hip strength 0.010" in s for s in steps), steps
-    assert any("speed 0.300" in s for s in steps), steps
 
 
 def test_speed_outside_the_range_is_refused():
-    with pytest.raises(OutsideRangeError, match="0.3-0.32 m/s"):
-        check_range(SolveOptions(sci="high", speed=0.6))
-    check_range(SolveOptions(sci="low", speed=0.6))          # inside: no error
-    check_range(SolveOptions(hip_strength=0.5, speed=0.6))   # unmapped: not checked
+    with pytest.raises(OutsideRangeError, match="0.35-0.66 m/s"):
+        check_range(SolveOptions(sci="high", speed=0.8))
+    check_range(SolveOptions(sci="high", speed=0.6))         # inside: no error
+    check_range(SolveOptions(sci="low", speed=0.6))
+    check_range(SolveOptions(hip_strength=0.5, speed=0.9))   # unmapped: not checked
 
 
 def test_cli_outside_range_exits_nonzero(tmp_path):
     out = tmp_path / "high.npz"
     result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--sci", "high",
-                             "--speed", "0.6", "-o", str(out)],
+                             "--speed", "0.8", "-o", str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
-    assert "outside the range" in result.stderr and "0.3-0.32" in result.stderr
+    assert "outside the range" in result.stderr and "0.35-0.66" in result.stderr
+    assert "shoulder" in result.stderr                     # and why
     assert not out.exists()

@@ -24,11 +24,13 @@ from crutchenv.solution import Solution
 from optimize.sweep import (INDEX_NAME, case_states, load_spec, parse_spec, read_index,
                             run_sweep)
 
-GRID = {"nodes": 24, "validate": False,
+SMALL_SLIP = 0.05   # m/s: the small low-SCI test problems hold the stance contacts (conftest)
+GRID = {"nodes": 24, "validate": False, "max_slip": SMALL_SLIP,
         "axes": {"hip_strength": [1.0, 0.75, 0.5], "speed": [0.6, 0.7]}}
 GRID_TOML = textwrap.dedent("""\
     nodes = 24
     validate = false
+    max_slip = 0.05
     [axes]
     hip_strength = [1.0, 0.75, 0.5]
     speed = [0.6, 0.7]
@@ -188,8 +190,9 @@ def test_killed_sweep_resumes_without_redoing_cases(pool_run, tmp_path):
 
 
 def test_failed_case_is_recorded_and_the_chain_goes_on(tmp_path):
-    # 3.0 m/s has no gait within 300 iterations; 0.7 (~150) then starts from 0.6
-    spec = parse_spec({"output": str(tmp_path), "nodes": 24, "max_iter": 300,
+    # 3.0 m/s has no gait within 600 iterations; 0.7 (~400) then starts from 0.6
+    spec = parse_spec({"output": str(tmp_path), "nodes": 24, "max_iter": 600,
+                       "max_slip": SMALL_SLIP,
                        "axes": {"speed": [0.6, 3.0, 0.7]}})
     result = run_sweep(spec, workers=1, printer=_quiet)
     assert result.complete and result.converged == 2 and result.failed == 1

@@ -23,6 +23,8 @@ from optimize.solve import Optimizer, SolveOptions
 from optimize.validate import (DEFAULT_TOLERANCES, format_refine, format_report, refine,
                                solution_events, validate)
 
+SMALL_SLIP = 0.05   # m/s: the small low-SCI test problems hold the stance contacts (conftest)
+
 REQUIRED_KEYS = ("dynamics_residual", "rms_mm", "rms_deg", "max_mm", "max_deg",
                  "rms_per_coordinate", "max_per_coordinate", "activation",
                  "grf_foot_rms_N", "grf_foot_max_N", "grf_tip_rms_N", "grf_tip_max_N",
@@ -39,7 +41,7 @@ def optimizer():
 @pytest.fixture(scope="session")
 def gait(optimizer) -> Solution:
     """Low SCI, 0.6 m/s, 40 trapezoidal intervals, solved cold."""
-    sol = optimizer.solve(SolveOptions(nodes=40))
+    sol = optimizer.solve(SolveOptions(nodes=40, max_slip=SMALL_SLIP))
     assert sol.success, sol.status
     return sol
 

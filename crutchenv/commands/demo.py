@@ -1,15 +1,14 @@
 """The whole pipeline on the two reference cases: solve, validate, render, compare.
 
 For low SCI (all hip muscles) and high SCI (no hip muscle control) at one
-speed, 0.3 m/s by default: the speed where this formulation finds both gaits
-(high SCI converges only at 0.30-0.32 m/s, see the README), with the default
-100 trapezoidal nodes and effort cost:
+speed, the default 0.6 m/s, with the default 100 trapezoidal nodes and effort
+cost:
 
-1. solve into solutions/<case>.npz along the default path from the shipped
-   low-SCI gait (optimize/paths.py: warm-started continuation, down in speed
-   and, for high SCI, down the hip-strength ladder; about a minute each; with
-   --speed 0.6 low SCI is solved cold from the key-pose guess), or reuse a file
-   that is there and still valid (converged, same options, same model);
+1. solve into solutions/<case>.npz: at 0.6 m/s a cold solve from the key-pose
+   guess (about 20 s for low SCI, 45 s for high SCI), at another speed the
+   default path (optimize/paths.py: warm-started continuation from the shipped
+   gait), or reuse a file that is there and still valid (converged, same
+   options, same model);
 2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
 3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
 4. print a table comparing the gaits, and write figures/compare_plots.png.
@@ -32,8 +31,9 @@ CASES = ("low", "high")
 def add_arguments(parser) -> None:
     parser.add_argument("--cases", default="low,high",
                         help="comma-separated cases among low, high (default: both)")
-    parser.add_argument("--speed", type=float, default=0.3,
-                        help="walking speed of both cases, m/s (default 0.3)")
+    parser.add_argument("--speed", type=float, default=0.6,
+                        help="walking speed of both cases, m/s (default 0.6; high SCI has "
+                             "gaits up to 0.65 m/s, see the README)")
     parser.add_argument("--solutions", type=Path, default=Path("solutions"),
                         help="folder for solution files (default solutions/)")
     parser.add_argument("--videos", type=Path, default=Path("videos"),
@@ -64,8 +64,9 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
-def _solve(case: str, folder: Path, force: bool, optimizer, speed: float, start=None):
+def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
     from crutchenv.model import load_model, model_parameters
+    from crutchenv.references import SETTINGS
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
@@ -77,12 +78,11 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float, start=
         _say(f"{case}: reusing {path}")
         return solution, path
     _say(f"{case}: solving (sci={case}, {options.speed} m/s, {options.nodes} nodes)")
-    # A genuine solve, not the shipped gait: low SCI cold (0.6 m/s) or down in speed from
-    # the low reference; high SCI along the from-scratch path (down the strength ladder).
-    cold = case == "low" and speed == 0.6
+    # A genuine solve, not a copy of the shipped gait: cold at the reference speed,
+    # else continuation from the shipped gait.
+    cold = speed == SETTINGS[case]["speed"]
     solution = (optimizer.solve(options) if cold
-                else solve_default(options, optimizer=optimizer, printer=_say,
-                                   references=("low",), start=start))
+                else solve_default(options, optimizer=optimizer, printer=_say))
     if not solution.success:
         failed = folder / f"{case}.failed.npz"
         solution.save(failed)
@@ -154,9 +154,7 @@ def run(args) -> int:
     done, failed = {}, []
     for case in cases:
         try:
-            low = done.get("low", (None,))[0]     # high SCI starts from the low gait
-            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed,
-                                    start=low if case == "high" else None)
+            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed)
         except ValueError as exc:          # e.g. a speed outside the known range
             _say(f"{case}: {exc}")
             failed.append(case)

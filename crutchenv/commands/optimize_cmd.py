@@ -1,10 +1,12 @@
 """Predict a periodic swing-through crutch gait by optimal control (CasADi + IPOPT).
 
-Without --guess, low SCI at 0.6 m/s is solved cold from the key-pose guess;
-other cases (other speeds, partial hip strength, --sci high) follow the default
-continuation path from the shipped reference gaits (optimize/paths.py).  Known
-speed ranges (default body): low SCI 0.2-1.0 m/s, high SCI 0.30-0.32 m/s; a
-request outside them is refused (exit 2) unless --outside-range is given.
+Without --guess, every case follows the default path (optimize/paths.py): a
+warm start from the shipped reference gait nearest in hip strength (low or
+high SCI, both at 0.6 m/s), then continuation in hip strength and speed.
+--cold solves from the key-pose guess instead (a feasibility stage, then the
+cost; both reference cases converge so at 0.6 m/s).  Known speed ranges
+(default body): low SCI 0.2-1.0 m/s, high SCI 0.35-0.66 m/s; a request outside
+them is refused (exit 2) unless --outside-range is given.
 
 The cycle starts at crutch strike and has four phases (double support, crutch
 stance, double support, foot stance; `--phases paper` for the publication's two).
@@ -14,7 +16,8 @@ overwrites an existing output file (it is kept as <output>.failed.npz instead).
 
 Examples:
     crutchgait optimize --sci low --speed 0.6 -o solutions/low.npz
-    crutchgait optimize --sci high --speed 0.3 -o solutions/high.npz
+    crutchgait optimize --sci high -o solutions/high.npz
+    crutchgait optimize --sci high --cold -o solutions/high-cold.npz
     crutchgait optimize --hip-strength 0.5 --guess solutions/low.npz -o solutions/half.npz
     crutchgait optimize --speed 0.7 --guess solutions/low.npz --method hermite-simpson
 """
@@ -63,12 +66,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--phases", choices=["swing-through", "paper"], default="swing-through",
                    help="phase sequence: 4 phases with double support (default) or the "
                         "paper's 2 phases")
-    g.add_argument("--max-slip", type=_slip, default=0.05, metavar="V",
-                   help="largest horizontal speed of a contact point in stance, m/s, or "
-                        "'none' (default 0.05)")
+    g.add_argument("--max-slip", type=_slip, default=None, metavar="V",
+                   help="bound the horizontal speed of a contact point in stance to V m/s "
+                        "(not in MODEL.md; default none: the friction law alone resists "
+                        "sliding)")
+    g.add_argument("--max-step", type=_slip, default=0.1, metavar="S",
+                   help="longest mesh interval, s, or 'none' (default 0.1: keeps the stance "
+                        "contact dynamics resolved on coarse meshes)")
     s = parser.add_argument_group("solver")
     s.add_argument("--guess", type=Path, default=None, metavar="NPZ",
                    help="warm-start from a saved solution (any speed, mesh or method)")
+    s.add_argument("--cold", action="store_true",
+                   help="solve from the key-pose guess (feasibility stage, then the cost) "
+                        "instead of the default path")
     s.add_argument("--outside-range", action="store_true",
                    help="try a reference case (low or high SCI, default body) even at a speed "
                         "outside the range where a gait is known (README table)")
@@ -90,7 +100,8 @@ def options_from_args(args):
     return SolveOptions(sci=args.sci, hip_strength=args.hip_strength, mass=args.mass,
                         height=args.height, crutch_length=args.crutch_length,
                         speed=args.speed, p=args.p, nodes=args.nodes, method=args.method,
-                        phases=args.phases, max_slip=args.max_slip, tol=args.tol,
+                        phases=args.phases, max_slip=args.max_slip,
+                        max_step=args.max_step, tol=args.tol,
                         max_iter=args.max_iter)
 
 
@@ -123,10 +134,12 @@ def run(args) -> int:
     output = args.output or Path("solutions") / f"{args.sci}.npz"
     if output.suffix != ".npz":
         raise ValueError(f"--output must end in .npz, got {output}")
+    if args.cold and args.guess:
+        raise ValueError("--cold and --guess exclude each other: --cold starts from the "
+                         "key-pose guess, --guess from a saved solution")
     guess = Solution.load(args.guess) if args.guess else None
     optimizer = Optimizer(print_every=args.print_every)
-    cold = guess is None and options.sci == "low" and options.hip_strength is None \
-        and options.speed == 0.6
+    cold = guess is None and args.cold
     start = (f"warm start from {args.guess}" if guess else "key-pose guess" if cold
              else "default continuation path (optimize/paths.py)")
     print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
