@@ -141,7 +141,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `crutch_length`            | float         | `None`       | shoulder-to-tip length, m (default 1.42 x body_height / 1.8) |
 | `ground`                   | float/profile | `None`       | ground height (m) or `(x_breakpoints, heights)`; see `crutchenv.perturb` |
 | `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped reference gait of `sci`, `crutchenv/data/<sci>.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `sci`: `crutchenv/data/low_noslip.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 0.05 ms |

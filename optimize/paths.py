@@ -7,8 +7,9 @@ Everything else is reached by *continuation*: a chain of warm-started solves,
 each changing one thing a little from a converged neighbour:
 
 1. start from the shipped reference nearest in hip strength (``low`` for a
-   strength >= 0.5, else ``high``; without one, a cold solve of that case at
-   0.6 m/s) and re-solve it with the requested body, mesh, method and cost;
+   strength >= 0.5, else ``high``; ``low_noslip`` if a ``max_slip`` is asked
+   for; without one, a cold solve of that case at 0.6 m/s) and re-solve it with
+   the requested body, mesh, method and cost;
 2. walk the hip strength to the requested one along ``STRENGTH_LADDER``
    (down from ``low``, up from ``high``), at the reference speed;
 3. walk the speed to the requested one in steps of at most ``SPEED_STEP``.
@@ -25,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from crutchenv.references import SETTINGS, reference_path
+from crutchenv.references import NAMES, SETTINGS, reference_path
 from crutchenv.solution import Solution
 
 from .solve import Optimizer, SolveOptions
@@ -142,13 +143,14 @@ def _reference(name: str) -> Solution | None:
 
 def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
                   printer: Callable[[str], None] | None = None,
-                  references: tuple[str, ...] = ("low", "high"),
+                  references: tuple[str, ...] = NAMES,
                   check: bool = True, start: Solution | None = None) -> Solution:
     """Solve `options` along the default path; returns the final Solution.
 
-    `references` names the shipped reference gaits the path may start from:
-    ``("low",)`` makes every strength walk down from the low-SCI gait (the
-    continuation 1 -> 0).  With `check`, a reference case outside its known
+    `references` names the shipped reference gaits the path may start from
+    (``crutchenv.references.NAMES``; among them the nearest in strength, then
+    the one with the requested ``max_slip``): ``("low",)`` makes every strength
+    walk down from the low-SCI gait (the continuation 1 -> 0).  With `check`, a reference case outside its known
     speed range is refused at once (:func:`check_range`) instead of failing
     after minutes of solves.  `start` replaces the shipped reference by another
     converged solution of the same phase sequence (e.g. one solved just before).
@@ -187,6 +189,14 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     return solution
 
 
+def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, bool]:
+    """Sort key of the shipped references for a start: the nearest case first,
+    then the one with the requested slip bound (e.g. ``low_noslip`` for max_slip)."""
+    ref = SolveOptions(**SETTINGS[name])
+    case = "high" if ref.sci == "high" else "low"
+    return (case != nearest, ref.max_slip != options.max_slip)
+
+
 def _start(options: SolveOptions, strength: float | None, references, start,
            optimizer: Optimizer, path: _Path) -> Solution:
     """The first solution of a path: `start`; else the allowed shipped reference
@@ -195,7 +205,7 @@ def _start(options: SolveOptions, strength: float | None, references, start,
         path.say(f"path: start from the given solution ({start.options['speed']} m/s)")
         return start
     nearest = "high" if strength is not None and strength < 0.5 else "low"
-    for name in sorted(references, key=lambda n: n != nearest):
+    for name in sorted(references, key=lambda n: _distance(n, nearest, options)):
         first = _reference(name)
         if first is not None and first.options.get("phases") == options.phases:
             path.say(f"path: start from the shipped reference {name} "

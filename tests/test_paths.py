@@ -63,6 +63,18 @@ def test_high_sci_converges_cold_from_the_key_pose_guess(optimizer):
     assert "cold solve of high SCI" in solution.diagnostics["path"][0]
 
 
+@pytest.mark.parametrize("name", ["low", "high"])
+def test_both_reference_cases_pass_the_same_validation(name):
+    """High SCI passes every check the low-SCI gait passes (default tolerances):
+    dynamics residual, MuJoCo vs the optimizer's own integration, per-interval
+    error, convergence; at the same speed."""
+    from optimize.validate import validate
+    solution = load_reference(name)
+    assert solution.speed == pytest.approx(0.6)
+    report = validate(solution, cycles=1)
+    assert report["passed"], {k: c for k, c in report["checks"].items() if not c["passed"]}
+
+
 def test_shipped_high_reference_has_no_hip_muscle_force():
     solution = load_reference("high")
     model = crutchenv.load_model(sci="high")
@@ -123,3 +135,22 @@ def test_cli_outside_range_exits_nonzero(tmp_path):
     assert "outside the range" in result.stderr and "0.35-0.66" in result.stderr
     assert "shoulder" in result.stderr                     # and why
     assert not out.exists()
+
+
+def test_speed_range_walks_to_the_window_bounds(optimizer):
+    """optimize.speed_range from its start speed up to the window's end (small
+    low-SCI problem with held stance contacts; a window narrow enough that the
+    walk ends at the window, not at a failure)."""
+    from optimize.speed_range import map_speed_range
+    result = map_speed_range(SolveOptions(nodes=NODES, max_slip=0.05), step=0.05, lo=0.6,
+                             hi=0.7, optimizer=optimizer, printer=lambda s: None)
+    speeds = [r["speed"] for r in result["converged"]]
+    assert speeds == [0.6, 0.65, 0.7]
+    assert result["limits"] == {"up": None, "down": None}
+    assert all(r["J"] > 0 and 0 < r["crutch_stance_fraction"] < 1 for r in result["converged"])
+
+
+def test_speed_range_help():
+    result = subprocess.run([sys.executable, "-m", "optimize.speed_range", "--help"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and "--hip-strength" in result.stdout

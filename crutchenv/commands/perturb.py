@@ -28,7 +28,7 @@ simulation paragraph of crutchenv/env.py).  The full battery of one low-SCI solu
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
-    crutchgait perturb crutchenv/data/low.npz --json results/perturb_low.json
+    crutchgait perturb crutchenv/data/low_noslip.npz --json results/perturb_low.json
     crutchgait perturb low.npz high.npz          # both side by side
     crutchgait perturb low.npz --quick --workers 1
 """
