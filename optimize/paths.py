@@ -39,7 +39,7 @@ STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved 
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.2, 1.0), "high": (0.35, 0.66)}
+KNOWN_RANGES = {"low": (0.2, 1.3), "high": (0.35, 0.66)}
 
 
 class OutsideRangeError(ValueError):
