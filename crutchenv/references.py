@@ -6,7 +6,7 @@ cost, 75 kg, 1.80 m, 1.42 m crutches) of ``"low"`` (all hip muscles) and
 solves from the key-pose guess, at the solver's default options (no bound on
 how fast a stance contact may slide: MODEL.md has none).  ``"low_noslip"`` is
 low SCI at 0.6 m/s with every stance contact held below 0.05 m/s
-(``max_slip``): nearly the same gait (J 0.105 against 0.099) without the
+(``max_slip``): nearly the same gait (J 0.1047 against 0.1044) without the
 crutch tip skating after strike, and the one the LQR controller of
 :mod:`crutchenv.controller` stabilizes, so it is the Gymnasium environment's
 default gait for low SCI (``ENV_REFERENCES``).  They give warm starts, the Gymnasium

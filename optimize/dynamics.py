@@ -208,7 +208,8 @@ class ModelFunctions:
         generalized_forces [x, u] -> [tau]: qfrc_actuator + qfrc_passive
             (independent of u: forces depend on the activations).
         implicit_residual [x, qdd] -> [M qdd + c - tau] (N or N m per row).
-        act_dot [act, u] -> [adot] (1/s).
+        act_dot [act, u] -> [adot] (1/s); act_dot_smooth the same without the
+            clamp of u to [0, 1] (equal on [0, 1]; the collocation uses it).
         contact_kinematics [q, qd] -> [pos (ns x 2), vel (ns x 2)]: rows are the
             contact sites (foot, crutch_tip), columns world x, z (m, m/s).
         ground_reaction_forces [q, qd] -> [F (ns x 2)]: columns Fx, Fy (N, on
@@ -407,14 +408,17 @@ class ModelFunctions:
         return (self._actuator_exprs[1] + self._joint_passive_exprs
                 + self._contact_exprs["tau"] + self._joint_spring_damper)
 
-    @cached_property
-    def _act_dot_expr(self) -> ca.SX:
+    def _act_dot(self, clamp: bool) -> ca.SX:
         m, adot = self.model, ca.SX.zeros(self.na)
         for i, p in enumerate(self._actuators):
             adr = int(m.actuator_actadr[i])
             adot[adr] = forces.activation_rate(self._u[int(m.actuator_ctrladr[i])],
-                                               self._act[adr], p["tact"], p["tdeact"])
+                                               self._act[adr], p["tact"], p["tdeact"], clamp)
         return adot
+
+    @cached_property
+    def _act_dot_expr(self) -> ca.SX:
+        return self._act_dot(clamp=True)
 
     # ------------------------------------------------------------------ functions
     @cached_property
@@ -440,6 +444,13 @@ class ModelFunctions:
     def act_dot(self) -> ca.Function:
         """[act, u] -> [adot] (1/s), He et al. activation dynamics."""
         return _function("act_dot", [self._act, self._u], [self._act_dot_expr],
+                           ["act", "u"], ["adot"])
+
+    @cached_property
+    def act_dot_smooth(self) -> ca.Function:
+        """act_dot without the clamp of u to [0, 1]: equal to it on [0, 1] and
+        smooth at the bounds (what the collocation uses)."""
+        return _function("act_dot_smooth", [self._act, self._u], [self._act_dot(clamp=False)],
                            ["act", "u"], ["adot"])
 
     @cached_property

@@ -39,13 +39,17 @@ def softclamp(x, lo, hi, eps):
     return lo + softplus(x - lo, eps) - softplus(x - hi, eps)
 
 
-def activation_rate(u, a, tact, tdeact):
+def activation_rate(u, a, tact, tdeact, clamp: bool = True):
     """He et al. (1991) activation dynamics, 1/s.
 
     adot = (u - a) (u/Tact + (1 - u)/Tdeact) with the excitation u clamped to
     [0, 1] as in the C plugins (identity for 0 <= u <= 1).  Tact, Tdeact in s.
+    ``clamp=False`` leaves u as it is: the same values on [0, 1], but smooth at
+    its ends, which the optimizer needs (IPOPT evaluates u a hair outside its
+    bounds, and the clamp's kink there made it creep for hundreds of iterations).
     """
-    u = ca.fmin(ca.fmax(u, 0), 1)
+    if clamp:
+        u = ca.fmin(ca.fmax(u, 0), 1)
     return (u - a) * (u / tact + (1 - u) / tdeact)
 
 

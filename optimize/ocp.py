@@ -221,7 +221,7 @@ class GaitProblem:
         raise KeyError(name)
 
     def _state_derivative(self, X, U, A, n):
-        adot = self.f.act_dot.map(n)(X[10:16, :], U)
+        adot = self.f.act_dot_smooth.map(n)(X[10:16, :], U)
         return ca.vertcat(X[5:10, :], A, adot)
 
     def _residual(self, X, A, n):

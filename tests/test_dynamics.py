@@ -168,6 +168,9 @@ def test_xdot_matches_mujoco(case):
     close(xdot[:, mf.nq:mf.nq + mf.nv], ref["qacc"])
     close(xdot[:, mf.nq + mf.nv:], ref["act_dot"])
     close(batch(mf.act_dot, x[:, mf.nq + mf.nv:], u)[0], ref["act_dot"])
+    # the collocation's unclamped version: the same on [0, 1] (u here is in [0, 1])
+    assert np.all((u >= 0) & (u <= 1))
+    close(batch(mf.act_dot_smooth, x[:, mf.nq + mf.nv:], u)[0], ref["act_dot"])
 
 
 def test_rigid_body_matches_mujoco(case):
