@@ -1,7 +1,7 @@
 """Default solution paths: how a case is reached without user help (MODEL.md sec. 9).
 
 Both reference cases converge cold from the key-pose guess at the default
-0.6 m/s (low SCI in about 20 s, high SCI in about 45 s at 100 nodes), and
+0.6 m/s (about 20 s each at 100 nodes), and
 their converged gaits are shipped (``crutchenv/data/low.npz``, ``high.npz``).
 Everything else is reached by *continuation*: a chain of warm-started solves,
 each changing one thing a little from a converged neighbour:

@@ -1,12 +1,13 @@
 """Regenerate the reference gaits shipped in ``crutchenv/data``.
 
-    python -m optimize.references            # both
+    python -m optimize.references            # all three
     python -m optimize.references high       # one
 
-Both cases are cold solves from the key-pose guess at the default options
-(0.6 m/s, 100 trapezoidal nodes, effort cost): low SCI takes about 20 s, high
-SCI about 45 s.  If a cold solve fails (say, after a model change), the case
-is warm-started from the file it replaces (continuation across the change).
+Each case is a cold solve from the key-pose guess at its settings
+(``crutchenv.references.SETTINGS``: 0.6 m/s, 100 trapezoidal nodes, effort
+cost; ``low_noslip`` with max_slip 0.05), 5-20 s each.  If a cold solve
+fails (say, after a model change), the case is warm-started from the file it
+replaces (continuation across the change).
 A case is written only if it converged.
 """
 

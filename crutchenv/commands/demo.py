@@ -5,7 +5,7 @@ speed, the default 0.6 m/s, with the default 100 trapezoidal nodes and effort
 cost:
 
 1. solve into solutions/<case>.npz: at 0.6 m/s a cold solve from the key-pose
-   guess (about 20 s for low SCI, 45 s for high SCI), at another speed the
+   guess (about 20 s each on an idle 2-core machine), at another speed the
    default path (optimize/paths.py: warm-started continuation from the shipped
    gait), or reuse a file that is there and still valid (converged, same
    options, same model);
