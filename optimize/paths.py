@@ -39,7 +39,7 @@ STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved 
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.2, 1.3), "high": (0.35, 0.66)}
+KNOWN_RANGES = {"low": (0.3, 1.08), "high": (0.25, 0.66)}
 
 
 class OutsideRangeError(ValueError):
@@ -228,9 +228,8 @@ def range_note(options: SolveOptions, strength: float | None) -> str:
     why = ("beyond it the speed continuation stops locally infeasible" if key == "low" else
            "without hip muscles the shoulders are the only active actuators and their torque "
            "capacity binds: flexors and extensors reach full activation at every speed of "
-           "the range, faster gaits leave them less time (IPOPT finds no gait above 0.66 "
-           "m/s; MODEL.md sec. 9 reports 0.65) and below 0.35 m/s the speed continuation "
-           "stalls")
+           "the range, and faster gaits leave them less time (IPOPT finds no gait above "
+           "0.66 m/s; MODEL.md sec. 9 reports 0.65); below 0.25 m/s is not mapped")
     return (f"speed {options.speed} m/s is {where} the range where the default path converged "
             f"for {'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}. See the "
             f"README's table 'Reference cases and the feasible speed range'.")

@@ -119,7 +119,7 @@ def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
 
 
 def test_speed_outside_the_range_is_refused():
-    with pytest.raises(OutsideRangeError, match="0.35-0.66 m/s"):
+    with pytest.raises(OutsideRangeError, match="0.25-0.66 m/s"):
         check_range(SolveOptions(sci="high", speed=0.8))
     check_range(SolveOptions(sci="high", speed=0.6))         # inside: no error
     check_range(SolveOptions(sci="low", speed=0.6))
@@ -132,7 +132,7 @@ def test_cli_outside_range_exits_nonzero(tmp_path):
                              "--speed", "0.8", "-o", str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
-    assert "outside the range" in result.stderr and "0.35-0.66" in result.stderr
+    assert "outside the range" in result.stderr and "0.25-0.66" in result.stderr
     assert "shoulder" in result.stderr                     # and why
     assert not out.exists()
 

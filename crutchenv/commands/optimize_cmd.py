@@ -5,7 +5,7 @@ warm start from the shipped reference gait nearest in hip strength (low or
 high SCI, both at 0.6 m/s), then continuation in hip strength and speed.
 --cold solves from the key-pose guess instead (a feasibility stage, then the
 cost; both reference cases converge so at 0.6 m/s).  Known speed ranges
-(default body): low SCI 0.2-1.3 m/s, high SCI 0.35-0.66 m/s; a request outside
+(default body): low SCI 0.3-1.08 m/s, high SCI 0.25-0.66 m/s; a request outside
 them is refused (exit 2) unless --outside-range is given.
 
 The cycle starts at crutch strike and has four phases (double support, crutch
