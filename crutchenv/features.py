@@ -30,6 +30,7 @@ def node_forces(solution: Solution, model: mujoco.MjModel,
     out = {k: [] for k in CONTACT_SITES}
     vel = {k: [] for k in CONTACT_SITES}
     jac = np.zeros((3, model.nv))
+    site_ids = {k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, k) for k in CONTACT_SITES}
     for x, u in zip(solution.x, solution.u):
         data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
         mujoco.mj_forward(model, data)
@@ -37,8 +38,7 @@ def node_forces(solution: Solution, model: mujoco.MjModel,
         for site in CONTACT_SITES:
             out[site].append(outputs[f"grf_{site}"])
             if velocities:
-                mujoco.mj_jacSite(model, data, jac, None,
-                                  mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site))
+                mujoco.mj_jacSite(model, data, jac, None, site_ids[site])
                 vel[site].append(float(jac[0] @ data.qvel))
     result = {k: np.array(v) for k, v in out.items()}
     if velocities:

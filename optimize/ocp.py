@@ -302,15 +302,16 @@ class GaitProblem:
         names = [n for n, _, _ in self._syms]
         return (self.pack({n: lo[n] for n in names}), self.pack({n: hi[n] for n in names}))
 
-    def constraint_violation(self, w: np.ndarray, params) -> float:
-        """Max violation of the (scaled) constraints at w."""
-        g = np.asarray(ca.Function("g", [self._w, self.nlp["p"]], [self.g])(w, params)).ravel()
-        return float(np.max(np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)))
-
     def violations(self, w: np.ndarray, params) -> dict[str, float]:
         """Max violation of the (scaled) constraints at w, by constraint group
         ("collocation", "dynamics", "foot height", "tip slip", "periodicity", ...)."""
-        g = np.asarray(ca.Function("g", [self._w, self.nlp["p"]], [self.g])(w, params)).ravel()
+        if not hasattr(self, "_g_function"):
+            self._g_function = ca.Function("g", [self._w, self.nlp["p"]], [self.g])
+        g = np.asarray(self._g_function(w, params)).ravel()
         viol = np.maximum(self.lbg - g, 0) + np.maximum(g - self.ubg, 0)
         return {label: float(np.max(viol[np.concatenate(rows)]))
                 for label, rows in self.constraint_groups.items()}
+
+    def constraint_violation(self, w: np.ndarray, params) -> float:
+        """Max violation of the (scaled) constraints at w."""
+        return max(self.violations(w, params).values())

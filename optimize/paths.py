@@ -83,8 +83,8 @@ def _with_strength(options: SolveOptions, strength: float | None) -> SolveOption
     return options.replace(sci="low", hip_strength=None if strength == 1.0 else strength)
 
 
-class _Path:
-    """One walk: the optimizer, the log, the current solution."""
+class Continuation:
+    """A chain of warm-started solves (a path): the optimizer and the log of its steps."""
 
     def __init__(self, optimizer: Optimizer, printer):
         self.optimizer = optimizer
@@ -164,7 +164,7 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
         check_range(options)
     t_start = time.perf_counter()
     optimizer = optimizer or Optimizer()
-    path = _Path(optimizer, printer or optimizer.printer)
+    path = Continuation(optimizer, printer or optimizer.printer)
     strength = target_strength(options)
     solution = _start(options, strength, references, start, optimizer, path)
     start_strength = target_strength(SolveOptions.from_dict(solution.options))
@@ -178,9 +178,10 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     if solution.success:
         solution = path.walk(solution, lambda v: options.replace(speed=v),
                              _speeds(solution.options["speed"], options.speed), "speed")
-    if solution.success and (solution.options != options.to_dict() or len(path.log) == 1):
+    unsolved = len(path.log) == 1      # only the start line: a file, nothing solved yet
+    if solution.success and (solution.options != options.to_dict() or unsolved):
         # (a shipped reference asked for as it is is re-solved, not just returned)
-        solution = path.step(options, solution, "final" if len(path.log) > 1 else "re-solve")
+        solution = path.step(options, solution, "re-solve" if unsolved else "final")
     solution.diagnostics["path"] = path.log
     solution.diagnostics["last_step_time"] = solution.solve_time
     solution.solve_time = time.perf_counter() - t_start
@@ -198,7 +199,7 @@ def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, boo
 
 
 def _start(options: SolveOptions, strength: float | None, references, start,
-           optimizer: Optimizer, path: _Path) -> Solution:
+           optimizer: Optimizer, path: Continuation) -> Solution:
     """The first solution of a path: `start`; else the allowed shipped reference
     nearest in strength; else a cold solve of the nearest reference case."""
     if start is not None:

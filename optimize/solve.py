@@ -263,6 +263,7 @@ class Optimizer:
                           "qdd_mid": v["qdd_mid"].T})
         last = records[-1]
         success = last["status"] == "Solve_Succeeded" and last["stage"] == "effort"
+        violations = problem.violations(w, params)    # by constraint group, scaled
         versions = package_versions()
         return Solution(
             t=t, x=x, u=u,
@@ -274,7 +275,8 @@ class Optimizer:
             solve_time=elapsed, options=options.to_dict(),
             model_params=problem.model_params, versions=versions, extra=extra,
             diagnostics={"stages": records,
-                         "constraint_violation": problem.constraint_violation(w, params),
+                         "constraint_violation": max(violations.values()),
+                         "violations": violations,
                          "rate_term": float(problem.rate_function(w)),
                          "build_time": getattr(problem, "build_time", None)},
         )

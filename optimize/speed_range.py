@@ -18,7 +18,7 @@ import json
 import sys
 import time
 
-from .paths import _Path, solve_default, target_strength
+from .paths import Continuation, solve_default, target_strength
 from .solve import Optimizer, SolveOptions
 
 
@@ -46,7 +46,7 @@ def map_speed_range(options: SolveOptions, step: float = 0.05, lo: float = 0.1,
     limits = {}
     for direction, end in (("up", hi), ("down", lo)):
         solution, limits[direction] = start, None
-        path = _Path(optimizer, printer)
+        path = Continuation(optimizer, printer)
         sign = 1 if direction == "up" else -1
         while sign * (end - solution.speed) > 1e-9:
             target = solution.speed + sign * min(step, abs(end - solution.speed))

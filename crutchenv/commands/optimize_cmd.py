@@ -105,6 +105,16 @@ def options_from_args(args):
                         max_iter=args.max_iter)
 
 
+def _violation(diagnostics: dict) -> str:
+    """The largest constraint violation and, if it is not negligible, its group."""
+    text = f"{diagnostics.get('constraint_violation', float('nan')):.1e}"
+    groups = diagnostics.get("violations") or {}
+    worst = max(groups, key=groups.get, default=None)
+    if worst is not None and groups[worst] > 1e-6:
+        text += f" (worst: {worst})"
+    return text
+
+
 def print_summary(solution) -> None:
     """The one-screen summary of a solve."""
     d = solution.diagnostics
@@ -117,7 +127,7 @@ def print_summary(solution) -> None:
         ("crutch-stance fraction", f"{solution.crutch_stance_fraction:.3f}"),
         ("phase durations", ", ".join(f"{n} {t:.3f} s" for n, t in
                                       zip(solution.phase_names, solution.phase_durations))),
-        ("constraint violation", f"{d.get('constraint_violation', float('nan')):.1e}"),
+        ("constraint violation", _violation(d)),
         ("iterations", str(solution.iterations)),
         ("solve time", f"{solution.solve_time:.1f} s"),
     ]
