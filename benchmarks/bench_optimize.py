@@ -1,113 +1,123 @@
-"""Benchmark: build and solve times of the predictive gait problem (IPOPT + MUMPS).
+"""Benchmark: solve times of the predictive gait problem (IPOPT + MUMPS), issue 13's rows.
 
-Rows (low SCI, 0.6 m/s, the reference mesh of 100 nodes unless --nodes):
+Rows (100 trapezoidal nodes, 0.6 m/s unless said; the shipped gaits keep their
+primal-dual points):
 
-1. trapezoidal, cold from the key-pose guess (feasibility stage, then effort);
-2. Hermite-Simpson, cold from the key-pose guess (slow: --skip-hs-cold);
-3. Hermite-Simpson warm-started from row 1's solution;
-4. trapezoidal warm re-solve at a new speed, 0.6 -> 0.65 m/s, from row 1 with
-   the same Optimizer (built problem and solver reused, as in a speed sweep);
-5. high SCI at 0.6 m/s by ``optimize.paths.solve_default`` (the default path:
-   a warm re-solve of the shipped high-SCI gait), target < 20 s (issue 5);
-6. high SCI at 0.6 m/s cold from the key-pose guess (--skip-high skips 5-6).
+1. re-solve of each shipped gait at its own settings: ``first`` includes the
+   model, the NLP build and the IPOPT solver creation, ``again`` reuses them
+   (a built Optimizer, as in every continuation step);
+2. warm step 0.6 -> 0.65 m/s from the shipped low-SCI gait (built Optimizer);
+3. the default path of low SCI to 1.0 m/s, the whole ``crutchgait optimize
+   --speed 1.0`` command in a subprocess (target also: J <= 0.30);
+4. low SCI cold from the key-pose guess (feasibility stage, then effort);
+5. Hermite-Simpson warm-started from the shipped low-SCI gait;
+6. with ``--multistart``: ``multistart`` of 16 starts (+ the shipped gaits) on
+   2 workers.
 
-``build`` is the NLP transcription (GaitProblem), ``total`` the whole call
-(model, build, IPOPT solver creation, all stages), ``ipopt`` the stages alone.
-Targets: cold < 15 s, warm < 3 s.
-
-    python benchmarks/bench_optimize.py [--nodes 100] [--skip-hs-cold] [--skip-high]
+    python benchmarks/bench_optimize.py [--multistart] [--verbose]
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
+from crutchenv.references import NAMES, load_reference
+from crutchenv.solution import Solution
 from optimize.solve import Optimizer, SolveOptions
 
-COLD_TARGET, WARM_TARGET, HIGH_TARGET = 15.0, 3.0, 20.0   # s
+TARGETS = {"resolve": 0.5, "step": 1.0, "path": 30.0, "cold": 10.0, "multistart": 180.0}
+PATH_J_TARGET = 0.30
 
 
-def _row(label: str, solution, total: float, target: float | None) -> dict:
-    """Table row of one timed solve (times in s)."""
-    d = solution.diagnostics
-    stages = d.get("stages", [])
-    ok = "" if target is None else ("yes" if solution.success and total < target else "NO")
-    return {"case": label, "status": solution.status,
-            "iters": "+".join(str(s["iterations"]) for s in stages),
-            "build": d.get("build_time") or 0.0, "ipopt": sum(s["time"] for s in stages),
-            "total": total, "J": solution.objective,
-            "viol": d.get("constraint_violation", float("nan")),
-            "target": "" if target is None else f"<{target:g}", "met": ok}
+def _row(label, solution, seconds, target=None, extra="") -> dict:
+    met = "" if target is None else ("yes" if solution.success and seconds <= target else "NO")
+    return {"case": label, "status": solution.status, "iters": solution.iterations,
+            "seconds": seconds, "J": solution.objective,
+            "target": "" if target is None else f"<={target:g}", "met": met, "note": extra}
 
 
-def _timed(optimizer: Optimizer, options: SolveOptions, guess=None):
-    """(solution, wall time in s) of one Optimizer.solve."""
+def _timed(fn, *args, **kwargs):
     t0 = time.perf_counter()
-    sol = optimizer.solve(options, guess=guess)
-    return sol, time.perf_counter() - t0
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
 
 
-def _print(rows: list[dict]) -> None:
-    head = (f"{'case':<34} {'status':<28} {'iterations':>10} {'build':>6} {'ipopt':>7} "
-            f"{'total':>7} {'J':>8} {'viol':>8} {'target':>6} {'met':>4}")
+def _print(rows) -> None:
+    head = (f"{'case':<44} {'status':<26} {'iters':>6} {'seconds':>8} {'J':>8} "
+            f"{'target':>7} {'met':>4}  note")
     print(head)
     print("-" * len(head))
     for r in rows:
-        print(f"{r['case']:<34} {r['status']:<28} {r['iters']:>10} {r['build']:6.2f} "
-              f"{r['ipopt']:7.2f} {r['total']:7.2f} {r['J']:8.4f} {r['viol']:8.1e} "
-              f"{r['target']:>6} {r['met']:>4}")
+        print(f"{r['case']:<44} {r['status']:<26} {r['iters']:>6} {r['seconds']:8.2f} "
+              f"{r['J']:8.4f} {r['target']:>7} {r['met']:>4}  {r['note']}", flush=True)
+
+
+def _path_command(tmp: Path):
+    """The whole default-path command to 1.0 m/s, as a user runs it."""
+    out = tmp / "low10.npz"
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--sci", "low",
+                           "--speed", "1.0", "--print-every", "0", "-o", str(out)],
+                          capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        print(done.stdout[-2000:], done.stderr[-2000:])
+    return Solution.load(out if out.exists() else out.with_name("low10.failed.npz")), seconds
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--nodes", type=int, default=100)
-    ap.add_argument("--skip-hs-cold", action="store_true",
-                    help="skip the cold Hermite-Simpson solve (minutes)")
-    ap.add_argument("--skip-high", action="store_true",
-                    help="skip the high-SCI default path (minutes)")
+    ap.add_argument("--multistart", action="store_true", help="also time a 16-start multistart")
     ap.add_argument("--verbose", action="store_true", help="IPOPT progress on stderr")
     args = ap.parse_args()
-    quiet = None if args.verbose else (lambda s: None)
-    make = lambda: Optimizer(print_every=25 if args.verbose else 0, printer=quiet)  # noqa: E731
-    n = args.nodes
-    base = SolveOptions(sci="low", speed=0.6, nodes=n)
+    printer = None if args.verbose else (lambda s: None)
+    make = lambda: Optimizer(print_every=25 if args.verbose else 0, printer=printer)  # noqa: E731
     rows = []
-
-    trap_opt = make()
-    trap, t = _timed(trap_opt, base)
-    rows.append(_row(f"trapezoidal {n}, cold", trap, t, COLD_TARGET))
+    for name in NAMES:
+        ref = load_reference(name)
+        options = SolveOptions.from_dict(ref.options)
+        opt = make()
+        first, t_first = _timed(opt.solve, options, guess=ref)
+        again, t_again = _timed(opt.solve, options, guess=ref)
+        rel = abs(again.objective - ref.objective) / ref.objective
+        rows.append(_row(f"re-solve {name}.npz (built)", again, t_again, TARGETS["resolve"],
+                         f"first call {t_first:.2f} s incl. build; |dJ|/J {rel:.1e}"))
+        _print(rows[-1:])
+        if name == "low":
+            step, t = _timed(opt.solve, options.replace(speed=0.65), guess=ref)
+            rows.append(_row("warm step 0.6 -> 0.65 m/s (built)", step, t, TARGETS["step"]))
+            _print(rows[-1:])
+    with tempfile.TemporaryDirectory() as tmp:
+        sol, t = _path_command(Path(tmp))
+        met_J = "J target met" if sol.objective <= PATH_J_TARGET else "J target NOT met"
+        rows.append(_row("crutchgait optimize --speed 1.0 (command)", sol, t, TARGETS["path"],
+                         f"{met_J} (<= {PATH_J_TARGET}); cycle {sol.cycle_time:.2f} s"))
+        _print(rows[-1:])
+    cold, t = _timed(make().solve, SolveOptions(sci="low"))
+    stages = "+".join(str(s["iterations"]) for s in cold.diagnostics["stages"])
+    rows.append(_row("low SCI cold from the key-pose guess", cold, t, TARGETS["cold"],
+                     f"stages {stages} iterations"))
     _print(rows[-1:])
-    hs_opts = base.replace(method="hermite-simpson")
-    if not args.skip_hs_cold:
-        sol, t = _timed(make(), hs_opts)
-        rows.append(_row(f"hermite-simpson {n}, cold", sol, t, COLD_TARGET))
-        _print(rows[-1:])
-    if trap.success:
-        sol, t = _timed(make(), hs_opts, guess=trap)
-        rows.append(_row(f"hermite-simpson {n}, warm from trap", sol, t, None))
-        warm, t = _timed(trap_opt, base.replace(speed=0.65), guess=trap)
-        rows.append(_row(f"trapezoidal {n}, warm 0.6->0.65 m/s", warm, t, WARM_TARGET))
-    else:
-        print("note: the cold trapezoidal solve failed; warm rows skipped")
-    notes = []
-    if args.skip_high:
-        notes.append("high SCI skipped (--skip-high)")
-    else:
-        from optimize.paths import solve_default
-        high = SolveOptions(sci="high", speed=0.6, nodes=n)
-        t0 = time.perf_counter()
-        sol = solve_default(high, optimizer=make(), printer=lambda s: None)
-        rows.append(_row(f"high SCI {n}, default path", sol, time.perf_counter() - t0,
-                         HIGH_TARGET))
-        _print(rows[-1:])
-        notes.append("high SCI path: " + "; ".join(sol.diagnostics.get("path", [])))
-        sol, t = _timed(make(), high)
-        rows.append(_row(f"high SCI {n}, cold", sol, t, HIGH_TARGET))
+    hs, t = _timed(make().solve, SolveOptions(sci="low", method="hermite-simpson"),
+                   guess=load_reference("low"))
+    rows.append(_row("hermite-simpson, warm from low.npz", hs, t))
+    _print(rows[-1:])
+    if args.multistart:
+        from optimize.multistart import multistart
+        with tempfile.TemporaryDirectory() as tmp:
+            res, t = _timed(multistart, SolveOptions(sci="low"), starts=16, seed=0,
+                            folder=tmp, workers=2, printer=lambda s: None)
+        ms = res.best.diagnostics["multistart"]
+        rows.append(_row("multistart, 16 starts + shipped, 2 workers", res.best, t,
+                         TARGETS["multistart"], f"{ms['converged']}/{ms['starts']} converged, "
+                         f"J {ms['J_min']:.4f}..{ms['J_max']:.4f}"))
     print()
     _print(rows)
-    for note in notes:
-        print(note)
 
 
 if __name__ == "__main__":

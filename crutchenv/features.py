@@ -15,7 +15,8 @@ from .solution import Solution
 
 
 CONTACT_SITES = ("foot", "crutch_tip")
-LOADED_BW = 0.05   # a contact point carries load above this fraction of body weight
+LOADED_N = 50.0    # N: a contact point carrying more than this is loaded
+SKATING_M = 0.01   # m per cycle: a point sliding more than this while loaded skates
 
 
 def node_forces(solution: Solution, model: mujoco.MjModel,
@@ -46,13 +47,14 @@ def node_forces(solution: Solution, model: mujoco.MjModel,
     return result
 
 
-def sliding(solution: Solution, forces: dict[str, np.ndarray], weight: float) -> dict:
+def sliding(solution: Solution, forces: dict[str, np.ndarray]) -> dict:
     """How much each contact point slides (the smooth friction law needs some slip
-    to make any friction force, and lets a lightly loaded point skate).
+    to make any friction force, and lets a loaded point skate).
 
     ``friction_work_J``: energy the friction force dissipates over the cycle,
     integral of |Fx vx| dt (J).  ``loaded_slide_m``: distance the point slides
-    while it carries more than LOADED_BW body weights (m).
+    while it carries more than LOADED_N newtons (m per cycle, trapezoid over the
+    nodes).  ``skating``: the points whose loaded slide exceeds SKATING_M.
     """
     t = solution.t
     work, slide = {}, {}
@@ -60,8 +62,15 @@ def sliding(solution: Solution, forces: dict[str, np.ndarray], weight: float) ->
         fx, fy = forces[site][:, 0], forces[site][:, 1]
         vx = forces[f"{site}_velocity"]
         work[site] = float(np.trapezoid(np.abs(fx * vx), t))
-        slide[site] = float(np.trapezoid(np.abs(vx) * (fy > LOADED_BW * weight), t))
-    return {"friction_work_J": work, "loaded_slide_m": slide}
+        slide[site] = float(np.trapezoid(np.abs(vx) * (fy > LOADED_N), t))
+    return {"friction_work_J": work, "loaded_slide_m": slide,
+            "skating": [s for s in CONTACT_SITES if slide[s] > SKATING_M]}
+
+
+def solution_sliding(solution: Solution, model: mujoco.MjModel | None = None) -> dict:
+    """:func:`sliding` of a solution, forces evaluated at its nodes in MuJoCo."""
+    model = model if model is not None else load_model_for(solution)
+    return sliding(solution, node_forces(solution, model, velocities=True))
 
 
 def _range_deg(values: np.ndarray) -> list[float]:
@@ -97,7 +106,7 @@ def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> di
         "peak_tip_force_N": float(forces["crutch_tip"][:, 1].max()),
         "peak_foot_force_bw": float(forces["foot"][:, 1].max() / weight),
         "peak_tip_force_bw": float(forces["crutch_tip"][:, 1].max() / weight),
-        **sliding(solution, forces, weight),
+        **sliding(solution, forces),
         "effort_J": solution.objective,
     }
 

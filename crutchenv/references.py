@@ -1,18 +1,17 @@
 """Reference gaits shipped with the package (``crutchenv/data/*.npz``).
 
-Converged solutions of the two reference cases (100 trapezoidal nodes, effort
-cost, 75 kg, 1.80 m, 1.42 m crutches) of ``"low"`` (all hip muscles) and
-``"high"`` (no hip muscle control), both at the default 0.6 m/s and both cold
-solves from the key-pose guess, at the solver's default options (no bound on
-how fast a stance contact may slide: MODEL.md has none).  ``"low_noslip"`` is
-low SCI at 0.6 m/s with every stance contact held below 0.05 m/s
-(``max_slip``): nearly the same gait (J 0.1047 against 0.1044) without the
-crutch tip skating after strike, and the one the LQR controller of
-:mod:`crutchenv.controller` stabilizes, so it is the Gymnasium environment's
-default gait for low SCI (``ENV_REFERENCES``).  They give warm starts, the Gymnasium
-environment's starting gait and the demo a gait at once.  Regenerate them
-with ``python -m optimize.references`` after changing the model; a test checks
-that each still satisfies the current model's dynamics.
+Converged solutions of the two reference cases at the solver's default options
+(100 trapezoidal nodes, effort cost, planted contacts: ``max_slide`` 5 mm;
+75 kg, 1.80 m, 1.42 m crutches): ``"low"`` (all hip muscles) and ``"high"``
+(no hip muscle control), both at ``REFERENCE_SPEED``, the fastest speed of the
+README's speed map at which both cases have a gait that does not skate.  Each
+is the best of a documented multistart (``python -m optimize.references``:
+16 variants of the key-pose guess and the other shipped gaits as starts); the
+table of its starts is shipped beside it (``<name>.starts.csv``), so a reader
+sees the spread of the local optima.  Each keeps its primal-dual point, so a
+warm start from it begins exactly at the optimum.  They give warm starts, the
+Gymnasium environment's starting gait and the demo a gait at once; a test
+checks that each still satisfies the current model's dynamics.
 """
 
 from __future__ import annotations
@@ -22,18 +21,24 @@ from pathlib import Path
 
 from .solution import Solution
 
-NAMES = ("low", "high", "low_noslip")
-SETTINGS = {"low": {"sci": "low", "speed": 0.6}, "high": {"sci": "high", "speed": 0.6},
-            "low_noslip": {"sci": "low", "speed": 0.6, "max_slip": 0.05}}
+REFERENCE_SPEED = 0.5   # m/s
+NAMES = ("low", "high")
+SETTINGS = {"low": {"sci": "low", "speed": REFERENCE_SPEED},
+            "high": {"sci": "high", "speed": REFERENCE_SPEED}}
 # The Gymnasium environment's default reference gait per SCI level.
-ENV_REFERENCES = {"low": "low_noslip", "high": "high"}
+ENV_REFERENCES = {"low": "low", "high": "high"}
+
+
+def data_dir() -> Path:
+    """The folder of the shipped reference gaits."""
+    return Path(str(resources.files("crutchenv").joinpath("data")))
 
 
 def reference_path(name: str) -> Path:
-    """Path of the shipped reference solution `name` ("low" or "high")."""
+    """Path of the shipped reference solution `name` (one of ``NAMES``)."""
     if name not in NAMES:
         raise ValueError(f"reference must be one of {NAMES}, got {name!r}")
-    return Path(str(resources.files("crutchenv").joinpath("data", f"{name}.npz")))
+    return data_dir() / f"{name}.npz"
 
 
 def load_reference(name: str) -> Solution:

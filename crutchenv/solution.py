@@ -41,7 +41,13 @@ loads with ``np.load(path, allow_pickle=False)``. Its members:
                        node); the first entry is 0 and the last is N-1.
 ``extra__<name>``      optional additional arrays, e.g. ``extra__x_mid``
                        (N-1, 16) and ``extra__u_mid`` (N-1, 6): the
-                       Hermite-Simpson interval midpoints.
+                       Hermite-Simpson interval midpoints;
+                       ``extra__nlp_w``, ``extra__nlp_lam_x``,
+                       ``extra__nlp_lam_g``: the solver's last primal-dual
+                       point (scaled decision vector, bound and constraint
+                       multipliers), whose layout is
+                       ``diagnostics["nlp_layout"]``: a warm start of the
+                       same layout begins exactly there.
 ``meta``               0-d unicode array holding a UTF-8 JSON object with:
                        ``kind`` (= FORMAT_KIND), ``format_version``,
                        ``state_names``, ``control_names``, ``phase_names``,

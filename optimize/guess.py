@@ -30,6 +30,7 @@ matching guess.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -133,10 +134,23 @@ def _pose_qpos(p: dict) -> np.ndarray:
                      p["arms"] - p["trunk"]])
 
 
-def _key_fractions(phases: tuple[Phase, ...]) -> tuple[list[int], np.ndarray]:
+def _vary(keys: np.ndarray, variant: GuessVariant) -> np.ndarray:
+    """Key poses (rows of qpos) with the variant's trunk lean and noise.  The last
+    pose repeats the first one a stride on, and keeps doing so."""
+    keys = keys.copy()
+    keys[:, 2] += variant.trunk_lean
+    keys[:, 3:5] -= variant.trunk_lean          # legs and arms keep their absolute angles
+    if variant.noise > 0:
+        noise = np.random.default_rng(variant.seed).normal(0, variant.noise, (len(keys), 3))
+        noise[-1] = noise[0]
+        keys[:, 2:5] += noise
+    return keys
+
+
+def _key_fractions(phases: tuple[Phase, ...], shares=None) -> tuple[list[int], np.ndarray]:
     """Which key poses to use and their times as fractions of the cycle."""
     if len(phases) == 4:
-        shares = np.array([p.time_share for p in phases])
+        shares = np.array(shares if shares is not None else [p.time_share for p in phases])
         b = np.concatenate([[0.0], np.cumsum(shares)])
         return [0, 1, 2, 3, 4, 5, 6], np.array(
             [b[0], b[1], 0.5 * (b[1] + b[2]), b[2], b[3], 0.5 * (b[3] + b[4]), b[4]])
@@ -152,18 +166,39 @@ def node_times(durations, intervals) -> np.ndarray:
     return np.asarray(t)
 
 
+@dataclass(frozen=True)
+class GuessVariant:
+    """A variation of the key-pose guess (the default: none), for multistart.
+
+    ``shares``: time shares of the phases (sum 1; None: the phases' own);
+    ``cycle_scale``: cycle time and stride times this (the speed stays);
+    ``trunk_lean``: rad added to the trunk of every key pose (+ backward), the
+    legs and arms keeping their absolute angles; ``noise``: standard deviation
+    (rad) of seeded Gaussian noise on every key pose's three angles, ``seed``.
+    """
+    shares: tuple[float, ...] | None = None
+    cycle_scale: float = 1.0
+    trunk_lean: float = 0.0
+    noise: float = 0.0
+    seed: int = 0
+
+
 def key_pose_guess(model: mujoco.MjModel, phases: tuple[Phase, ...], intervals: list[int],
-                   speed: float) -> dict[str, np.ndarray]:
-    """The default initial guess on the mesh.
+                   speed: float, variant: GuessVariant | None = None) -> dict[str, np.ndarray]:
+    """The default initial guess on the mesh (or a `variant` of it).
 
     Returns a dict with ``t`` (N+1,), ``x`` (N+1, 16), ``u`` (N+1, 6),
     ``qdd`` (N+1, 5) and ``durations`` (P,), node k at time t[k].
     """
+    variant = variant or GuessVariant()
     poses, stride = key_poses(model)
-    use, fractions = _key_fractions(phases)
-    keys = np.array([_pose_qpos(poses[i]) for i in use])
+    use, fractions = _key_fractions(phases, variant.shares)
+    keys = _vary(np.array([_pose_qpos(poses[i]) for i in use]), variant)
+    keys[:, 0] *= variant.cycle_scale
+    stride *= variant.cycle_scale
     cycle = stride / speed
-    durations = np.array([p.time_share for p in phases]) * cycle
+    shares = variant.shares or [p.time_share for p in phases]
+    durations = np.asarray(shares, float) * cycle
     t = node_times(durations, intervals)
     frac = t / cycle
     q = np.column_stack([np.interp(frac, fractions, keys[:, j]) for j in range(5)])

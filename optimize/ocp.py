@@ -64,6 +64,31 @@ class Bounds:
     max_step: float | None = 0.1
 
 
+def stance_runs(rules: list[str]) -> list[list[int]]:
+    """The stances of one contact point in a periodic cycle of node rules.
+
+    `rules[k]` is "on", "off" or "eq" (a phase switch at height 0) for nodes
+    0..N-1.  A stance is a maximal cyclic run of "on" nodes with the "eq" node
+    before it (the strike) and after it (the lift-off); node indices past N-1
+    continue into the next cycle (k >= N stands for node k - N one cycle on).
+    A point that never leaves the ground has one run of all nodes, from node 0.
+    """
+    n = len(rules)
+    if all(r != "off" for r in rules):
+        return [list(range(n + 1))]
+    runs = []
+    for k in range(n):
+        if rules[k] == "eq" and rules[(k + 1) % n] == "on":     # a strike
+            run = [k]
+            j = k + 1
+            while rules[j % n] == "on":
+                run.append(j)
+                j += 1
+            run.append(j)                                      # the lift-off node
+            runs.append(run)
+    return runs
+
+
 class GaitProblem:
     """The transcribed NLP for one model, phase sequence, mesh and method.
 
@@ -82,7 +107,7 @@ class GaitProblem:
 
     def __init__(self, functions, phases: tuple[Phase, ...], intervals: list[int],
                  method: str = "trapezoidal", p: int = 2, bounds: Bounds | None = None,
-                 max_slip: float | None = None):
+                 max_slip: float | None = None, max_slide: float | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if len(intervals) != len(phases):
@@ -94,6 +119,7 @@ class GaitProblem:
         self.p = p
         self.bounds = bounds or Bounds()
         self.max_slip = max_slip
+        self.max_slide = max_slide
         self.N = sum(intervals)
         weight = float(np.sum(functions.model.body_mass)) * float(
             np.linalg.norm(functions.model.opt.gravity))
@@ -163,6 +189,8 @@ class GaitProblem:
                 add(heights[row, node], lo, hi, f"{point} height")
         if self.max_slip is not None:
             self._add_no_slip(add, X, self._node_rules())
+        if self.max_slide is not None:
+            self._add_no_slide(add, X, self._node_rules())
         if hs:
             mid_heights = self.f.contact_heights.map(N)(Xm[:5, :]) / SCALE_HEIGHT
             for i, phase in enumerate(self._interval_phase()):
@@ -209,6 +237,23 @@ class GaitProblem:
             for row, point in ((0, "foot"), (1, "tip")):
                 if rule[point] == "on":
                     add(vel[row, 2 * node], -self.max_slip, self.max_slip, f"{point} slip")
+
+    def _add_no_slide(self, add, X, rules) -> None:
+        """Planted contacts: through each stance (from the node where a point
+        strikes the ground to the node where it lifts off, across the cycle's end
+        for the foot) the point stays within max_slide (m) of where it struck.
+        Scaled by SCALE_HEIGHT like the heights."""
+        N = self.N
+        pos, _ = self.f.contact_kinematics.map(N + 1)(X[:5, :], X[5:10, :])
+        stride = X[0, N] - X[0, 0]
+        for row, point in ((0, "foot"), (1, "tip")):
+            for run in stance_runs([rules[k][point] for k in range(N)]):
+                anchor = pos[row, 2 * run[0]]
+                for k in run[1:]:
+                    # nodes past the cycle's end are the next cycle's: one stride on
+                    x = pos[row, 2 * (k % N)] + (stride if k >= N else 0)
+                    add((x - anchor) / SCALE_HEIGHT, -self.max_slide / SCALE_HEIGHT,
+                        self.max_slide / SCALE_HEIGHT, f"{point} slide")
 
     def _var(self, name, shape, scale) -> None:
         """Declare a scaled decision variable block."""
@@ -301,6 +346,14 @@ class GaitProblem:
             hi["durations"] = np.minimum(hi["durations"], b.max_step * np.array(self.intervals))
         names = [n for n, _, _ in self._syms]
         return (self.pack({n: lo[n] for n in names}), self.pack({n: hi[n] for n in names}))
+
+    def layout(self) -> dict:
+        """What fixes the meaning of every entry of w and g (JSON-ready): a saved
+        primal-dual point is reused as it is only on an equal layout."""
+        return {"method": self.method, "phases": [p.name for p in self.phases],
+                "intervals": list(self.intervals), "nw": int(self.nw),
+                "groups": {k: int(sum(len(r) for r in v))
+                           for k, v in self.constraint_groups.items()}}
 
     def violations(self, w: np.ndarray, params) -> dict[str, float]:
         """Max violation of the (scaled) constraints at w, by constraint group

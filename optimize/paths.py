@@ -1,21 +1,24 @@
-"""Default solution paths: how a case is reached without user help (MODEL.md sec. 9).
+"""Default solution paths: how a case is reached without user help.
 
-Both reference cases converge cold from the key-pose guess at the default
-0.6 m/s (about 20 s each at 100 nodes), and
-their converged gaits are shipped (``crutchenv/data/low.npz``, ``high.npz``).
+Both reference cases are shipped as converged gaits (``crutchenv/data/low.npz``,
+``high.npz``: the best of a multistart each, with their primal-dual points).
 Everything else is reached by *continuation*: a chain of warm-started solves,
-each changing one thing a little from a converged neighbour:
+each changing one thing a little from a converged neighbour
+(:class:`Continuation`: secant predictor, adaptive steps, a step shrunk on
+failure or on a jump of J to a costlier branch):
 
 1. start from the shipped reference nearest in hip strength (``low`` for a
-   strength >= 0.5, else ``high``; ``low_noslip`` if a ``max_slip`` is asked
-   for; without one, a cold solve of that case at 0.6 m/s) and re-solve it with
-   the requested body, mesh, method and cost;
-2. walk the hip strength to the requested one along ``STRENGTH_LADDER``
-   (down from ``low``, up from ``high``), at the reference speed;
-3. walk the speed to the requested one in steps of at most ``SPEED_STEP``.
+   strength >= 0.5, else ``high``; without one, a cold solve of that case at
+   the reference speed) and re-solve it with the requested body, mesh, method,
+   cost and contact bounds;
+2. walk the hip strength to the requested one (``STRENGTH_STEPS``), at the
+   reference speed;
+3. walk the speed to the requested one (``SPEED_STEPS``).
 
-A step that fails is retried with half the step, up to ``MAX_HALVINGS`` times.
-The path taken is recorded in ``solution.diagnostics["path"]``.
+Work is capped in IPOPT iterations per step (``STEP_MAX_ITER``), never in wall
+time, so a path gives the same gait on a busy machine.  The path taken is in
+``solution.diagnostics["path"]``, every shrunk or flagged step in
+``diagnostics["path_events"]``.
 """
 
 from __future__ import annotations
@@ -29,13 +32,16 @@ import numpy as np
 from crutchenv.references import NAMES, SETTINGS, reference_path
 from crutchenv.solution import Solution
 
-from .solve import Optimizer, SolveOptions
+from .solve import Optimizer, SolveOptions, Start, same_layout
 
-SPEED_STEP = 0.05       # m/s
-STRENGTH_LADDER = (1.0, 0.75, 0.5, 0.35, 0.25, 0.15, 0.1, 0.06, 0.03, 0.01, 0.0)
-MAX_HALVINGS = 2
-STEP_MAX_ITER = 1500    # IPOPT iterations allowed per continuation step
-STEP_MAX_WALL_TIME = 120.0  # s per continuation step (a stalled step is halved instead)
+# Continuation steps (see Continuation): the first step, the largest, the smallest.
+SPEED_STEPS = (0.05, 0.1, 0.05 / 8)          # m/s
+STRENGTH_STEPS = (0.1, 0.25, 1 / 160)        # hip-strength fraction
+STEP_MAX_ITER = 500     # IPOPT iterations allowed per step (work is capped in iterations)
+EASY_ITERATIONS = 40    # a step that took at most this many grows the next one ...
+GROW = 1.5              # ... by this factor
+JUMP_REL = 0.03         # J may differ from the secant prediction by this fraction of J ...
+FIRST_JUMP_REL = 0.25   # ... or, with no secant yet (first step), from the last J by this
 
 # Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
 # effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
@@ -84,56 +90,124 @@ def _with_strength(options: SolveOptions, strength: float | None) -> SolveOption
 
 
 class Continuation:
-    """A chain of warm-started solves (a path): the optimizer and the log of its steps."""
+    """Follow a branch of optima while one parameter changes (a path).
+
+    Each step is a *predictor* and a *corrector*: the predictor extrapolates the
+    primal-dual point along the secant through the last two converged points (the
+    first step starts from the last point itself), the corrector is a warm-started
+    IPOPT solve capped at ``STEP_MAX_ITER`` iterations.  A step that converged in
+    at most ``EASY_ITERATIONS`` lets the next one grow by ``GROW``; a step that
+    fails, or whose J departs from the secant's prediction by more than the step
+    explains (``JUMP_REL`` of J plus half the predicted change; ``FIRST_JUMP_REL``
+    of J on a first step), is retried at half the size: a jump in J is where a
+    continuation lands on another branch.  At the smallest step a jump is
+    accepted and logged (the branch may fold there); a failure ends the walk.
+    ``log`` has a line per step, ``events`` a record per shrunk or flagged step.
+    """
 
     def __init__(self, optimizer: Optimizer, printer):
         self.optimizer = optimizer
         self.printer = printer
         self.log: list[str] = []
+        self.events: list[dict] = []
 
     def say(self, msg: str) -> None:
         self.log.append(msg)
         self.printer(msg)
 
-    def step(self, options: SolveOptions, guess: Solution, label: str) -> Solution:
-        limited = options.replace(max_iter=min(options.max_iter, STEP_MAX_ITER),
-                                  max_wall_time=options.max_wall_time or STEP_MAX_WALL_TIME)
-        trial = self.optimizer.solve(limited, guess=guess)
-        trial.options = options.to_dict()   # the limits do not change the problem
-        self.say(f"path: {label}: {trial.status} ({trial.iterations} it, "
-                 f"{trial.solve_time:.1f} s)")
+    def step(self, options: SolveOptions, guess: Solution, label: str,
+             start: Start | None = None) -> Solution:
+        """One corrector solve of `options` from `guess` (or the predicted `start`)."""
+        limited = options.replace(max_iter=min(options.max_iter, STEP_MAX_ITER))
+        trial = self.optimizer.solve(limited, guess=guess, start=start)
+        trial.options = options.to_dict()   # the limit does not change the problem
+        self.say(f"path: {label}: {trial.status} ({trial.iterations} it, J "
+                 f"{trial.objective:.4f}, {trial.solve_time:.1f} s)")
         return trial
 
     def walk(self, solution: Solution, make: Callable[[float], SolveOptions],
-             values: list[float], label: str) -> Solution:
-        """Continue through `values` (each a step), halving a failed step."""
-        current = values[0]
-        for target in values[1:]:
-            while not math.isclose(current, target, abs_tol=1e-12):
-                size, done = target - current, False
-                for _ in range(MAX_HALVINGS + 1):
-                    trial = self.step(make(current + size), solution,
-                                      f"{label} {current + size:.3f}")
-                    if trial.success:
-                        solution, current, done = trial, current + size, True
-                        break
-                    size /= 2
-                if not done:
-                    return trial
-        return solution
+             start: float, target: float, label: str,
+             steps: tuple[float, float, float],
+             visit: Callable[[float, Solution], None] | None = None) -> Solution:
+        """Continue `solution` (at parameter `start`) to `target`.
 
+        `make(value)` gives the options at a parameter value; `steps` is (first,
+        largest, smallest) step size; `visit(value, solution)` is called at every
+        converged point.  Returns the solution at `target`, or the failed trial
+        where the walk could not go on.
+        """
+        first, largest, smallest = steps
+        points = [(start, solution)]
+        size = min(first, abs(target - start))
+        while not math.isclose(points[-1][0], target, abs_tol=1e-12):
+            current = points[-1][0]
+            value = current + math.copysign(min(size, abs(target - current)), target - current)
+            options = make(value)
+            trial = self.step(options, points[-1][1], f"{label} {value:.4f}",
+                              start=self._predict(points, value, options))
+            why = (f"failed ({trial.status})" if not trial.success
+                   else self._jump(points, value, trial.objective, label))
+            if why is None:
+                points.append((value, trial))
+                if visit is not None:
+                    visit(value, trial)
+                if trial.iterations <= EASY_ITERATIONS:
+                    size = min(size * GROW, largest)
+                continue
+            if size / 2 >= smallest - 1e-12:
+                self._event(label, value, why, "shrunk")
+                size /= 2
+                continue
+            if not trial.success:
+                self._event(label, value, why, "stopped at the smallest step")
+                return trial
+            self._event(label, value, why, "accepted at the smallest step: the branch "
+                        "may fold or end here; J is an upper bound past this point")
+            points.append((value, trial))
+            if visit is not None:
+                visit(value, trial)
+        return points[-1][1]
 
-def _speeds(start: float, stop: float) -> list[float]:
-    n = max(1, math.ceil(abs(stop - start) / SPEED_STEP - 1e-9))
-    return list(np.linspace(start, stop, n + 1))
+    def _event(self, label: str, value: float, why: str, action: str) -> None:
+        self.events.append({"parameter": label, "value": round(value, 6), "why": why,
+                            "action": action})
+        self.say(f"path: {label} {value:.4f}: {why}; step {action}")
 
+    def _predict(self, points, value: float, options: SolveOptions) -> Start | None:
+        """Secant extrapolation of the last two converged primal-dual points."""
+        if len(points) < 2:
+            return None
+        (s0, a), (s1, b) = points[-2], points[-1]
+        keys = ("nlp_w", "nlp_lam_x", "nlp_lam_g")
+        problem = self.optimizer.problem(options)
+        if not all(same_layout(problem, p) for p in (a, b)):
+            return None
+        r = (value - s1) / (s1 - s0)
+        w, lx, lg = (b.extra[k] + r * (b.extra[k] - a.extra[k]) for k in keys)
+        return Start(w, lx, lg, "secant predictor")
 
-def _ladder(start: float, stop: float) -> list[float]:
-    """Strengths from start to stop along the ladder (either direction)."""
-    lo, hi = min(start, stop), max(start, stop)
-    rungs = [s for s in STRENGTH_LADDER if lo < s < hi]
-    seq = sorted(rungs, reverse=start > stop)
-    return [start, *seq, stop]
+    @staticmethod
+    def _prediction(points, value: float) -> tuple[float, float]:
+        """J expected at `value` (secant through the last two points) and the
+        difference the step explains."""
+        s1, J1 = points[-1][0], points[-1][1].objective
+        if len(points) < 2:
+            return J1, FIRST_JUMP_REL * abs(J1)
+        s0, J0 = points[-2][0], points[-2][1].objective
+        change = (J1 - J0) / (s1 - s0) * (value - s1)
+        return J1 + change, JUMP_REL * abs(J1) + 0.5 * abs(change)
+
+    def _jump(self, points, value: float, J: float, label: str) -> str | None:
+        """Why J looks like a jump to a costlier branch (None if it does not).
+        A J well below the prediction (a cheaper branch) is accepted and logged."""
+        predicted, allowed = self._prediction(points, value)
+        if predicted - J > allowed:
+            self._event(label, value, f"J {J:.4f} below the {predicted:.4f} predicted",
+                        "accepted: a cheaper branch")
+        if J - predicted <= allowed:
+            return None
+        return (f"J {J:.4f} above the {predicted:.4f} predicted (more than the step "
+                f"explains, {allowed:.4f})")
 
 
 def _reference(name: str) -> Solution | None:
@@ -148,8 +222,8 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     """Solve `options` along the default path; returns the final Solution.
 
     `references` names the shipped reference gaits the path may start from
-    (``crutchenv.references.NAMES``; among them the nearest in strength, then
-    the one with the requested ``max_slip``): ``("low",)`` makes every strength
+    (``crutchenv.references.NAMES``; among them the nearest in strength):
+    ``("low",)`` makes every strength
     walk down from the low-SCI gait (the continuation 1 -> 0).  With `check`, a reference case outside its known
     speed range is refused at once (:func:`check_range`) instead of failing
     after minutes of solves.  `start` replaces the shipped reference by another
@@ -174,15 +248,16 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     if solution.success and None not in (strength, start_strength) and strength != start_strength:
         v = solution.options["speed"]
         solution = path.walk(solution, lambda s: _with_strength(options.replace(speed=v), s),
-                             _ladder(start_strength, strength), "hip strength")
+                             start_strength, strength, "hip strength", STRENGTH_STEPS)
     if solution.success:
         solution = path.walk(solution, lambda v: options.replace(speed=v),
-                             _speeds(solution.options["speed"], options.speed), "speed")
+                             solution.options["speed"], options.speed, "speed", SPEED_STEPS)
     unsolved = len(path.log) == 1      # only the start line: a file, nothing solved yet
     if solution.success and (solution.options != options.to_dict() or unsolved):
         # (a shipped reference asked for as it is is re-solved, not just returned)
         solution = path.step(options, solution, "re-solve" if unsolved else "final")
     solution.diagnostics["path"] = path.log
+    solution.diagnostics["path_events"] = path.events
     solution.diagnostics["last_step_time"] = solution.solve_time
     solution.solve_time = time.perf_counter() - t_start
     if not solution.success:
@@ -192,10 +267,11 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
 
 def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, bool]:
     """Sort key of the shipped references for a start: the nearest case first,
-    then the one with the requested slip bound (e.g. ``low_noslip`` for max_slip)."""
+    then the one with the requested contact bounds."""
     ref = SolveOptions(**SETTINGS[name])
     case = "high" if ref.sci == "high" else "low"
-    return (case != nearest, ref.max_slip != options.max_slip)
+    return (case != nearest, (ref.max_slip, ref.max_slide) != (options.max_slip,
+                                                                options.max_slide))
 
 
 def _start(options: SolveOptions, strength: float | None, references, start,

@@ -26,10 +26,11 @@ import casadi as ca
 import numpy as np
 
 from crutchenv.model import hip_strengths, load_model, model_parameters
+from crutchenv.references import REFERENCE_SPEED
 from crutchenv.solution import Solution, package_versions
 
 from .dynamics import model_functions
-from .guess import key_pose_guess, node_times
+from .guess import GuessVariant, key_pose_guess, node_times
 from .ocp import Bounds, GaitProblem
 from .phases import intervals_per_phase, sequence
 
@@ -40,11 +41,15 @@ class SolveOptions:
 
     Model: ``sci`` ("low"/"high"), ``hip_strength`` (fraction or 4 fractions),
     ``mass`` (kg), ``height`` (m), ``crutch_length`` (m, None = 1.42 x height/1.8).
-    Problem: ``speed`` (m/s, mean forward speed), ``p`` (cost exponent: 2 effort,
+    Problem: ``speed`` (m/s, mean forward speed; default the reference speed
+    of the shipped gaits, ``crutchenv.references.REFERENCE_SPEED``), ``p`` (cost exponent: 2 effort,
     3 fatigue), ``nodes`` (mesh intervals over the cycle), ``method``
     ("trapezoidal" or "hermite-simpson"), ``phases`` ("swing-through" or "paper"),
+    ``max_slide`` (m: planted contacts, each stance contact point stays within
+    this distance of where it struck the ground; None lets the published
+    friction law alone resist sliding, which lets a loaded point skate),
     ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
-    None, the default, lets the friction law alone resist sliding),
+    None, the default, sets no such bound),
     ``max_step`` (s, the longest mesh interval; None for no limit).
     Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``max_wall_time``
     (s per stage, None = unlimited), ``rate_weight``
@@ -56,12 +61,13 @@ class SolveOptions:
     mass: float = 75.0
     height: float = 1.80
     crutch_length: float | None = None
-    speed: float = 0.6
+    speed: float = REFERENCE_SPEED
     p: int = 2
     nodes: int = 100
     method: str = "trapezoidal"
     phases: str = "swing-through"
     max_slip: float | None = None
+    max_slide: float | None = 0.005
     max_step: float | None = 0.1
     tol: float = 1e-6
     max_iter: int = 3000
@@ -81,6 +87,8 @@ class SolveOptions:
             raise ValueError("tol must be > 0 and max_iter >= 1")
         if self.max_slip is not None and not self.max_slip > 0:
             raise ValueError(f"max_slip must be > 0 (m/s) or None, got {self.max_slip!r}")
+        if self.max_slide is not None and not self.max_slide > 0:
+            raise ValueError(f"max_slide must be > 0 (m) or None, got {self.max_slide!r}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError(f"max_step must be > 0 (s) or None, got {self.max_step!r}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
@@ -103,6 +111,41 @@ class SolveOptions:
     def from_dict(cls, d: dict) -> "SolveOptions":
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+# IPOPT options of every warm start.  CasADi passes lam_x0 as bound multipliers
+# zL = max(0, -lam), zU = max(0, lam): one side of every bound is 0, and IPOPT
+# lifts it to warm_start_mult_bound_push (default 1e-3), which with the default
+# mu_init (0.1) throws the optimum away: a re-solve of the shipped low gait then
+# wandered for 375-497 iterations (issue 13).  With every push and fraction at
+# 1e-9 the interior point starts where the last solve ended.  mu_init was chosen
+# by measurement on the 100-node low-SCI gait (re-solve / 0.05 m/s step): 1e-9:
+# 0 / 123 iterations, 1e-7: 0 / 141, 1e-6: 0 / 23, 1e-5: 0 / 20, 1e-4: 0 / 27.
+# The same options serve an interpolated start of another mesh (no multipliers):
+# 64 iterations from 100 to 40 nodes, against 103 with IPOPT's cold defaults.
+# bioptim's warm start follows the same idea (1e-10 for mu_init and the pushes).
+WARM_START_OPTIONS = {
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-5,
+    "warm_start_bound_push": 1e-9,
+    "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_slack_bound_frac": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
+
+
+@dataclass
+class Start:
+    """A primal-dual starting point in a problem's (scaled) variable layout.
+
+    ``w``: the decision vector; ``lam_x``/``lam_g``: bound and constraint
+    multipliers (None: IPOPT estimates them); ``how``: a few words for the log.
+    """
+    w: np.ndarray
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    how: str = ""
 
 
 class _Progress(ca.Callback):
@@ -167,7 +210,7 @@ class Optimizer:
         model = model if model is not None else load_model(**options.model_kwargs())
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
-               options.max_slip, options.max_step)
+               options.max_slip, options.max_slide, options.max_step)
         if key != self._cache_key:
             t0 = time.perf_counter()
             phases = sequence(options.phases)
@@ -175,7 +218,8 @@ class Optimizer:
                                   intervals_per_phase(phases, options.nodes),
                                   method=options.method, p=options.p,
                                   bounds=Bounds(max_step=options.max_step),
-                                  max_slip=options.max_slip)
+                                  max_slip=options.max_slip,
+                                  max_slide=options.max_slide)
             problem.build_time = time.perf_counter() - t0
             problem.model_params = params
             self._problem, self._cache_key, self._solvers = problem, key, {}
@@ -196,32 +240,44 @@ class Optimizer:
             if options.max_wall_time is not None:
                 opts["ipopt.max_wall_time"] = float(options.max_wall_time)
             if stage == "warm":
-                opts.update({"ipopt.mu_init": 1e-4, "ipopt.warm_start_init_point": "yes",
-                             "ipopt.warm_start_bound_push": 1e-6,
-                             "ipopt.warm_start_mult_bound_push": 1e-6})
+                opts.update({"ipopt." + k: v for k, v in WARM_START_OPTIONS.items()})
             self._solvers[key] = (ca.nlpsol("gait", "ipopt", problem.nlp, opts), cb)
         return self._solvers[key]
 
     # ---------------------------------------------------------------- solving
     def solve(self, options: SolveOptions, guess: Solution | None = None,
-              model=None) -> Solution:
-        """Predict a gait for `options`; cold from the key-pose guess or warm from `guess`."""
+              model=None, start: "Start | None" = None,
+              variant: GuessVariant | None = None) -> Solution:
+        """Predict a gait for `options`.
+
+        Cold (no `guess`, no `start`): the key-pose guess, a feasibility stage,
+        then the effort cost.  Warm from `guess` (a saved Solution of any mesh,
+        method or speed, see :func:`warm_start`) or from `start` (a primal-dual
+        point of this problem's layout, e.g. a continuation predictor): the
+        effort stage alone, with IPOPT's warm-start options.  `variant` varies
+        the cold key-pose guess (multistart).
+        """
         t_start = time.perf_counter()
         model = model if model is not None else load_model(**options.model_kwargs())
         problem = self.problem(options, model)
         lbw, ubw = problem.variable_bounds()
-        if guess is None:
-            w0 = np.clip(problem.pack(self._cold_values(problem, model, options)), lbw, ubw)
-            stages = [("feasibility", 0.0, options.rate_weight), ("effort", 1.0,
-                                                                   options.final_rate_weight)]
+        if start is None and guess is not None:
+            start = warm_start(problem, guess, options.speed)
+        if start is None:
+            w = np.clip(problem.pack(self._cold_values(problem, model, options, variant)),
+                        lbw, ubw)
+            lam, warm = None, False
+            stages = [("feasibility", 0.0, options.rate_weight),
+                      ("effort", 1.0, options.final_rate_weight)]
         else:
-            w0 = np.clip(problem.pack(warm_values(problem, guess, options.speed)), lbw, ubw)
+            w = np.clip(start.w, lbw, ubw)
+            lam = None if start.lam_x is None else (start.lam_x, start.lam_g)
+            warm = True
             stages = [("effort", 1.0, options.final_rate_weight)]
-        records, lam = [], None
-        w = w0
+        records = []
         for name, w_cost, w_rate in stages:
-            # after a stage, start the next from its primal-dual point
-            solver, cb = self._solver(problem, options, "warm" if lam is not None else "cold")
+            # a later stage starts from the primal-dual point of the one before
+            solver, cb = self._solver(problem, options, "warm" if warm else "cold")
             cb.stage, cb.iteration = name, 0
             args = dict(x0=w, lbx=lbw, ubx=ubw, lbg=problem.lbg, ubg=problem.ubg,
                         p=[options.speed, w_cost, w_rate])
@@ -232,25 +288,29 @@ class Optimizer:
             stats = solver.stats()
             w = np.asarray(result["x"]).ravel()
             lam = (np.asarray(result["lam_x"]).ravel(), np.asarray(result["lam_g"]).ravel())
+            warm = True
             records.append({"stage": name, "status": stats["return_status"],
                             "iterations": int(stats["iter_count"]),
                             "time": time.perf_counter() - t0})
+            if start is not None:
+                records[-1]["start"] = start.how
             self.printer(f"  {name:<11} {stats['return_status']} after "
                          f"{stats['iter_count']} iterations ({records[-1]['time']:.1f} s)")
             if stats["return_status"] != "Solve_Succeeded":
                 break
         params = [options.speed, 1.0, options.final_rate_weight]
         return self._solution(problem, options, w, records, params,
-                              time.perf_counter() - t_start)
+                              time.perf_counter() - t_start, lam=lam)
 
-    def _cold_values(self, problem, model, options) -> dict:
-        g = key_pose_guess(model, problem.phases, problem.intervals, options.speed)
+    def _cold_values(self, problem, model, options, variant=None) -> dict:
+        g = key_pose_guess(model, problem.phases, problem.intervals, options.speed, variant)
         values = {"x": g["x"].T, "u": g["u"].T, "qdd": g["qdd"].T, "durations": g["durations"]}
         if problem.method == "hermite-simpson":
             values.update(_midpoints(values))
         return values
 
-    def _solution(self, problem, options, w, records, params, elapsed) -> Solution:
+    def _solution(self, problem, options, w, records, params, elapsed,
+                  lam=None) -> Solution:
         v = problem.unpack(w)
         durations = v["durations"]
         t = node_times(durations, problem.intervals)
@@ -261,6 +321,10 @@ class Optimizer:
         if problem.method == "hermite-simpson":
             extra.update({"x_mid": v["x_mid"].T.copy(), "u_mid": np.clip(v["u_mid"].T, 0, 1),
                           "qdd_mid": v["qdd_mid"].T})
+        if lam is not None:
+            # the primal-dual point, so a warm start of the same structure starts exactly here
+            extra.update({"nlp_w": np.asarray(w, float), "nlp_lam_x": lam[0],
+                          "nlp_lam_g": lam[1]})
         last = records[-1]
         success = last["status"] == "Solve_Succeeded" and last["stage"] == "effort"
         violations = problem.violations(w, params)    # by constraint group, scaled
@@ -278,14 +342,59 @@ class Optimizer:
                          "constraint_violation": max(violations.values()),
                          "violations": violations,
                          "rate_term": float(problem.rate_function(w)),
+                         "nlp_layout": problem.layout(),
+                         "contact_law": contact_law(options),
                          "build_time": getattr(problem, "build_time", None)},
         )
+
+
+def contact_law(options: SolveOptions) -> str:
+    """How stance contacts were held, in words (recorded in every solution)."""
+    if options.max_slide is None and options.max_slip is None:
+        return "free slip: the published friction law alone (a loaded point may skate)"
+    parts = []
+    if options.max_slide is not None:
+        parts.append(f"planted: within {options.max_slide} m of the strike point")
+    if options.max_slip is not None:
+        parts.append(f"stance speed <= {options.max_slip} m/s")
+    return "; ".join(parts)
 
 
 def _midpoints(values: dict) -> dict:
     """Midpoint guesses (averages of neighbouring nodes) for Hermite-Simpson."""
     avg = lambda a: 0.5 * (a[:, :-1] + a[:, 1:])  # noqa: E731
     return {"x_mid": avg(values["x"]), "u_mid": avg(values["u"]), "qdd_mid": avg(values["qdd"])}
+
+
+def warm_start(problem: GaitProblem, guess: Solution, speed: float) -> Start:
+    """The starting point of a warm start from a saved solution.
+
+    A solution of the same NLP layout (mesh, method, phases, constraint groups)
+    that kept its primal-dual point (``extra["nlp_w"]``, ``nlp_lam_x``,
+    ``nlp_lam_g``) gives it back exactly (at another speed, the forward position
+    and velocity scaled by the speed ratio); any other solution is interpolated
+    in phase-normalized time (:func:`warm_values`), its multipliers too where the
+    layouts are compatible (:func:`interpolated_multipliers`).
+    """
+    if same_layout(problem, guess):
+        # As it is, also at another speed: scaling the forward motion to the new
+        # speed moves the point off the optimum's other constraints, and a
+        # 0.05 m/s step then takes 10-30x the iterations (measured).
+        w = np.array(guess.extra["nlp_w"], float)
+        return Start(w, np.array(guess.extra["nlp_lam_x"], float),
+                     np.array(guess.extra["nlp_lam_g"], float),
+                     "primal-dual point of the same layout")
+    w = problem.pack(warm_values(problem, guess, speed))
+    return Start(w, None, None, "interpolated primal point")
+
+
+def same_layout(problem: GaitProblem, guess: Solution) -> bool:
+    keys = ("nlp_w", "nlp_lam_x", "nlp_lam_g")
+    if not all(k in guess.extra for k in keys):
+        return False
+    return (guess.diagnostics.get("nlp_layout") == problem.layout()
+            and guess.extra["nlp_w"].shape == (problem.nw,)
+            and guess.extra["nlp_lam_g"].shape == (problem.g.shape[0],))
 
 
 def warm_values(problem: GaitProblem, guess: Solution, speed: float) -> dict:

@@ -85,7 +85,9 @@ INDEX_COLUMNS = (
      "crutch_stance_fraction"]
     + [f"peak_act_{a}" for a in ACTUATORS]
     + ["mean_act_shoulder_flexors", "mean_act_shoulder_extensors",
-       "peak_tip_force_bw", "peak_foot_force_bw"]
+       "peak_tip_force_bw", "peak_foot_force_bw",
+       "loaded_slide_foot_m", "loaded_slide_crutch_tip_m",
+       "friction_work_foot_J", "friction_work_crutch_tip_J"]
     + list(VALIDATION_KEYS)
     + ["solve_time_s", "iterations", "warm_start", "chain", "file"])
 
@@ -437,6 +439,9 @@ def _solution_row(solution: Solution, validate: bool) -> dict:
             row[f"peak_act_{a}"] = f["peak_activation"][a]
         for a in ("shoulder_flexors", "shoulder_extensors"):
             row[f"mean_act_{a}"] = f["mean_activation"][a]
+        for site in ("foot", "crutch_tip"):
+            row[f"loaded_slide_{site}_m"] = f["loaded_slide_m"][site]
+            row[f"friction_work_{site}_J"] = f["friction_work_J"][site]
     except Exception:  # noqa: BLE001 - a diverged iterate may have no features
         pass
     if validate:

@@ -49,6 +49,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from crutchenv.features import SKATING_M, solution_sliding
 from crutchenv.model import load_model
 from crutchenv.replay import (ContactReader, FallCriteria, Replay, control_schedule,
                               replay, replay_intervals)
@@ -403,6 +404,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["local"] = local_errors(solution, model, dt) if local else None
     if contact == "native":
         report["native"] = _native(solution, rep, grf_ref, cycles, dt, fall)
+    report["sliding"] = solution_sliding(solution, model)
     report["tolerances"] = tol
     report["checks"] = _checks(report, tol)
     report["passed"] = all(c["passed"] for c in report["checks"].values())
@@ -522,6 +524,11 @@ def format_report(report: dict) -> str:
                      f"{lo['local_max_mm_s']:.3g} mm/s, {lo['local_max_deg_s']:.3g} deg/s, "
                      f"activation {lo['local_max_activation']:.3g} (worst: interval "
                      f"{lo['local_worst_interval']}, {lo['local_worst_phase']})")
+    for site in report.get("sliding", {}).get("skating", []):
+        slide = report["sliding"]["loaded_slide_m"][site]
+        lines.append(f"WARNING: the {site} slides {100 * slide:.1f} cm per cycle while loaded "
+                     f"(> {100 * SKATING_M:.0f} cm): the gait skates on the friction law's "
+                     f"regularization (solve with planted contacts, --max-slide)")
     if report.get("model_differences"):
         lines.append(f"WARNING: replayed on a different model: "
                      f"{'; '.join(report['model_differences'][:5])}")

@@ -6,7 +6,6 @@ import pytest
 
 import crutchenv
 
-SMALL_SLIP = 0.05   # m/s: max_slip of the small low-SCI test problems (see low_solution_40)
 
 
 @pytest.fixture(scope="session")
@@ -26,17 +25,15 @@ def low_solution_40():
     """ONE cold low-SCI solve (0.6 m/s, 40 trapezoidal nodes, default key-pose
     guess, feasibility then effort stage; ~7 s), shared by the test modules.
 
-    With the stance contacts held (``max_slip=0.05``, as the shipped
-    ``low_noslip`` gait): on so coarse a mesh the free-slip optimum is rough
-    (the crutch tip skates after strike on intervals too long to resolve it),
-    which would make the transcription tests built on this gait test that
-    instead.  The default options are exercised at 40 nodes in test_paths.py.
+    At the default options: planted contacts (``max_slide``; on so coarse a
+    mesh the free-slip optimum is rough, the crutch tip skating after strike
+    on intervals too long to resolve it).
 
     Treat it as read-only: warm-start from it, save copies of it, never mutate
     it.  Tests that need it to have converged assert that themselves.
     """
     from optimize.solve import Optimizer, SolveOptions
-    return Optimizer(print_every=0).solve(SolveOptions(sci="low", nodes=40, max_slip=SMALL_SLIP))
+    return Optimizer(print_every=0).solve(SolveOptions(sci="low", nodes=40))
 
 
 @pytest.fixture(scope="session")

@@ -29,7 +29,6 @@ from crutchenv.solution import ACT_TOL, Solution, compare_params
 from optimize import model_functions
 from optimize.solve import Optimizer, SolveOptions
 
-SMALL_SLIP = 0.05   # m/s: the small low-SCI test problems hold the stance contacts (conftest)
 
 # Scales of the states (MODEL.md sec. 9): q, qd, activations.
 SCALE_X = np.concatenate([[1.0, 1.0, 0.5, 0.5, 0.5], [1.0, 1.0, 2.0, 4.0, 4.0], np.ones(6)])
@@ -116,6 +115,36 @@ def check_contacts(solution: Solution, f) -> None:
             for point, kind in rule.items():
                 if kind == "on":
                     assert abs(float(vel[row[point], 0])) <= max_slip + 1e-6, (point, node)
+    # planted contacts: within max_slide of the strike point through each stance
+    max_slide = solution.options.get("max_slide")
+    if max_slide is not None:
+        for point, col in (("foot", 1), ("tip", 0)):
+            xs = stance_positions(solution, f, point, col)
+            for run in xs:
+                assert np.max(np.abs(run - run[0])) <= max_slide + 1e-6, point
+
+
+def stance_positions(solution: Solution, f, point: str, col: int) -> list[np.ndarray]:
+    """Horizontal positions (m) of a contact point through each of its stances,
+    from the phases' contacts (independent of the transcription's own rules)."""
+    x, starts = solution.x, solution.phase_start_nodes
+    N, P = solution.n_nodes - 1, solution.n_phases
+    on = [c[col] for c in solution.phase_contacts]
+    pos = np.asarray(f.contact_kinematics.map(N + 1)(x[:, :5].T, x[:, 5:10].T)[0])
+    site = f.contact_sites.index("foot" if point == "foot" else "crutch_tip")
+    px = pos[site, 0::2]
+    stride = x[-1, 0] - x[0, 0]
+    runs = []
+    for j in range(P):
+        if on[j] and not on[j - 1]:                      # a strike at the start of phase j
+            k, nodes = j, []
+            while on[k % P] and len(nodes) <= N:
+                lap = k // P
+                nodes += [int(starts[k % P]) + lap * N + i
+                          for i in range(int(starts[k % P + 1] - starts[k % P]) + 1)]
+                k += 1
+            runs.append(np.array([px[m % N] + (m // N) * stride for m in sorted(set(nodes))]))
+    return runs
 
 
 def check_defects(solution: Solution, f) -> float:
@@ -196,7 +225,7 @@ def half_hip(low_solution_40):
     steps = []
     guess = low_solution_40
     for strength in (0.75, 0.5):
-        guess = opt.solve(SolveOptions(nodes=40, hip_strength=strength, max_slip=SMALL_SLIP), guess=guess)
+        guess = opt.solve(SolveOptions(nodes=40, hip_strength=strength), guess=guess)
         steps.append(guess)
     return steps
 
@@ -206,8 +235,8 @@ def trap_and_hs_80(low_solution_40):
     """Trapezoidal at 80 nodes (warm from the 40-node solution), then
     Hermite-Simpson at 80 nodes warm-started from it.  ~12 s."""
     opt = quiet_optimizer()
-    trap = opt.solve(SolveOptions(nodes=80, max_slip=SMALL_SLIP), guess=low_solution_40)
-    hs = opt.solve(SolveOptions(nodes=80, method="hermite-simpson", max_slip=SMALL_SLIP), guess=trap)
+    trap = opt.solve(SolveOptions(nodes=80), guess=low_solution_40)
+    hs = opt.solve(SolveOptions(nodes=80, method="hermite-simpson"), guess=trap)
     return trap, hs
 
 
@@ -256,7 +285,7 @@ def test_hip_strength_continuation(half_hip, low_solution_40):
 
 def test_warm_start_new_speed_is_fast(low_solution_40):
     """0.6 -> 0.65 m/s warm-started: converges, one stage, fewer iterations."""
-    warm = quiet_optimizer().solve(SolveOptions(nodes=40, speed=0.65, max_slip=SMALL_SLIP),
+    warm = quiet_optimizer().solve(SolveOptions(nodes=40, speed=0.65),
                                        guess=low_solution_40)
     check_solution(warm)
     assert warm.speed == pytest.approx(0.65, abs=SPEED_TOL)
@@ -335,7 +364,7 @@ def test_tight_max_iter_fails_clearly(low_solution_40):
     assert cold.success is False and cold.status == "Maximum_Iterations_Exceeded"
     assert cold.iterations == 5
     assert [s["stage"] for s in cold.diagnostics["stages"]] == ["feasibility"]
-    warm = opt.solve(SolveOptions(nodes=40, speed=0.65, max_iter=3, max_slip=SMALL_SLIP),
+    warm = opt.solve(SolveOptions(nodes=40, speed=0.65, max_iter=3),
                      guess=low_solution_40)
     assert warm.success is False and warm.status == "Maximum_Iterations_Exceeded"
     assert [s["stage"] for s in warm.diagnostics["stages"]] == ["effort"]

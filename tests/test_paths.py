@@ -1,7 +1,7 @@
 """The high-SCI case and the default continuation paths (issue 5).
 
 Real IPOPT solves at small meshes, warm-started from the shipped reference
-gaits (crutchenv/data/low.npz and high.npz, both at 0.6 m/s) or cold from the
+gaits (crutchenv/data/low.npz and high.npz, both at REFERENCE_SPEED) or cold from the
 key-pose guess.
 """
 
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import crutchenv
-from crutchenv.references import load_reference
+from crutchenv.references import REFERENCE_SPEED, load_reference
 from optimize import model_functions
-from optimize.paths import OutsideRangeError, check_range, solve_default
+from optimize.paths import KNOWN_RANGES, OutsideRangeError, check_range, solve_default
 from optimize.solve import Optimizer, SolveOptions
 
 NODES = 40
@@ -47,7 +47,7 @@ def _check_gait(solution, speed):
 def test_high_sci_converges_on_the_default_path(optimizer):
     """At the default speed, from the shipped high gait re-solved on the small mesh."""
     solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer)
-    _check_gait(solution, 0.6)
+    _check_gait(solution, REFERENCE_SPEED)
     assert "shipped reference high" in solution.diagnostics["path"][0]
     # exactly zero active hip force: the compiled model has zero strength
     model = crutchenv.load_model(sci="high")
@@ -59,7 +59,7 @@ def test_high_sci_converges_cold_from_the_key_pose_guess(optimizer):
     """No shipped gait at all: the key-pose guess, a feasibility stage, the effort cost."""
     solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer,
                              references=())
-    _check_gait(solution, 0.6)
+    _check_gait(solution, REFERENCE_SPEED)
     assert "cold solve of high SCI" in solution.diagnostics["path"][0]
 
 
@@ -70,7 +70,7 @@ def test_both_reference_cases_pass_the_same_validation(name):
     error, convergence; at the same speed."""
     from optimize.validate import validate
     solution = load_reference(name)
-    assert solution.speed == pytest.approx(0.6)
+    assert solution.speed == pytest.approx(REFERENCE_SPEED)
     report = validate(solution, cycles=1)
     assert report["passed"], {k: c for k, c in report["checks"].items() if not c["passed"]}
 
@@ -89,20 +89,23 @@ def test_shipped_high_reference_has_no_hip_muscle_force():
 
 
 def test_partial_strength_walks_down_from_the_low_reference(optimizer):
-    """Strength 0.5 at 0.6 m/s: from the shipped low gait down the ladder 1, 0.75, 0.5."""
+    """Strength 0.5 at the reference speed: from the shipped low gait down in strength."""
     solution = solve_default(SolveOptions(hip_strength=0.5, nodes=NODES), optimizer=optimizer)
-    _check_gait(solution, 0.6)
+    _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
-    assert any("hip strength 0.750" in s for s in steps), steps
+    assert "shipped reference low" in steps[0]
+    walked = [float(s.split("hip strength ")[1].split(":")[0]) for s in steps
+              if "hip strength" in s and "Solve_Succeeded" in s]
+    assert walked[-1] == 0.5 and all(a > b for a, b in zip(walked, walked[1:])), steps
     assert solution.options["hip_strength"] == 0.5
 
 
 def test_weak_strength_walks_up_from_the_high_reference(optimizer):
-    """Strength 0.1 at 0.6 m/s: from the shipped high gait up the ladder 0, 0.01, ... 0.1."""
+    """Strength 0.1 at the reference speed: from the shipped high gait up in strength."""
     solution = solve_default(SolveOptions(hip_strength=0.1, nodes=NODES), optimizer=optimizer)
-    _check_gait(solution, 0.6)
+    _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
-    assert "high" in steps[0] and any("hip strength 0.060" in s for s in steps), steps
+    assert "high" in steps[0] and any("hip strength 0.1000" in s for s in steps), steps
 
 
 @pytest.mark.slow
@@ -113,42 +116,48 @@ def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
     high converges quickly, test above)."""
     solution = solve_default(SolveOptions(sci="high", nodes=100), optimizer=optimizer,
                              references=("low",))
-    _check_gait(solution, 0.6)
+    _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
     assert "shipped reference low" in steps[0]
     assert any("hip strength 0.010" in s for s in steps), steps
 
 
 def test_speed_outside_the_range_is_refused():
-    with pytest.raises(OutsideRangeError, match="0.25-0.66 m/s"):
-        check_range(SolveOptions(sci="high", speed=0.8))
-    check_range(SolveOptions(sci="high", speed=0.6))         # inside: no error
-    check_range(SolveOptions(sci="low", speed=0.6))
-    check_range(SolveOptions(hip_strength=0.5, speed=0.9))   # unmapped: not checked
+    lo, hi = KNOWN_RANGES["high"]
+    with pytest.raises(OutsideRangeError, match=f"{lo}-{hi} m/s"):
+        check_range(SolveOptions(sci="high", speed=hi + 0.1))
+    check_range(SolveOptions(sci="high", speed=REFERENCE_SPEED))   # inside: no error
+    check_range(SolveOptions(sci="low", speed=REFERENCE_SPEED))
+    check_range(SolveOptions(hip_strength=0.5, speed=0.9))         # unmapped: not checked
 
 
 def test_cli_outside_range_exits_nonzero(tmp_path):
     out = tmp_path / "high.npz"
+    lo, hi = KNOWN_RANGES["high"]
     result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--sci", "high",
-                             "--speed", "0.8", "-o", str(out)],
+                             "--speed", str(hi + 0.1), "-o", str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
-    assert "outside the range" in result.stderr and "0.25-0.66" in result.stderr
+    assert "outside the range" in result.stderr and f"{lo}-{hi}" in result.stderr
     assert "shoulder" in result.stderr                     # and why
     assert not out.exists()
 
 
 def test_speed_range_walks_to_the_window_bounds(optimizer):
     """optimize.speed_range from its start speed up to the window's end (small
-    low-SCI problem with held stance contacts; a window narrow enough that the
-    walk ends at the window, not at a failure)."""
+    low-SCI problem; a window narrow enough that the walk ends at the window,
+    not at a failure), every point converged and recorded."""
     from optimize.speed_range import map_speed_range
-    result = map_speed_range(SolveOptions(nodes=NODES, max_slip=0.05), step=0.05, lo=0.6,
-                             hi=0.7, optimizer=optimizer, printer=lambda s: None)
+    top = REFERENCE_SPEED + 0.1
+    result = map_speed_range(SolveOptions(nodes=NODES), lo=REFERENCE_SPEED, hi=top,
+                             optimizer=optimizer, printer=lambda s: None)
     speeds = [r["speed"] for r in result["converged"]]
-    assert speeds == [0.6, 0.65, 0.7]
+    assert speeds[0] == REFERENCE_SPEED and speeds[-1] == pytest.approx(top)
+    assert len(speeds) >= 3 and speeds == sorted(speeds)
     assert result["limits"] == {"up": None, "down": None}
     assert all(r["J"] > 0 and 0 < r["crutch_stance_fraction"] < 1 for r in result["converged"])
+    assert all(r["stride"] == pytest.approx(r["speed"] * r["cycle_time"], rel=1e-6)
+               for r in result["converged"])
 
 
 def test_speed_range_help():

@@ -27,6 +27,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+# Defaults of optimize.solve.SolveOptions, repeated so that --help imports nothing
+# heavy (a test checks they agree): the planted-contact bound (m) and the speed (m/s).
+SLIDE_DEFAULT = 0.005
+REFERENCE_SPEED = 0.5
+
 
 def _strength(text: str):
     parts = [float(p) for p in text.split(",")]
@@ -55,8 +60,8 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     g = parser.add_argument_group("problem")
-    g.add_argument("--speed", type=float, default=0.6, help="mean forward speed, m/s "
-                   "(default 0.6, where both reference cases have a gait)")
+    g.add_argument("--speed", type=float, default=None, help="mean forward speed, m/s "
+                   f"(default {REFERENCE_SPEED}, the speed of the shipped reference gaits)")
     g.add_argument("--p", type=int, choices=[2, 3], default=2,
                    help="cost exponent: 2 effort (default), 3 fatigue")
     g.add_argument("--nodes", type=int, default=100, help="mesh intervals over the cycle "
@@ -70,6 +75,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="bound the horizontal speed of a contact point in stance to V m/s "
                         "(not in MODEL.md; default none: the friction law alone resists "
                         "sliding)")
+    g.add_argument("--max-slide", type=_slip, default=SLIDE_DEFAULT, metavar="D",
+                   help="planted contacts: through each stance a contact point stays within "
+                        f"D m of where it struck the ground (default {SLIDE_DEFAULT}); 'none' "
+                        "leaves sliding to the published friction law alone")
     g.add_argument("--max-step", type=_slip, default=0.1, metavar="S",
                    help="longest mesh interval, s, or 'none' (default 0.1: keeps the stance "
                         "contact dynamics resolved on coarse meshes)")
@@ -79,6 +88,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--cold", action="store_true",
                    help="solve from the key-pose guess (feasibility stage, then the cost) "
                         "instead of the default path")
+    s.add_argument("--starts", type=int, default=None, metavar="K",
+                   help="multistart: solve K variants of the key-pose guess (and the shipped "
+                        "gaits) in parallel and keep the best; the table of starts goes to "
+                        "<output>.starts.csv, the starts to <output>.starts/ (resumable)")
+    s.add_argument("--seed", type=int, default=0, help="multistart seed (default 0)")
+    s.add_argument("--start-nodes", type=int, default=None, metavar="N",
+                   help="multistart: mesh of the starts (default --nodes); the best 3 are "
+                        "refined on --nodes")
+    s.add_argument("--workers", type=int, default=None,
+                   help="multistart: local worker processes (default one per core)")
+    s.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="multistart: run the starts on a Dask cluster (pip install "
+                        "'crutchgait[dask]')")
     s.add_argument("--outside-range", action="store_true",
                    help="try a reference case (low or high SCI, default body) even at a speed "
                         "outside the range where a gait is known (README table)")
@@ -97,11 +119,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def options_from_args(args):
     """SolveOptions from parsed arguments."""
     from optimize.solve import SolveOptions
+    speed = {} if args.speed is None else {"speed": args.speed}
     return SolveOptions(sci=args.sci, hip_strength=args.hip_strength, mass=args.mass,
                         height=args.height, crutch_length=args.crutch_length,
-                        speed=args.speed, p=args.p, nodes=args.nodes, method=args.method,
+                        **speed, p=args.p, nodes=args.nodes, method=args.method,
                         phases=args.phases, max_slip=args.max_slip,
-                        max_step=args.max_step, tol=args.tol,
+                        max_slide=args.max_slide, max_step=args.max_step, tol=args.tol,
                         max_iter=args.max_iter)
 
 
@@ -147,14 +170,26 @@ def run(args) -> int:
     if args.cold and args.guess:
         raise ValueError("--cold and --guess exclude each other: --cold starts from the "
                          "key-pose guess, --guess from a saved solution")
+    if args.starts is not None and (args.cold or args.guess):
+        raise ValueError("--starts runs its own starts (key-pose variants and the shipped "
+                         "gaits): leave out --cold and --guess")
+    if args.starts is not None and args.starts < 1:
+        raise ValueError(f"--starts must be >= 1, got {args.starts}")
     guess = Solution.load(args.guess) if args.guess else None
     optimizer = Optimizer(print_every=args.print_every)
     cold = guess is None and args.cold
     start = (f"warm start from {args.guess}" if guess else "key-pose guess" if cold
+             else f"multistart, {args.starts} starts, seed {args.seed}" if args.starts
              else "default continuation path (optimize/paths.py)")
     print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
           f"nodes={options.nodes} {options.method}, {start}", flush=True)
-    if guess is None and not cold:
+    if args.starts:
+        solution = _multistart(options, output, args)
+        if solution is None:
+            print(f"crutchgait optimize: none of the starts converged; {output} was not "
+                  f"written (the table of starts is in {_table(output)})")
+            return 1
+    elif guess is None and not cold:
         from optimize.paths import solve_default
         solution = solve_default(options, optimizer=optimizer,
                                  check=not args.outside_range)
@@ -169,8 +204,8 @@ def run(args) -> int:
         solution.save(failed)
         print(f"crutchgait optimize: the solve did not converge ({solution.status}); "
               f"{output} was not written, the last iterate is in {failed}. Try a warm start "
-              f"from a neighbouring solution (--guess), a speed closer to 0.6 m/s, or more "
-              f"--max-iter.")
+              f"from a neighbouring solution (--guess), a speed closer to {REFERENCE_SPEED} "
+              f"m/s, or more --max-iter.")
         return 1
     solution.save(output)
     print(f"wrote {output}")
@@ -179,3 +214,26 @@ def run(args) -> int:
     if args.sto:
         print(f"wrote {solution.to_sto(args.sto)}")
     return 0
+
+
+def _table(output: Path) -> Path:
+    return output.with_name(output.stem + ".starts.csv")
+
+
+def _multistart(options, output: Path, args):
+    """The best of ``args.starts`` starts (None if none converged)."""
+    import sys
+
+    from optimize.multistart import multistart
+    result = multistart(options, starts=args.starts, seed=args.seed,
+                        start_nodes=args.start_nodes,
+                        folder=output.with_name(output.stem + ".starts"),
+                        table=_table(output), workers=args.workers,
+                        scheduler=args.scheduler,
+                        printer=lambda m: print(m, file=sys.stderr, flush=True))
+    if result.best is not None:
+        ms = result.best.diagnostics["multistart"]
+        print(f"multistart: best of {ms['converged']} converged starts (of {ms['starts']}): "
+              f"start {ms['best_start']}, J {ms['J_min']:.4f} (median {ms['J_median']:.4f}, "
+              f"max {ms['J_max']:.4f}); table {result.table}")
+    return result.best

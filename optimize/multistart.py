@@ -1,0 +1,266 @@
+"""Multistart: the best gait of many diverse starts, with the table of all of them.
+
+    result = multistart(SolveOptions(sci="low"), starts=16, seed=0, folder="ms")
+    result.best            # the Solution with the lowest J that converged
+    result.rows            # one dict per start (J, status, iterations, ...)
+
+A gait optimum is local: IPOPT converges to the optimum nearest its start, and
+this problem has many (the README's speed map shows branches whose J differs
+severalfold).  A reported optimum is therefore the best of a documented search:
+
+1. the *starts*: ``starts`` variants of the key-pose guess (start 0 the guess
+   itself; the others drawn from ``seed``: phase-duration splits, cycle time,
+   trunk lean, seeded noise on the key poses; :func:`start_variants`), each a
+   cold solve (feasibility stage, then the cost), plus every shipped reference
+   gait of the same phase sequence as a warm start (``references``);
+2. run in parallel on :func:`optimize.executor.map_tasks` (a local process
+   pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``;
+3. the ``refine`` best converged starts warm-started on the requested mesh
+   (when ``start_nodes`` differs from ``options.nodes``);
+4. the best converged result returned; every start recorded in the table
+   (``<folder>/starts.csv`` and ``.json``), a failed start recorded, not fatal.
+
+Work is capped in iterations (``max_iter`` per stage), never in wall time, so
+the same call gives the same gait on an idle or a busy machine.  Each finished
+start is saved (``<folder>/start-NN.npz``) and skipped when the same call is
+run again (resume after Ctrl-C); a start whose options changed is re-solved.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from crutchenv.references import NAMES, reference_path
+from crutchenv.solution import Solution, SolutionError, _atomic_write
+
+from .executor import map_tasks
+from .guess import GuessVariant
+from .phases import sequence
+from .solve import Optimizer, SolveOptions
+
+START_MAX_ITER = 1000    # IPOPT iterations per stage of a start
+TABLE_COLUMNS = ("start", "kind", "status", "success", "J", "iterations", "cycle_time",
+                 "crutch_stance_fraction", "refined_J", "best", "shares", "cycle_scale",
+                 "trunk_lean_deg", "noise", "seed")
+
+
+def start_variants(count: int, seed: int, phases: str = "swing-through"
+                   ) -> list[GuessVariant]:
+    """`count` deterministic variants of the key-pose guess; the first is the guess.
+
+    Drawn from ``numpy.random.default_rng(seed)``: phase time shares from a
+    Dirichlet distribution around the default shares (concentration 30), cycle
+    time x U(0.75, 1.35), trunk lean N(0, 6 deg), and key-pose noise 0.03 rad
+    with its own seed.
+    """
+    base = np.array([p.time_share for p in sequence(phases)])
+    rng = np.random.default_rng(seed)
+    out = [GuessVariant()]
+    for i in range(1, count):
+        shares = rng.dirichlet(30 * base / base.sum())
+        out.append(GuessVariant(shares=tuple(round(float(s), 6) for s in shares),
+                                cycle_scale=round(float(rng.uniform(0.75, 1.35)), 6),
+                                trunk_lean=round(float(rng.normal(0, math.radians(6))), 6),
+                                noise=0.03, seed=int(seed) * 1000 + i))
+    return out[:count]
+
+
+@dataclass
+class StartTask:
+    """One start: its number, kind ("key-pose" or "reference:<name>"), options
+    (as a dict), the guess variant of a key-pose start and where to save it."""
+    index: int
+    kind: str
+    options: dict
+    variant: dict | None
+    path: str
+
+
+@dataclass
+class MultistartResult:
+    """The best solution (None if no start converged) and the table of starts."""
+    best: Solution | None
+    rows: list[dict] = field(default_factory=list)
+    table: Path | None = None
+
+
+def _describe(solution: Solution | None, task: StartTask) -> dict:
+    v = task.variant or {}
+    row = {"start": task.index, "kind": task.kind,
+           "shares": " ".join(f"{s:.3f}" for s in v["shares"]) if v.get("shares") else "",
+           "cycle_scale": v.get("cycle_scale", ""),
+           "trunk_lean_deg": round(math.degrees(v["trunk_lean"]), 3) if v else "",
+           "noise": v.get("noise", ""), "seed": v.get("seed", "")}
+    if solution is None:
+        return dict(row, status="error", success=False)
+    return dict(row, status=solution.status, success=solution.success,
+                J=solution.objective, iterations=solution.iterations,
+                cycle_time=solution.cycle_time,
+                crutch_stance_fraction=solution.crutch_stance_fraction)
+
+
+def run_start(task: StartTask) -> dict:
+    """Solve one start and save it (module level: runs in pool workers). Never raises."""
+    options = SolveOptions.from_dict(task.options)
+    optimizer = Optimizer(print_every=0, printer=lambda s: None)
+    try:
+        if task.kind.startswith("reference:"):
+            guess = Solution.load(reference_path(task.kind.split(":", 1)[1]))
+            solution = optimizer.solve(options, guess=guess)
+        else:
+            solution = optimizer.solve(options, variant=GuessVariant(**_variant_args(task)))
+    except Exception as exc:  # noqa: BLE001 - a failed start is recorded, not fatal
+        return dict(_describe(None, task), status=f"error: {type(exc).__name__}: {exc}")
+    solution.diagnostics["multistart_start"] = asdict(task)
+    solution.save(task.path)
+    return _describe(solution, task)
+
+
+def _variant_args(task: StartTask) -> dict:
+    v = dict(task.variant or {})
+    if v.get("shares") is not None:
+        v["shares"] = tuple(v["shares"])
+    return v
+
+
+def _tasks(options: SolveOptions, starts: int, seed: int, references, folder: Path
+           ) -> list[StartTask]:
+    opts = options.to_dict()
+    tasks = []
+    for i, variant in enumerate(start_variants(starts, seed, options.phases)):
+        tasks.append(StartTask(i, "key-pose", opts, asdict(variant),
+                               str(folder / f"start-{i:02d}.npz")))
+    for name in references:
+        path = reference_path(name)
+        if not path.exists():
+            continue
+        try:
+            ref = Solution.load(path)
+        except SolutionError:
+            continue
+        if ref.options.get("phases") == options.phases:
+            i = len(tasks)
+            tasks.append(StartTask(i, f"reference:{name}", opts, None,
+                                   str(folder / f"start-{i:02d}.npz")))
+    return tasks
+
+
+def _done(task: StartTask) -> dict | None:
+    """The row of a start already solved with the same task (resume), else None."""
+    path = Path(task.path)
+    if not path.exists():
+        return None
+    try:
+        solution = Solution.load(path)
+    except SolutionError:
+        return None
+    if solution.diagnostics.get("multistart_start") != _plain(asdict(task)):
+        return None
+    return _describe(solution, task)
+
+
+def _plain(obj):
+    return json.loads(json.dumps(obj))
+
+
+def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: int = 3,
+               start_nodes: int | None = None, references: tuple[str, ...] = NAMES,
+               folder: str | Path = "multistart", table: str | Path | None = None,
+               workers: int | None = None, scheduler: str | None = None,
+               printer: Callable[[str], None] = print) -> MultistartResult:
+    """Solve `options` from many starts and return the best; see the module docstring.
+
+    Args:
+        options: the problem (mesh, method, body, speed, ...).
+        starts: number of key-pose variants (the shipped references come on top).
+        seed: draws the variants (same seed, same starts, same result).
+        refine: how many of the best starts are refined on ``options.nodes``
+            when ``start_nodes`` is a coarser mesh.
+        start_nodes: mesh of the starts (None: ``options.nodes``).
+        references: shipped reference gaits also used as (warm) starts.
+        folder: where the starts are saved (resumable).
+        table: the table's CSV path (default ``<folder>/starts.csv``; a JSON
+            copy with the options goes beside it).
+        workers, scheduler: see :func:`optimize.executor.map_tasks`.
+    """
+    if starts < 1:
+        raise ValueError(f"starts must be >= 1, got {starts}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    coarse = options.replace(nodes=start_nodes or options.nodes,
+                             max_iter=min(options.max_iter, START_MAX_ITER))
+    tasks = _tasks(coarse, starts, seed, references, folder)
+    rows: list[dict | None] = [_done(t) for t in tasks]
+    todo = [t for t, r in zip(tasks, rows) if r is None]
+    printer(f"multistart: {len(tasks)} starts ({len(tasks) - len(todo)} already solved) "
+            f"at {coarse.nodes} nodes, seed {seed}")
+
+    def report(i, row):
+        rows[todo[i].index] = row
+        J = f"J {row['J']:.4f}" if row.get("success") else row["status"]
+        printer(f"multistart: start {row['start']:2d} ({row['kind']}): {J}")
+
+    map_tasks(run_start, todo, workers=workers, scheduler=scheduler, on_result=report)
+    best = _pick(options, coarse, tasks, rows, refine, printer)
+    table = _write_table(Path(table or folder / "starts.csv"), rows, best, options, seed)
+    if best is not None:
+        best.diagnostics["multistart"] = _summary(rows, seed, best, table)
+    return MultistartResult(best, rows, table)
+
+
+def _pick(options, coarse, tasks, rows, refine, printer) -> Solution | None:
+    """The best converged start, refined on the requested mesh if it differs."""
+    ok = sorted((r for r in rows if r.get("success")), key=lambda r: r["J"])
+    if not ok:
+        return None
+    if coarse.nodes == options.nodes:
+        best = Solution.load(tasks[ok[0]["start"]].path)
+        best.options = options.to_dict()
+        return best
+    optimizer = Optimizer(print_every=0, printer=lambda s: None)
+    refined = []
+    for r in ok[:refine]:
+        solution = optimizer.solve(options, guess=Solution.load(tasks[r["start"]].path))
+        r["refined_J"] = solution.objective if solution.success else solution.status
+        printer(f"multistart: start {r['start']} on {options.nodes} nodes: "
+                f"{solution.status}, J {solution.objective:.4f}")
+        if solution.success:
+            solution.diagnostics["multistart_start"] = asdict(tasks[r["start"]])
+            refined.append((solution.objective, r["start"], solution))
+    if not refined:
+        return None
+    return min(refined, key=lambda t: (t[0], t[1]))[2]
+
+
+def _summary(rows, seed, best, table) -> dict:
+    Js = [r["J"] for r in rows if r.get("success")]
+    start = best.diagnostics.get("multistart_start", {}).get("index")
+    return {"seed": seed, "starts": len(rows), "converged": len(Js),
+            "best_start": start, "J_min": min(Js), "J_median": float(np.median(Js)),
+            "J_max": max(Js), "table": str(table)}
+
+
+def _write_table(path: Path, rows, best, options, seed) -> Path:
+    """The CSV table (one row per start) and a JSON copy with the options."""
+    best_start = None if best is None else best.diagnostics.get(
+        "multistart_start", {}).get("index")
+    for r in rows:
+        r["best"] = r["start"] == best_start
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=TABLE_COLUMNS, extrasaction="ignore",
+                            lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
+    doc = {"options": options.to_dict(), "seed": seed, "starts": rows}
+    _atomic_write(path.with_suffix(".json"),
+                  lambda f: f.write(json.dumps(_plain(doc), indent=1).encode()))
+    return path

@@ -1,0 +1,180 @@
+"""Trustworthy optima: warm starts that keep the multipliers, continuation that
+stays on its branch, multistart (issue 13).
+
+Real IPOPT solves: re-solves and steps of the shipped 100-node reference gaits
+(cheap with their saved primal-dual points), small meshes for multistart.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from crutchenv.references import NAMES, load_reference
+from crutchenv.solution import Solution
+from optimize import paths
+from optimize.multistart import multistart, start_variants
+from optimize.paths import Continuation, SPEED_STEPS
+from optimize.solve import Optimizer, SolveOptions, same_layout, warm_start
+
+
+@pytest.fixture(scope="module")
+def optimizer():
+    return Optimizer(print_every=0, printer=lambda s: None)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_shipped_gaits_keep_their_primal_dual_point(name):
+    solution = load_reference(name)
+    for key in ("nlp_w", "nlp_lam_x", "nlp_lam_g"):
+        assert key in solution.extra and np.all(np.isfinite(solution.extra[key]))
+    assert solution.diagnostics["nlp_layout"]["nw"] == solution.extra["nlp_w"].size
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_resolve_of_a_shipped_gait_stays_put(optimizer, name):
+    """A re-solve at the gait's own settings: <= 10 iterations, J to 1e-6 relative."""
+    ref = load_reference(name)
+    options = SolveOptions.from_dict(ref.options)
+    again = optimizer.solve(options, guess=ref)
+    assert again.success, again.status
+    assert again.iterations <= 10
+    assert again.objective == pytest.approx(ref.objective, rel=1e-6)
+    assert again.diagnostics["stages"][0]["start"] == "primal-dual point of the same layout"
+
+
+def test_speed_step_from_a_shipped_gait(optimizer):
+    """0.05 m/s from the shipped low-SCI gait: <= 60 iterations."""
+    ref = load_reference("low")
+    options = SolveOptions.from_dict(ref.options)
+    step = optimizer.solve(options.replace(speed=options.speed + 0.05), guess=ref)
+    assert step.success, step.status
+    assert step.iterations <= 60
+    assert step.speed == pytest.approx(options.speed + 0.05, rel=1e-6)
+
+
+def test_warm_start_of_another_mesh_interpolates(optimizer):
+    """Another mesh has another layout: the primal point is interpolated, and the
+    solve converges (multipliers left to IPOPT)."""
+    ref = load_reference("low")
+    options = SolveOptions.from_dict(ref.options).replace(nodes=60)
+    problem = optimizer.problem(options)
+    assert not same_layout(problem, ref)
+    start = warm_start(problem, ref, options.speed)
+    assert start.lam_x is None and start.how == "interpolated primal point"
+    solution = optimizer.solve(options, guess=ref)
+    assert solution.success, solution.status
+    assert solution.n_nodes == 61
+
+
+def test_continuation_stays_on_its_branch(optimizer):
+    """On a speed walk, every point re-solved from its neighbour with half the
+    step (two half steps) gives the same J within 1%."""
+    ref = load_reference("low")
+    options = SolveOptions.from_dict(ref.options)
+    walk = Continuation(optimizer, lambda s: None)
+    points = [(options.speed, ref)]
+    for target in (options.speed + 0.05, options.speed + 0.1):
+        end = walk.walk(points[-1][1], lambda v: options.replace(speed=v), points[-1][0],
+                        target, "speed", SPEED_STEPS)
+        assert end.success
+        points.append((target, end))
+    for (v0, a), (v1, b) in zip(points, points[1:]):
+        half = optimizer.solve(options.replace(speed=(v0 + v1) / 2), guess=a)
+        again = optimizer.solve(options.replace(speed=v1), guess=half)
+        assert again.success
+        assert again.objective == pytest.approx(b.objective, rel=0.01)
+
+
+def test_failed_steps_are_shrunk_and_logged(optimizer, monkeypatch):
+    """With too few iterations allowed per step, each step fails, is halved down
+    to the smallest step, and the walk stops there with the reason logged."""
+    ref = load_reference("low")
+    options = SolveOptions.from_dict(ref.options)
+    monkeypatch.setattr(paths, "STEP_MAX_ITER", 2)
+    walk = Continuation(optimizer, lambda s: None)
+    end = walk.walk(ref, lambda v: options.replace(speed=v), options.speed,
+                    options.speed + 0.4, "speed", (0.4, 0.4, 0.1))
+    assert not end.success
+    actions = [e["action"] for e in walk.events]
+    assert actions[:2] == ["shrunk", "shrunk"] and actions[-1].startswith("stopped")
+    assert all("failed" in e["why"] for e in walk.events)
+    assert [round(e["value"], 3) for e in walk.events] == [1.0, 0.8, 0.7]
+
+
+class _Point:
+    def __init__(self, J):
+        self.objective = J
+
+
+def test_jump_rule():
+    """The J-jump rule: a J above the secant prediction by more than the step
+    explains is a jump; a J below it is a cheaper branch (accepted, logged)."""
+    walk = Continuation(None, lambda s: None)
+    pts = [(0.6, _Point(0.10)), (0.65, _Point(0.11))]      # slope 0.2 per m/s
+    assert walk._prediction(pts, 0.7) == pytest.approx((0.12, 0.03 * 0.11 + 0.005))
+    assert walk._jump(pts, 0.7, 0.125, "speed") is None    # within the allowance
+    assert "above" in walk._jump(pts, 0.7, 0.36, "speed")   # the measured 0.10 -> 0.36
+    assert walk._jump(pts, 0.7, 0.05, "speed") is None      # cheaper: accepted ...
+    assert walk.events[-1]["action"] == "accepted: a cheaper branch"   # ... and logged
+    first = [(0.6, _Point(0.10))]
+    assert walk._jump(first, 0.65, 0.124, "speed") is None   # 25% allowed on a first step
+    assert walk._jump(first, 0.65, 0.13, "speed") is not None
+
+
+def test_start_variants_are_deterministic_and_diverse():
+    a, b = start_variants(6, seed=3), start_variants(6, seed=3)
+    assert a == b and a != start_variants(6, seed=4)
+    assert a[0].shares is None and a[0].noise == 0.0         # start 0: the guess itself
+    assert len({v.cycle_scale for v in a}) == 6
+    assert all(abs(sum(v.shares) - 1) < 1e-5 for v in a[1:])
+
+
+def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
+    """K = 4 starts at a small mesh: the best converged start is returned, the
+    table lists every start, a second run with the same seed gives the same gait,
+    and a rerun in the same folder solves nothing again."""
+    options = SolveOptions(nodes=40)
+    runs = []
+    for name in ("a", "b"):
+        runs.append(multistart(options, starts=4, seed=0, folder=tmp_path / name,
+                               references=(), workers=2, printer=lambda s: None))
+    first, second = runs
+    assert first.best is not None and first.best.success
+    converged = [r["J"] for r in first.rows if r["success"]]
+    assert first.best.objective == min(converged)
+    with open(first.table) as f:
+        table = list(csv.DictReader(f))
+    assert [int(r["start"]) for r in table] == [0, 1, 2, 3]
+    assert sum(r["best"] == "True" for r in table) == 1
+    np.testing.assert_array_equal(first.best.x, second.best.x)
+    assert [r["status"] for r in first.rows] == [r["status"] for r in second.rows]
+    lines = []
+    again = multistart(options, starts=4, seed=0, folder=tmp_path / "a", references=(),
+                       workers=2, printer=lines.append)
+    assert "(4 already solved)" in lines[0]
+    assert again.best.objective == first.best.objective
+
+
+def test_cli_multistart_writes_the_table_beside_the_output(tmp_path):
+    out = tmp_path / "ms.npz"
+    result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--starts", "2",
+                             "--nodes", "40", "--workers", "1", "--print-every", "0",
+                             "-o", str(out)], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "best of" in result.stdout
+    solution = Solution.load(out)
+    assert solution.diagnostics["multistart"]["starts"] >= 2
+    rows = list(csv.DictReader(open(tmp_path / "ms.starts.csv")))
+    assert len(rows) == solution.diagnostics["multistart"]["starts"]
+
+
+def test_cli_multistart_refuses_cold_or_guess(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--starts", "2",
+                             "--cold", "-o", str(tmp_path / "x.npz")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "--starts" in result.stderr
