@@ -213,7 +213,7 @@ class _Dynamics:
         d.qpos[1:] = s[:NQ - 1]
         d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
         d.act[:] = s[NQ - 1 + NV:]
-        d.ctrl[:] = u
+        d.ctrl[:NU] = u          # the excitations; the contact plugin sets ctrl[NU:]
         mujoco.mj_forward(self.m, d)
 
     def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -43,7 +43,10 @@ model.  ``ACCURATE_PHYSICS`` names the default explicitly.
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
 Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
-``u`` in [0, 1]); NaN or infinite actions raise ``ValueError``.
+``u`` in [0, 1]); NaN or infinite actions raise ``ValueError``.  The action is
+written to ``data.ctrl[:6]``; the model's four further actuators (``ctrl[6:10]``,
+the contact plugin's friction helpers) are not actions: the plugin sets their
+``ctrl`` in every step, and the action space leaves them out.
 
 | Num | Action (excitation, 0..1)            | Actuator name        | Joint    | Acts              |
 |-----|--------------------------------------|----------------------|----------|-------------------|
@@ -379,6 +382,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         return model
 
+    def _set_action_space(self) -> Box:
+        """Box(0, 1, (6,)): the excitations only (``ctrl[:6]``), not the
+        friction helpers that the contact plugin drives (``ctrl[6:]``)."""
+        self.action_space = Box(low=0.0, high=1.0, shape=(NA,), dtype=np.float32)
+        return self.action_space
+
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         """The model built in ``__init__`` (see :meth:`_build_model`) and its data."""
         model, self._built = self._built, None
@@ -387,9 +396,10 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     def _setup_model_constants(self) -> None:
         """Cache what every step needs: plugin-state addresses, ground, start."""
         m = self.model
-        if m.nq != NQ or m.nv != NV or m.na != NA or m.nu != NA:
-            raise ValueError(f"CrutchGaitEnv needs the 5-DOF, 6-actuator crutch-gait model, "
-                             f"got nq={m.nq} nv={m.nv} na={m.na} nu={m.nu}")
+        n_exc = _model.n_excitations(m)
+        if m.nq != NQ or m.nv != NV or m.na != NA or n_exc != NA:
+            raise ValueError(f"CrutchGaitEnv needs the 5-DOF, 6-excitation crutch-gait model, "
+                             f"got nq={m.nq} nv={m.nv} na={m.na} excitations={n_exc}")
         contact = _model.contact_parameters(m)
         layout = _model.plugin_state_layout(m)
         self._contact_layout = tuple((f"grf_{s}", layout[f"grf_{s}"], f"height_{s}",
@@ -527,10 +537,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         return np.minimum(a, 1.0, out=a)
 
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
-        """Hold ``ctrl`` for ``n_frames`` steps, applying scheduled pushes, then
-        ``mj_forward`` so that forces and sites belong to the returned state."""
+        """Hold the excitations ``ctrl`` (6) for ``n_frames`` steps, applying
+        scheduled pushes, then ``mj_forward`` so that forces and sites belong to
+        the returned state.  Only ``ctrl[:6]`` is written: the contact plugin sets
+        the friction helpers' ``ctrl[6:]`` in every step."""
         m, d = self.model, self.data
-        d.ctrl[:] = ctrl
+        d.ctrl[:NA] = ctrl
         k0, k1 = self._substep, self._substep + n_frames
         active = [s for s in self._schedule if s[0] < k1 and s[1] > k0]
         if not active:

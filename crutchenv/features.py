@@ -32,7 +32,8 @@ def node_forces(solution: Solution, model: mujoco.MjModel,
     jac = np.zeros((3, model.nv))
     site_ids = {k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, k) for k in CONTACT_SITES}
     for x, u in zip(solution.x, solution.u):
-        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
+        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
+        data.ctrl[:len(u)] = u          # the excitations; the friction helpers follow
         mujoco.mj_forward(model, data)
         outputs = plugin_outputs(model, data)
         for site in CONTACT_SITES:

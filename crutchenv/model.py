@@ -7,6 +7,15 @@ ground and the contact model.  :func:`model_parameters` reads every parameter
 back from a *compiled* model; the CasADi side and the solution files use it.
 
 Units: SI (m, kg, s, N, N m) and radians unless a name says ``_deg``.
+
+Controls.  The model has ``nu = 10`` actuators: the six excitations
+(:data:`ACTUATORS`, ``ctrl[:6]``, 0..1) and, after them, four *friction helper*
+actuators (two per contact site, :func:`friction_helpers`) whose ``ctrl`` the
+contact plugin writes in every evaluation: they add no force but hand the
+friction's velocity derivative to MuJoCo's implicit integrator (see
+``crutchenv/plugins/contact.c``).  Set excitations with ``data.ctrl[:6] = u``
+(:func:`n_excitations`); whatever is written to ``ctrl[6:]`` is overwritten.
+:func:`model_parameters` leaves the helpers (and their world refsite) out.
 """
 
 from __future__ import annotations
@@ -285,6 +294,50 @@ def load_model_for(solution, **overrides) -> mujoco.MjModel:
 
 # ----------------------------------------------------------------------------- reading
 
+def friction_helpers(model: mujoco.MjModel) -> tuple[int, ...]:
+    """Actuator ids of the contact plugin's friction helpers (config
+    ``friction_actuators``: a derivative actuator and a compensating motor per
+    contact site), () if the model has none.  Not controls: the plugin writes
+    their ``ctrl`` (see the module docstring)."""
+    inst = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, CONTACT_INSTANCE)
+    if inst < 0:
+        return ()
+    names = plugin_config(model, inst).get("friction_actuators", "").split()
+    return tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names)
+
+
+def n_excitations(model: mujoco.MjModel) -> int:
+    """Number of excitation actuators (6 for the reference model): they are
+    ``ctrl[:n]``, the helpers (:func:`friction_helpers`) come after them.
+    ValueError if a helper sits among the excitations."""
+    helpers = friction_helpers(model)
+    n = model.nu - len(helpers)
+    if sorted(int(model.actuator_ctrladr[i]) for i in helpers) != list(range(n, model.nu)):
+        raise ValueError("the contact plugin's friction actuators must be the last "
+                         "actuators of the model (after every excitation)")
+    return n
+
+
+def full_controls(model: mujoco.MjModel, excitations) -> np.ndarray:
+    """Excitations ``(..., n_excitations)`` padded with zeros to ``(..., nu)``:
+    the control array ``mujoco.rollout`` wants (the helpers' zeros are
+    overwritten by the contact plugin in every step)."""
+    u = np.asarray(excitations, dtype=float)
+    n = n_excitations(model)
+    if u.shape[-1:] != (n,):
+        raise ValueError(f"excitations must have {n} columns (one per excitation "
+                         f"actuator), got shape {u.shape}")
+    if model.nu == n:
+        return u
+    out = np.zeros(u.shape[:-1] + (model.nu,))
+    out[..., :n] = u
+    return out
+
+
+def _helper_refsites(model: mujoco.MjModel, helpers) -> set[int]:
+    """The refsites of the friction helpers (the world frame ``ground_frame``)."""
+    return {int(model.actuator_trnid[i, 1]) for i in helpers}
+
 def plugin_config(model: mujoco.MjModel, instance: int) -> dict[str, str]:
     """The ``{key: value}`` config strings of plugin instance ``instance``.
 
@@ -306,7 +359,8 @@ _ATTRIBUTES = {
                             "smooth_angle_deg", "smooth_velocity_deg", "smooth_torque",
                             "sign", "strength", "tact", "tdeact"),
     "crutchgait.contact": ("sites", "stiffness", "damping", "friction", "v0",
-                           "offground_stiffness", "ground_x", "ground_z"),
+                           "offground_stiffness", "ground_x", "ground_z",
+                           "friction_actuators"),
     "crutchgait.joint_passive": ("joints", "k1", "b", "k2", "qmin_deg", "qmax_deg"),
 }
 
@@ -389,7 +443,9 @@ def model_parameters(model: mujoco.MjModel) -> dict:
 
     Enough to tell whether two models are the same (solution files store it):
     gravity, bodies (mass, centre of mass, inertia, position), joints, sites,
-    actuators and the contact and passive plugins.
+    actuators and the contact and passive plugins.  The friction helper
+    actuators and their world refsite are left out: they add no force (the
+    contact law is in ``contact``), only its derivative for the integrator.
     """
     def name(obj, i):
         return mujoco.mj_id2name(model, obj, i)
@@ -411,12 +467,14 @@ def model_parameters(model: mujoco.MjModel) -> dict:
         "armature": float(model.dof_armature[model.jnt_dofadr[j]]),
         "damping": float(model.dof_damping[model.jnt_dofadr[j]]),
     } for j in range(model.njnt)}
+    helpers = friction_helpers(model)
+    refsites = _helper_refsites(model, helpers)
     sites = {name(mujoco.mjtObj.mjOBJ_SITE, s): {
         "body": name(mujoco.mjtObj.mjOBJ_BODY, int(model.site_bodyid[s])),
-        "pos": model.site_pos[s].tolist()} for s in range(model.nsite)}
+        "pos": model.site_pos[s].tolist()} for s in range(model.nsite) if s not in refsites}
     actuators = {name(mujoco.mjtObj.mjOBJ_ACTUATOR, i):
                  actuator_parameters(model, name(mujoco.mjtObj.mjOBJ_ACTUATOR, i))
-                 for i in range(model.nu)}
+                 for i in range(model.nu) if i not in helpers}
     native = bool(model.geom_contype.any() or model.geom_conaffinity.any())
     return {
         "gravity": model.opt.gravity.tolist(),

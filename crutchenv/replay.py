@@ -50,8 +50,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as _rollout
 
-from .model import (CONTACT_INSTANCE, CONTACT_MODES, contact_parameters, load_model,
-                    model_parameters)
+from .model import (CONTACT_INSTANCE, CONTACT_MODES, contact_parameters, full_controls,
+                    load_model, model_parameters)
 from .solution import NQ, NV, NX, Solution, SolutionError, compare_params
 
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
@@ -349,13 +349,14 @@ def contact_outputs(model: mujoco.MjModel, qpos, qvel, act, ctrl) -> tuple[np.nd
         d = mujoco.MjData(m)
         init = np.zeros((M, mujoco.mj_stateSize(m, _SPEC)))
         init[:, 1:1 + NX] = np.hstack([qpos, qvel, act])
-        out, _ = _rollout.rollout(m, d, init, np.asarray(ctrl)[:, None, :], nstep=1)
+        out, _ = _rollout.rollout(m, d, init, full_controls(m, ctrl)[:, None, :], nstep=1)
         adr = _plugin_offset(m) + reader.adr
         ps = out[:, 0, adr:adr + 3 * reader.nsite].reshape(M, reader.nsite, 3)
         return ps[:, 0, :2].copy(), ps[:, 1, :2].copy(), ps[:, :, 2].copy()
     m, d = model, mujoco.MjData(model)
     for i in range(M):
-        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = qpos[i], qvel[i], act[i], ctrl[i]
+        d.qpos[:], d.qvel[:], d.act[:] = qpos[i], qvel[i], act[i]
+        d.ctrl[:len(ctrl[i])] = ctrl[i]
         mujoco.mj_forward(m, d)
         reader.read(m, d, grf[i], heights[i])
     return grf[:, 0], grf[:, 1], heights
@@ -377,7 +378,8 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
 
 def _initial_state(m, d, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
     mujoco.mj_resetData(m, d)
-    d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = x0[:NQ], x0[NQ:NQ + NV], x0[NQ + NV:], u0
+    d.qpos[:], d.qvel[:], d.act[:] = x0[:NQ], x0[NQ:NQ + NV], x0[NQ + NV:]
+    d.ctrl[:len(u0)] = u0          # the excitations; the friction helpers' ctrl follow
     mujoco.mj_forward(m, d)
     state = np.empty(mujoco.mj_stateSize(m, _SPEC))
     mujoco.mj_getState(m, d, state, _SPEC)
@@ -402,7 +404,7 @@ def _simulate(m, x0, sched: ControlSchedule, cycles: int, fall: FallCriteria,
             if fall_i is not None and stop_on_fall:
                 break
             m.opt.timestep = step
-            out = _rollout.rollout(m, d, state[None], sched.ctrl[None, a:b])[0][0]
+            out = _rollout.rollout(m, d, state[None], full_controls(m, sched.ctrl[None, a:b]))[0][0]
             first = sum(len(s) for s in states)          # sample index of out[0]
             states.append(out[:, 1:1 + NX])
             ctrls.append(sched.ctrl[a:b])
@@ -499,6 +501,6 @@ def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,
         init = np.stack([_initial_state(m, d, solution.x[k], sched.ctrl[ns[k]]) for k in ks])
         ctrl = np.stack([sched.ctrl[ns[k]:ns[k] + n] for k in ks])
         m.opt.timestep = step
-        res, _ = _rollout.rollout(m, d, init, ctrl)
+        res, _ = _rollout.rollout(m, d, init, full_controls(m, ctrl))
         out[ks] = res[:, -1, 1:1 + NX]
     return out

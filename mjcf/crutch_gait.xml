@@ -18,7 +18,10 @@
   Actuators (order = MODEL.md sec. 5): iliopsoas, glutei, hamstrings,
   rectus_femoris (crutchgait.muscle; gear = hip moment arm, m, + flexes),
   shoulder_flexors, shoulder_extensors (crutchgait.shoulder).  Each has
-  ctrlrange 0..1 (neural excitation) and one activation state.
+  ctrlrange 0..1 (neural excitation) and one activation state: ctrl[:6].
+  After them come four friction helpers (ctrl[6:10]; not controls): the
+  contact plugin writes their ctrl in every step so that MuJoCo's implicit
+  integrator sees the friction's slope; they add no force.
 
   MuJoCo's own collisions are off (contype/conaffinity 0); the ground forces
   come from the crutchgait.contact plugin at the sites `foot` and `crutch_tip`.
@@ -47,6 +50,10 @@
         <config key="offground_stiffness" value="1.0 1.0"/>
         <config key="ground_x" value=""/>
         <config key="ground_z" value="0"/>
+        <!-- implicit friction: (derivative actuator, compensating motor) per site, see the
+             actuators below; empty = friction integrated explicitly -->
+        <config key="friction_actuators"
+                value="friction_dv_foot friction_comp_foot friction_dv_crutch_tip friction_comp_crutch_tip"/>
       </instance>
     </plugin>
     <plugin plugin="crutchgait.joint_passive">
@@ -85,6 +92,8 @@
   <worldbody>
     <light name="sun" pos="0 -3 5" dir="0 0.5 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="ground"/>
+    <!-- the world frame of the friction helper actuators (refsite) -->
+    <site name="ground_frame" pos="0 0 0" size="0.005" group="5"/>
 
     <!-- The trunk body's origin is the hip joint.  qpos0 = quiet standing height. -->
     <body name="trunk" pos="0 0 0.94">
@@ -184,6 +193,20 @@
       <config key="strength" value="1"/>
       <config key="tact" value="0.010"/> <config key="tdeact" value="0.040"/>
     </plugin>
+
+    <!-- Friction helpers (not controls: the contact plugin writes their ctrl in every
+         evaluation).  Per contact site, along world x: friction_dv_* has force
+         ctrl * vx with ctrl = dFx/dvx (<= 0), friction_comp_* the force -ctrl_dv * vx, so
+         the pair adds no force, but implicitfast integrates the friction's velocity
+         derivative implicitly.  They come after the six excitations: ctrl[:6]. -->
+    <general name="friction_dv_foot" site="foot" refsite="ground_frame" gear="1 0 0 0 0 0"
+             gaintype="affine" gainprm="0 0 1" biastype="none" group="5"/>
+    <motor name="friction_comp_foot" site="foot" refsite="ground_frame" gear="1 0 0 0 0 0"
+           group="5"/>
+    <general name="friction_dv_crutch_tip" site="crutch_tip" refsite="ground_frame"
+             gear="1 0 0 0 0 0" gaintype="affine" gainprm="0 0 1" biastype="none" group="5"/>
+    <motor name="friction_comp_crutch_tip" site="crutch_tip" refsite="ground_frame"
+           gear="1 0 0 0 0 0" group="5"/>
   </actuator>
 
   <keyframe>

@@ -18,6 +18,12 @@ from the world hinge axes) and the bias
 (equal to Lagrange's ``d/dq(M qd) qd - dT/dq + dV/dq``), with MuJoCo's sign
 convention ``M qdd + c = tau`` (``c`` = ``qfrc_bias``).
 
+The contact plugin's friction helper actuators (``crutchenv.model.friction_helpers``:
+a slope actuator and a compensating motor per contact site, whose forces cancel)
+only hand the friction's slope to MuJoCo's implicit integrator; they add no
+force, so they are skipped here: ``nu`` counts the excitations only, and
+``u`` is ``ctrl[:nu]``.
+
 Forces (``tau`` = MuJoCo's ``qfrc_actuator + qfrc_passive``) are the C plugin
 laws of :mod:`optimize.forces`, with the parameters read from the model's
 plugin config: muscles (``crutchgait.muscle``, joint moment gear*F), shoulder
@@ -43,7 +49,7 @@ import numpy as np
 
 from crutchenv.model import (CONTACT_INSTANCE, PASSIVE_INSTANCE, actuator_parameters,
                              contact_parameters, joint_passive_parameters,
-                             model_parameters)
+                             model_parameters, n_excitations)
 
 from . import forces
 
@@ -51,7 +57,9 @@ SUPPORTED = ("supported: a planar tree of slide and hinge joints moving in the x
              "(hinge axes along +-y, slide axes with no y component, body frames rotated "
              "only about y), no joint limits, equality constraints, tendons, native "
              "contacts or frictionloss; actuators must be crutchgait.muscle or "
-             "crutchgait.shoulder plugins with a joint transmission and one activation")
+             "crutchgait.shoulder plugins with a joint transmission and one activation "
+             "(the contact plugin's friction helpers, after them, are recognised and "
+             "skipped: they add no force)")
 
 _TOL = 1e-9
 _MUSCLE = "crutchgait.muscle"
@@ -124,7 +132,11 @@ def check_model(model: mujoco.MjModel) -> None:
     for bit in (off.mjDSBL_SPRING, off.mjDSBL_DAMPER, off.mjDSBL_ACTUATION):
         if model.opt.disableflags & int(bit):
             fail(f"the disable flag {bit.name} is set")
-    for i in range(model.nu):
+    try:
+        n_exc = n_excitations(model)
+    except ValueError as err:
+        fail(str(err))
+    for i in range(n_exc):
         name = _name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
         if int(model.actuator_plugin[i]) < 0:
             fail(f"actuator {name!r} is not a crutchgait plugin actuator")
@@ -229,11 +241,12 @@ class ModelFunctions:
     def __init__(self, model: mujoco.MjModel):
         check_model(model)
         self.model = model
-        self.nq, self.nv, self.na, self.nu = model.nq, model.nv, model.na, model.nu
+        self.nq, self.nv, self.na = model.nq, model.nv, model.na
+        self.nu = n_excitations(model)      # the friction helpers are no controls
         self.nx = self.nq + self.nv + self.na
         J, A = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR
         self.joint_names = [_name(model, J, j) for j in range(model.njnt)]
-        self.actuator_names = [_name(model, A, i) for i in range(model.nu)]
+        self.actuator_names = [_name(model, A, i) for i in range(self.nu)]
         self._q = ca.SX.sym("q", self.nq)
         self._qd = ca.SX.sym("qd", self.nv)
         self._act = ca.SX.sym("act", self.na)

@@ -108,7 +108,8 @@ def dynamics_residual(solution: Solution, model, functions=None) -> dict:
     reader = ContactReader(model)
     mj, grf_mj, h = np.empty_like(ref), np.empty((n, 2, 2)), np.empty(2)
     for k in range(n):
-        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = X[k, :5], X[k, 5:10], X[k, 10:], U[k]
+        d.qpos[:], d.qvel[:], d.act[:] = X[k, :5], X[k, 5:10], X[k, 10:]
+        d.ctrl[:U.shape[1]] = U[k]          # the excitations; the friction helpers follow
         mujoco.mj_forward(model, d)
         mj[k] = np.concatenate([d.qvel, d.qacc, d.act_dot])
         reader.read(model, d, grf_mj[k], h)

@@ -103,7 +103,8 @@ def mujoco_reference(m: mujoco.MjModel, x: np.ndarray, u: np.ndarray) -> dict:
     dof = {name: m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)]
            for name in ("hip", "shoulder")}
     for xi, ui in zip(x, u):
-        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = xi[:nq], xi[nq:nq + nv], xi[nq + nv:], ui
+        d.qpos[:], d.qvel[:], d.act[:] = xi[:nq], xi[nq:nq + nv], xi[nq + nv:]
+        d.ctrl[:len(ui)] = ui                   # the excitations (friction helpers follow)
         mujoco.mj_forward(m, d)
         mass = np.zeros((nv, nv))
         mujoco.mj_fullM(m, d, mass)
@@ -225,7 +226,8 @@ def _mujoco_fd_jacobian(m, x, u, h=1e-6):
     nq, nv = m.nq, m.nv
 
     def f(xv, uv):
-        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = xv[:nq], xv[nq:nq + nv], xv[nq + nv:], uv
+        d.qpos[:], d.qvel[:], d.act[:] = xv[:nq], xv[nq:nq + nv], xv[nq + nv:]
+        d.ctrl[:len(uv)] = uv
         mujoco.mj_forward(m, d)
         return np.concatenate([d.qvel, d.qacc, d.act_dot])
 

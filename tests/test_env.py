@@ -208,7 +208,7 @@ def test_actions_outside_range_are_clipped():
     wild = np.array([2.0, -1.0, 0.5, 1.5, -0.2, 0.3])
     env.reset(seed=0)
     env.step(wild)
-    np.testing.assert_array_equal(env.data.ctrl, np.clip(wild, 0, 1))
+    np.testing.assert_array_equal(env.data.ctrl[:6], np.clip(wild, 0, 1))
     wild_run = rollout(env, 0, 20, [wild] * 20)
     clipped_run = rollout(env, 0, 20, [np.clip(wild, 0, 1)] * 20)
     np.testing.assert_array_equal(wild_run, clipped_run)
@@ -462,14 +462,14 @@ def test_action_delay(reference):
     for i, a in enumerate(actions):
         _, _, _, _, info = env.step(a)
         expected = actions[i - 3] if i >= 3 else np.zeros(6)
-        np.testing.assert_array_equal(env.unwrapped.data.ctrl, expected)
+        np.testing.assert_array_equal(env.unwrapped.data.ctrl[:6], expected)
         np.testing.assert_array_equal(info["applied_action"], expected)
     with pytest.raises(ValueError):
         env.step(np.full(6, np.nan))
     ref_env = ActionDelay(CrutchGaitEnv(reference=reference), steps=2)
     ref_env.reset(seed=0)
     ref_env.step(np.zeros(6))
-    np.testing.assert_allclose(ref_env.unwrapped.data.ctrl, reference.u[0])
+    np.testing.assert_allclose(ref_env.unwrapped.data.ctrl[:6], reference.u[0])
 
 
 def test_random_pushes_reproducible_from_seed():

@@ -80,11 +80,13 @@ def test_compiled_parameters_equal_model_md_tables(model):
                   "k2": [10000, 10000], "qmin_deg": [-30, -60], "qmax_deg": [160, 120]}
     assert model.opt.timestep == 5e-5
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(model.nu)]
-    assert tuple(names) == ACTUATORS
+    n = crutchenv.model.n_excitations(model)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(n)]
+    assert tuple(names) == ACTUATORS and tuple(p["actuators"]) == ACTUATORS
+    assert crutchenv.model.friction_helpers(model) == tuple(range(n, model.nu))
     assert [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
             for j in range(model.njnt)] == list(JOINTS)
-    assert list(model.actuator_ctrlrange.ravel()) == [0, 1] * 6 and model.na == 6
+    assert list(model.actuator_ctrlrange[:n].ravel()) == [0, 1] * 6 and model.na == 6
 
 
 def test_static_penetration_estimates_of_model_md(model):

@@ -246,9 +246,20 @@ def random_states(params: dict, rng, n: int):
 
 def evaluate(m, d, q, qd, act, ctrl):
     """mj_forward at a state; returns crutchenv.plugin_outputs."""
-    d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = q, qd, act, ctrl
+    d.qpos[:], d.qvel[:], d.act[:] = q, qd, act
+    d.ctrl[:len(ctrl)] = ctrl          # the excitations (the friction helpers follow)
     mujoco.mj_forward(m, d)
     return crutchenv.plugin_outputs(m, d)
+
+
+def helper_scale(m, d) -> np.ndarray:
+    """Per dof, the sum of |moment x force| of the contact plugin's friction
+    helpers (crutchenv.model.friction_helpers: pairs whose forces cancel)."""
+    moment = np.zeros((m.nu, m.nv))
+    mujoco.mju_sparse2dense(moment, d.actuator_moment, d.moment_rownnz, d.moment_rowadr,
+                            d.moment_colind)
+    helpers = list(crutchenv.model.friction_helpers(m))
+    return np.abs(moment[helpers]).T @ np.abs(d.actuator_force[helpers])
 
 
 def assert_close(actual, expected, scale, what):
@@ -272,8 +283,10 @@ def test_plugin_forces_equal_model_md(variant, rng):
     for q, qd, act, ctrl in random_states(params, rng, 160):
         out = evaluate(m, d, q, qd, act, ctrl)
         ref = reference(params, q, qd, act, ctrl)
-        assert_close(d.qfrc_actuator, ref["qfrc_actuator"], ref["qfrc_actuator_abs"],
-                     "qfrc_actuator")
+        # qfrc_actuator also sums the friction helpers' cancelling pairs: their
+        # magnitudes belong to the scale of the sum (round-off)
+        assert_close(d.qfrc_actuator, ref["qfrc_actuator"],
+                     ref["qfrc_actuator_abs"] + helper_scale(m, d), "qfrc_actuator")
         assert_close(d.qfrc_passive, ref["qfrc_passive"], ref["qfrc_passive_abs"],
                      "qfrc_passive")
         assert_close(d.act_dot, ref["act_dot"], np.abs(ref["act_dot"]), "act_dot")
@@ -433,7 +446,7 @@ def test_missing_or_broken_library_raises_plugin_error(tmp_path):
     with pytest.raises(plugins.PluginError, match="could not load"):
         plugins.load(junk)
     # the good library is still loaded: models still compile
-    assert crutchenv.load_model().nu == 6
+    assert crutchenv.model.n_excitations(crutchenv.load_model()) == 6
 
 
 def test_no_compiler_says_install_one(tmp_path):

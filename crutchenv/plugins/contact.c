@@ -10,6 +10,34 @@
 // at `ground_x` breakpoints (constant beyond the ends), or one flat height
 // when `ground_x` is empty.  y is measured vertically; yd = vz - slope*vx.
 // plugin_state holds, per site, [Fx, Fy, y] of the last evaluation.
+//
+// Implicit friction (config `friction_actuators`, optional).  The friction is
+// a very stiff viscous law (dFx/dvx = -mu Fy / (2 v0) at rest: -3.5e4 N s/m
+// under body weight; eigenvalues to about -6e4 /s at a loaded crutch tip),
+// which explicit integration resolves only at steps of 0.05 ms or less.
+// MuJoCo's implicit integrators (implicitfast, implicit) differentiate the
+// velocity terms of affine actuators, not plugin passive forces, so a slope is
+// handed to them through two helper actuators per site, both with a site
+// transmission at the contact site along world x (a refsite fixed in the world
+// with the world's orientation, gear 1 0 0 0 0 0):
+//   - a `general` actuator with gaintype affine, gainprm 0 0 1 (force =
+//     ctrl * vx) whose ctrl this plugin sets to the slope g (N s/m, <= 0);
+//   - a motor whose ctrl this plugin sets to -g * vx.
+// Their forces cancel (g vx - g vx = 0), so every force and qacc is exactly the
+// contact law above, whatever the integrator; implicitfast gets the velocity
+// derivative d(qfrc)/d(qvel) = g Jx' Jx and integrates the friction implicitly.
+// The slope g is a chord (contact_slope): from the current vx to the vx that
+// backward Euler of the friction alone reaches in one step.  Near sticking it
+// is the tangent dFx/dvx; when a sliding contact stops within the step it is
+// the slope that stops it there (the tangent vanishes where tanh saturates,
+// and a contact that slides to a stop then overshoots zero velocity); in
+// steady sliding it is about 0 (no artificial damping of the slide).
+// The plugin runs in the passive stage of mj_forward, after the mass matrix is
+// factorized and before actuation and the implicit integrator read ctrl, so
+// each step uses the slope of its own state (checked in
+// tests/test_physics_step.py).  Any ctrl a user writes to these actuators is
+// overwritten; the names come in pairs (slope actuator, compensating motor) per
+// site.  With `friction_actuators` empty the friction is purely explicit.
 #include <stdio.h>
 
 #include "common.h"
@@ -17,6 +45,7 @@
 #define CONTACT_NAME "crutchgait.contact"
 #define CONTACT_MAXSITES 8
 #define CONTACT_MAXGROUND 64
+#define CONTACT_MAXNAME 64
 
 typedef struct {
   int nsite;
@@ -25,11 +54,15 @@ typedef struct {
   mjtNum v0[CONTACT_MAXSITES], c[CONTACT_MAXSITES];
   int nground;                       // number of breakpoints (0: flat)
   mjtNum ground_x[CONTACT_MAXGROUND], ground_z[CONTACT_MAXGROUND];
+  int implicit;                      // 1: friction derivative through helper actuators
+  int act_gain[CONTACT_MAXSITES];    // id of the slope actuator
+  int ctrl_gain[CONTACT_MAXSITES];   // ctrl address of the slope actuator
+  int ctrl_comp[CONTACT_MAXSITES];   // ctrl address of the compensating motor
 } Contact;
 
 static const char* contact_attributes[] = {
     "sites", "stiffness", "damping", "friction", "v0", "offground_stiffness",
-    "ground_x", "ground_z"};
+    "ground_x", "ground_z", "friction_actuators"};
 #define CONTACT_NATTR (sizeof(contact_attributes) / sizeof(contact_attributes[0]))
 
 // Split the whitespace-separated names of config 'sites'; returns the count.
@@ -54,6 +87,72 @@ static int contact_per_site(const mjModel* m, int instance, const char* key, mjt
     mju_warning(CONTACT_NAME " (plugin instance %d): '%s' needs 1 or %d values", instance,
                 key, nsite);
     return -1;
+  }
+  return 0;
+}
+
+// Check that actuator `name` is a helper of site `site` (see the header); `gain`
+// selects the derivative actuator (affine gain 0 0 1) or the compensating motor.
+// Returns its ctrl address, or -1 with a warning that says what is wrong.
+static int contact_helper(const mjModel* m, int instance, const char* name, int site,
+                          int gain) {
+  int i = mj_name2id(m, mjOBJ_ACTUATOR, name);
+  const char* what = NULL;
+  if (i < 0) {
+    mju_warning(CONTACT_NAME " (plugin instance %d): friction_actuators: no actuator "
+                "named '%s'", instance, name);
+    return -1;
+  }
+  const mjtNum* gear = m->actuator_gear + 6 * m->actuator_outadr[i];
+  const mjtNum* gp = m->actuator_gainprm + mjNGAIN * i;
+  int ref = m->actuator_trnid[2 * i + 1];
+  int ctrl = m->actuator_ctrladr[i];
+  if (m->actuator_trntype[i] != mjTRN_SITE || m->actuator_trnid[2 * i] != site) {
+    what = "needs a site transmission at its contact site";
+  } else if (ref < 0 || m->site_bodyid[ref] != 0 || m->site_quat[4 * ref] != 1) {
+    what = "needs a refsite fixed in the world with the world's orientation";
+  } else if (gear[0] != 1 || gear[1] || gear[2] || gear[3] || gear[4] || gear[5]) {
+    what = "needs gear 1 0 0 0 0 0 (world x)";
+  } else if (m->actuator_dyntype[i] != mjDYN_NONE || m->actuator_biastype[i] != mjBIAS_NONE
+             || m->actuator_plugin[i] >= 0) {
+    what = "needs no dynamics, no bias and no plugin";
+  } else if (gain && (m->actuator_gaintype[i] != mjGAIN_AFFINE || gp[0] || gp[1]
+                      || gp[2] != 1)) {
+    what = "(the first of a pair) needs gaintype affine with gainprm 0 0 1";
+  } else if (!gain && (m->actuator_gaintype[i] != mjGAIN_FIXED || gp[0] != 1)) {
+    what = "(the second of a pair) needs to be a motor (fixed gain 1)";
+  } else if (m->actuator_ctrlnum[i] != 1 || m->actuator_ctrllimited[ctrl]
+             || m->actuator_forcelimited[i]) {
+    what = "needs one unlimited control and no force limit";
+  } else if (m->actuator_damping[i] != 0 || m->actuator_armature[i] != 0
+             || m->actuator_delay[i] != 0) {
+    what = "needs no damping, armature or delay";
+  }
+  if (what) {
+    mju_warning(CONTACT_NAME " (plugin instance %d): friction actuator '%s' %s", instance,
+                name, what);
+    return -1;
+  }
+  return ctrl;
+}
+
+// Read config `friction_actuators` into p (empty: explicit friction).
+static int contact_helpers(const mjModel* m, int instance, Contact* p) {
+  char names[2 * CONTACT_MAXSITES][CONTACT_MAXNAME];
+  int n = cg_split_names(m, instance, "friction_actuators", names, 2 * CONTACT_MAXSITES);
+  p->implicit = n > 0;
+  if (n == 0) return 0;
+  if (n != 2 * p->nsite) {
+    mju_warning(CONTACT_NAME " (plugin instance %d): 'friction_actuators' needs 2 names "
+                "per site (derivative actuator, compensating motor), %d in all, got %d",
+                instance, 2 * p->nsite, n);
+    return -1;
+  }
+  for (int s = 0; s < p->nsite; s++) {
+    p->ctrl_gain[s] = contact_helper(m, instance, names[2 * s], p->site[s], 1);
+    p->act_gain[s] = mj_name2id(m, mjOBJ_ACTUATOR, names[2 * s]);
+    p->ctrl_comp[s] = contact_helper(m, instance, names[2 * s + 1], p->site[s], 0);
+    if (p->ctrl_gain[s] < 0 || p->ctrl_comp[s] < 0) return -1;
   }
   return 0;
 }
@@ -117,6 +216,10 @@ static int contact_init(const mjModel* m, mjData* d, int instance) {
     }
   }
   p->nground = nx;
+  if (contact_helpers(m, instance, p)) {
+    free(p);
+    return -1;
+  }
   d->plugin_data[instance] = (uintptr_t)p;
   return 0;
 }
@@ -146,6 +249,46 @@ static mjtNum contact_ground(const Contact* p, mjtNum x, mjtNum* slope) {
   return p->ground_z[p->nground - 1];
 }
 
+// Friction law at fixed normal force: F(v) = -c tanh(v / w0), c = mu Fy, w0 = 2 v0.
+static mjtNum contact_fx(mjtNum c, mjtNum w0, mjtNum v) { return -c * mju_tanh(v / w0); }
+
+// The slope of the friction handed to the implicit integrator (N s/m, <= 0): the
+// chord of F between the current vx and the vx that backward Euler of the friction
+// alone reaches in one step, u = vx + h winv F(u) (winv = Jx M^-1 Jx', the inverse
+// effective mass along the contact's x; M is factorized at the passive stage).  Near
+// sticking the chord is the tangent; when a sliding contact would stop within the step
+// it is the slope that stops it there (the tangent is ~0 while tanh saturates, and the
+// explicit step overshoots); in steady sliding it is ~0.
+static mjtNum contact_slope(const mjModel* m, mjData* d, const mjtNum* jacp, mjtNum c,
+                            mjtNum w0, mjtNum v, mjtNum fx) {
+  mjtNum h = m->opt.timestep;
+  if (c <= 0 || h <= 0) return 0;
+  mj_markStack(d);
+  mjtNum* minv_j = mj_stackAllocNum(d, m->nv);
+  mj_solveM(m, d, minv_j, jacp, 1);               // first row of jacp: world x
+  mjtNum hw = h * mju_dot(jacp, minv_j, m->nv);
+  mj_freeStack(d);
+  mjtNum th = mju_tanh(v / w0);
+  mjtNum tangent = -c * (1 - th * th) / w0;
+  if (hw <= 0) return tangent;
+  // phi(u) = u - v - hw F(u) is increasing; its root lies between v and v + hw F(v)
+  mjtNum lo = v + hw * fx, hi = v;
+  if (lo > hi) { mjtNum t = lo; lo = hi; hi = t; }
+  mjtNum u = v;
+  for (int it = 0; it < 40; it++) {
+    mjtNum tu = mju_tanh(u / w0);
+    mjtNum phi = u - v + hw * c * tu;
+    if (phi > 0) hi = u; else lo = u;
+    mjtNum next = u - phi / (1 + hw * c * (1 - tu * tu) / w0);
+    if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
+    if (mju_abs(next - u) <= 1e-12 * (w0 + mju_abs(u))) { u = next; break; }
+    u = next;
+  }
+  if (mju_abs(u - v) <= 1e-9 * w0) return tangent;
+  mjtNum g = (contact_fx(c, w0, u) - fx) / (u - v);
+  return g < 0 ? g : 0;
+}
+
 static void contact_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
   const Contact* p = (const Contact*)d->plugin_data[instance];
   if (!p) return;
@@ -162,8 +305,17 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
     mjtNum y = pos[2] - contact_ground(p, pos[0], &slope);
     mjtNum yd = vel[2] - slope * vel[0];
     mjtNum depth = 0.5 * (mju_abs(y) - y);
-    mjtNum fy = (p->k[s] * depth * depth * depth - p->c[s] * y) * (1 - p->b[s] * yd);
-    mjtNum fx = -p->mu[s] * fy * mju_tanh(vel[0] / (2 * p->v0[s]));
+    mjtNum spring = p->k[s] * depth * depth * depth - p->c[s] * y;
+    mjtNum fy = spring * (1 - p->b[s] * yd);
+    mjtNum th = mju_tanh(vel[0] / (2 * p->v0[s]));
+    mjtNum fx = -p->mu[s] * fy * th;
+    if (p->implicit) {
+      mjtNum g = contact_slope(m, d, jacp, p->mu[s] * fy, 2 * p->v0[s], vel[0], fx);
+      d->ctrl[p->ctrl_gain[s]] = g;
+      // cancel the slope actuator's force exactly: the same velocity it multiplies
+      // (actuator_velocity is computed before the passive stage)
+      d->ctrl[p->ctrl_comp[s]] = -g * d->actuator_velocity[p->act_gain[s]];
+    }
     mjtNum force[3] = {fx, 0, fy};
     mjtNum torque[3] = {0, 0, 0};
     mj_applyFT(m, d, force, torque, pos, m->site_bodyid[site], d->qfrc_passive);
