@@ -26,14 +26,17 @@
 // Their forces cancel (g vx - g vx = 0), so every force and qacc is exactly the
 // contact law above, whatever the integrator; implicitfast gets the velocity
 // derivative d(qfrc)/d(qvel) = g Jx' Jx and integrates the friction implicitly.
-// The slope g is a chord (contact_slope): from the current vx to the vx that
-// backward Euler of the friction alone reaches in one step.  Near sticking it
-// is the tangent dFx/dvx; when a sliding contact stops within the step it is
-// the slope that stops it there (the tangent vanishes where tanh saturates,
-// and a contact that slides to a stop then overshoots zero velocity); in
-// steady sliding it is about 0 (no artificial damping of the slide).
-// The plugin runs in the passive stage of mj_forward, after the mass matrix is
-// factorized and before actuation and the implicit integrator read ctrl, so
+// The slope g is the secant Fx / vx = -mu Fy tanh(x) / (2 v0 x), x = vx / (2 v0):
+// the tangent dFx/dvx at and near vx = 0 (sticking), and the slope of a viscous
+// law through the origin while sliding.  The tangent itself vanishes where
+// tanh saturates, so a contact that slides to a stop within a step overshoots
+// zero velocity with it (open loop, first 0.3 s of the shipped low-SCI gait at
+// 1 ms: 0.43 mm / 0.14 deg from a converged simulation with the tangent, 0.28 mm
+// / 0.07 deg with the secant).  g is 0 where Fy <= 0 (only dissipative slopes,
+// so M - h qDeriv stays positive definite), and with explicit integrators
+// (Euler, RK4), which do not use it: the helpers' forces are then exactly 0.
+// The plugin runs in the passive stage of mj_forward, before actuation and the
+// implicit integrator read ctrl, so
 // each step uses the slope of its own state (checked in
 // tests/test_physics_step.py).  Any ctrl a user writes to these actuators is
 // overwritten; the names come in pairs (slope actuator, compensating motor) per
@@ -249,50 +252,27 @@ static mjtNum contact_ground(const Contact* p, mjtNum x, mjtNum* slope) {
   return p->ground_z[p->nground - 1];
 }
 
-// Friction law at fixed normal force: F(v) = -c tanh(v / w0), c = mu Fy, w0 = 2 v0.
-static mjtNum contact_fx(mjtNum c, mjtNum w0, mjtNum v) { return -c * mju_tanh(v / w0); }
-
 // The slope of the friction handed to the implicit integrator (N s/m, <= 0): the
-// chord of F between the current vx and the vx that backward Euler of the friction
-// alone reaches in one step, u = vx + h winv F(u) (winv = Jx M^-1 Jx', the inverse
-// effective mass along the contact's x; M is factorized at the passive stage).  Near
-// sticking the chord is the tangent; when a sliding contact would stop within the step
-// it is the slope that stops it there (the tangent is ~0 while tanh saturates, and the
-// explicit step overshoots); in steady sliding it is ~0.
-static mjtNum contact_slope(const mjModel* m, mjData* d, const mjtNum* jacp, mjtNum c,
-                            mjtNum w0, mjtNum v, mjtNum fx) {
-  mjtNum h = m->opt.timestep;
-  if (c <= 0 || h <= 0) return 0;
-  mj_markStack(d);
-  mjtNum* minv_j = mj_stackAllocNum(d, m->nv);
-  mj_solveM(m, d, minv_j, jacp, 1);               // first row of jacp: world x
-  mjtNum hw = h * mju_dot(jacp, minv_j, m->nv);
-  mj_freeStack(d);
-  mjtNum th = mju_tanh(v / w0);
-  mjtNum tangent = -c * (1 - th * th) / w0;
-  if (hw <= 0) return tangent;
-  // phi(u) = u - v - hw F(u) is increasing; its root lies between v and v + hw F(v)
-  mjtNum lo = v + hw * fx, hi = v;
-  if (lo > hi) { mjtNum t = lo; lo = hi; hi = t; }
-  mjtNum u = v;
-  for (int it = 0; it < 40; it++) {
-    mjtNum tu = mju_tanh(u / w0);
-    mjtNum phi = u - v + hw * c * tu;
-    if (phi > 0) hi = u; else lo = u;
-    mjtNum next = u - phi / (1 + hw * c * (1 - tu * tu) / w0);
-    if (!(next > lo && next < hi)) next = 0.5 * (lo + hi);
-    if (mju_abs(next - u) <= 1e-12 * (w0 + mju_abs(u))) { u = next; break; }
-    u = next;
-  }
-  if (mju_abs(u - v) <= 1e-9 * w0) return tangent;
-  mjtNum g = (contact_fx(c, w0, u) - fx) / (u - v);
-  return g < 0 ? g : 0;
+// secant Fx / vx = -c tanh(x) / (w0 x), x = vx / w0, c = mu Fy, w0 = 2 v0 (see the
+// header); 0 for c <= 0.
+static mjtNum contact_slope(mjtNum c, mjtNum w0, mjtNum v) {
+  if (c <= 0) return 0;
+  mjtNum x = v / w0;
+  mjtNum ratio = mju_abs(x) < 1e-4 ? 1 - x * x / 3 : mju_tanh(x) / x;   // tanh(x)/x
+  return -c * ratio / w0;
+}
+
+// Whether the integrator integrates actuator velocity derivatives implicitly.
+static int contact_implicit_integrator(const mjModel* m) {
+  int i = m->opt.integrator;
+  return i == mjINT_IMPLICIT || i == mjINT_IMPLICITFAST || i == mjINT_DISCRETE;
 }
 
 static void contact_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
   const Contact* p = (const Contact*)d->plugin_data[instance];
   if (!p) return;
   mjtNum* state = d->plugin_state + m->plugin_stateadr[instance];
+  int implicit = contact_implicit_integrator(m);
   mj_markStack(d);
   mjtNum* jacp = mj_stackAllocNum(d, 3 * m->nv);
   for (int s = 0; s < p->nsite; s++) {
@@ -310,7 +290,10 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
     mjtNum th = mju_tanh(vel[0] / (2 * p->v0[s]));
     mjtNum fx = -p->mu[s] * fy * th;
     if (p->implicit) {
-      mjtNum g = contact_slope(m, d, jacp, p->mu[s] * fy, 2 * p->v0[s], vel[0], fx);
+      // the slope only matters to implicit integrators; 0 otherwise, so that the
+      // helpers' forces are exactly 0 and explicit integration is bit for bit the
+      // same as without them
+      mjtNum g = implicit ? contact_slope(p->mu[s] * fy, 2 * p->v0[s], vel[0]) : 0;
       d->ctrl[p->ctrl_gain[s]] = g;
       // cancel the slope actuator's force exactly: the same velocity it multiplies
       // (actuator_velocity is computed before the passive stage)
