@@ -28,17 +28,19 @@ The reference is used as it is, whatever the other model arguments
 planned gait (``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
-The simulation: MuJoCo with the model's own step, semi-implicit Euler at
-0.05 ms, 200 steps per 10 ms control step (100 Hz).  Why so fine: the contact
-law's friction, ``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very
-stiff viscous mode (eigenvalues down to about -4.5e4 /s under load).  At 1-2 ms
-RK4 a loaded crutch tip or foot chatters between full forward and full backward
-friction and slides (7 cm more than a converged simulation in the first 0.45 s
-of crutch stance of the 0.6 m/s gait), and the body drifts (0.11 rad of hip
-angle in 0.45 s); at 0.05 ms Euler the motion stays within 0.5 mm / 0.5 mrad of
-a converged simulation over that time.  ``timestep=2e-3, integrator="RK4"``
-is about 5x faster and fine for exploratory learning, but not faithful to the
-model.  ``ACCURATE_PHYSICS`` names the default explicitly.
+The simulation: MuJoCo with the model's own step, ``implicitfast`` at 1 ms,
+10 steps per 10 ms control step (100 Hz).  The contact law's friction,
+``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very stiff viscous mode
+(eigenvalues down to about -6e4 /s at a loaded crutch tip): explicit
+integrators resolve it only at about 0.05 ms steps (at 1-2 ms RK4 a loaded
+crutch tip chatters between full forward and full backward friction and
+slides).  The contact plugin hands the friction's slope to MuJoCo's implicit
+integrator through four helper actuators (``crutchenv.model.friction_helpers``;
+they add no force), so at 1 ms implicitfast the motion stays within a few
+tenths of a mm and of a degree of a converged simulation (figures: the README's
+"Physics step").  ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, the
+former default, 20x slower) and ``FAST_PHYSICS`` (2 ms implicitfast) name the
+alternatives; ``DEFAULT_PHYSICS`` names the default explicitly.
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
@@ -58,7 +60,7 @@ the contact plugin's friction helpers) are not actions: the plugin sets their
 | 5   | shoulder extensors                   | shoulder_extensors   | shoulder | extends           |
 
 Excitations are held for ``frame_skip`` simulation steps (default: as many
-steps as make 10 ms, i.e. 200 x 0.05 ms: 100 Hz control).
+steps as make 10 ms, i.e. 10 x 1 ms: 100 Hz control).
 
 ## Observation Space
 ``Box(-inf, inf, (15,), float64)``, or ``(17,)`` with a reference gait.  The
@@ -147,8 +149,8 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `sci`: `crutchenv/data/low_noslip.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
-| `timestep`                 | float         | `None`       | simulation step (s); default the model's 0.05 ms |
-| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's semi-implicit Euler (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`) |
+| `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
+| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's implicitfast (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`, `FAST_PHYSICS` = `{"timestep": 2e-3, "integrator": "implicitfast"}`) |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -175,9 +177,11 @@ m, negative in contact), ``activations`` (6), ``time`` (s since reset),
 when the state diverged).
 
 ## Version History
-* v0: initial version; the model's step is 0.05 ms semi-implicit Euler and the
-  default control period 10 ms; ``timestep`` and ``integrator`` arguments; the
-  default reference is ``crutchenv/data/<sci>.npz``.
+* v0: initial version; the default control period 10 ms; ``timestep`` and
+  ``integrator`` arguments; the default reference is ``crutchenv/data/<sci>.npz``.
+  The model's step was 0.05 ms semi-implicit Euler; it is now 1 ms
+  implicitfast with the friction integrated implicitly (same dynamics, same
+  observation and action spaces).
 """
 
 from __future__ import annotations
@@ -204,9 +208,10 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
                "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
                "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
-# the simulation settings faithful to the contact law (see the physics caveat)
-ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # the default: faithful
-FAST_PHYSICS = {"timestep": 2e-3, "integrator": "RK4"}        # ~5x faster; contacts slide
+# simulation settings (see the simulation paragraph of the module docstring)
+DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
+ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
+FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
 MAX_EPISODE_STEPS = 1000
 DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
 NQ, NV, NA = 5, 5, 6
@@ -751,5 +756,5 @@ def register_envs() -> None:
 
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
-           "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "FAST_PHYSICS", "INTEGRATORS",
-           "CONTROL_PERIOD"]
+           "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "DEFAULT_PHYSICS",
+           "FAST_PHYSICS", "INTEGRATORS", "CONTROL_PERIOD"]

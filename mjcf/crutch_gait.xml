@@ -29,12 +29,14 @@
 -->
 <mujoco model="crutch_gait">
   <compiler angle="radian" autolimits="true"/>
-  <!-- Semi-implicit Euler at 0.05 ms: the contact friction tanh(v/(2 v0)), v0 = 0.01 m/s,
-       is a stiff viscous mode (eigenvalues to about -4.5e4 /s under load) that explicit
-       integrators only resolve at such small steps; one cycle of the 1.0 m/s gait then
-       stays within 3 mm / 0.2 deg of a converged simulation (RK4 at 0.1 ms: 5 mm / 0.7 deg,
-       at the same cost). -->
-  <option timestep="0.00005" integrator="Euler" gravity="0 0 -9.81"/>
+  <!-- implicitfast at 1 ms.  The contact friction tanh(v/(2 v0)), v0 = 0.01 m/s, is a
+       stiff viscous mode (eigenvalues to about -6e4 /s at a loaded crutch tip) that explicit
+       integrators resolve only at steps of 0.05 ms or less; implicitfast integrates it
+       implicitly through the friction helper actuators below (the contact plugin hands
+       them the friction's slope), and every other force explicitly.  Faithfulness against
+       0.01 ms Euler: README "Physics step".  For the former explicit step:
+       timestep="0.00005" integrator="Euler" (crutchenv.env.ACCURATE_PHYSICS). -->
+  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
 
   <extension>
     <plugin plugin="crutchgait.muscle"/>

@@ -136,8 +136,8 @@ def test_default_reference_high_falls_back_to_stand_while_missing():
 
 def test_physics_arguments_and_default_control_rate():
     env = CrutchGaitEnv(reference="stand")
-    assert env.model.opt.timestep == 5e-5 and env.frame_skip == 200
-    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert env.model.opt.timestep == 1e-3 and env.frame_skip == 10
+    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     fine = CrutchGaitEnv(reference="stand", **ACCURATE_PHYSICS)
     assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"]
     assert fine.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
@@ -347,7 +347,9 @@ def test_push_changes_com_velocity_by_impulse_over_mass(mass):
     for _ in range(5):
         env.step(np.zeros(6))
     dv = env.com_velocity() - v_before
-    assert dv[0] == pytest.approx(20.0 / env.total_mass, rel=1e-6)
+    # Euler-type steps conserve momentum to first order in the step: 1.2e-5 relative
+    # at the default 1 ms (it was below 1e-6 at 0.05 ms)
+    assert dv[0] == pytest.approx(20.0 / env.total_mass, rel=1e-4)
 
 
 def test_push_with_contact_moves_body_in_push_direction():

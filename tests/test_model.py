@@ -78,8 +78,8 @@ def test_compiled_parameters_equal_model_md_tables(model):
     jp = p["joint_passive"]
     assert jp == {"joints": ["hip", "shoulder"], "k1": [1, 1], "b": [1, 1],
                   "k2": [10000, 10000], "qmin_deg": [-30, -60], "qmax_deg": [160, 120]}
-    assert model.opt.timestep == 5e-5
-    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert model.opt.timestep == 1e-3
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     n = crutchenv.model.n_excitations(model)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(n)]
     assert tuple(names) == ACTUATORS and tuple(p["actuators"]) == ACTUATORS
