@@ -1,0 +1,123 @@
+"""Faithfulness of the physics step: the model's default step (implicitfast at
+1 ms, the friction's slope handed to the integrator by the contact plugin's
+helper actuators) and other settings against a converged simulation.
+
+For each shipped gait (``crutchenv/data/*.npz``):
+
+- open loop: the gait's own excitations from its crutch strike for ``--window``
+  seconds (0.3 s), ``crutchenv.replay`` at each setting, every sample of the
+  coarse replay compared with the converged one (linear interpolation);
+- closed loop: one whole cycle in ``CrutchGaitEnv`` under
+  ``crutchenv.controller.GaitController`` (no reset noise), compared at the
+  100 Hz control steps (positions, and the ground forces the environment
+  reports).
+
+The converged reference is semi-implicit Euler at 0.01 ms (``--reference-dt``):
+0.005 ms changes it by < 0.03 mm / 0.02 deg in closed loop, whereas 0.05 ms
+Euler (the former default) is *not* converged at a loaded crutch tip (its
+friction mode, eigenvalue about -6e4 /s, is beyond explicit Euler's stability
+there, and the tip's friction chatters).  Errors: hip position (root_x,
+root_z) in mm, angles (trunk, hip, shoulder) in deg, ground forces as % of the
+reference's peak |force| over the window, friction (Fx) and normal force (Fy)
+apart.
+
+    python benchmarks/bench_physics_step.py [--window 0.3] [--gaits low high]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from crutchenv import references
+from crutchenv.controller import GaitController
+from crutchenv.env import CrutchGaitEnv
+from crutchenv.replay import replay
+from crutchenv.solution import Solution
+
+SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
+            ("implicitfast 0.5 ms", 5e-4, "implicitfast"),
+            ("implicitfast 1 ms (default)", 1e-3, "implicitfast"),
+            ("implicitfast 2 ms", 2e-3, "implicitfast"))
+SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
+
+
+def _interp(t, t_ref, values):
+    return np.column_stack([np.interp(t, t_ref, values[:, j]) for j in range(values.shape[1])])
+
+
+def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window: float):
+    """Largest errors of a replay against the converged one ``ref`` over ``window`` s:
+    (mm, deg, Fx %, Fy %)."""
+    rep = replay(solution, dt=dt, integrator=integrator, stop_on_fall=False)
+    keep = rep.t <= window + 1e-12
+    t = rep.t[keep]
+    dq = np.abs(rep.qpos[keep] - _interp(t, ref.t, ref.qpos)) * SCALE
+    forces = np.hstack([rep.grf_foot, rep.grf_tip])[keep]
+    ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
+    peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
+    df = np.abs(forces - _interp(t, ref.t, ref_forces)) / peak * 100
+    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max()
+
+
+def closed_loop(solution: Solution, controller: GaitController, physics: dict):
+    """One cycle under the controller: (qpos (K, 5), forces (K, 4), fell)."""
+    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **physics)
+    env.reset(seed=0)
+    controller.reset()
+    q, f, info = [env.data.qpos.copy()], [], env._get_reset_info()
+    f.append(np.r_[info["grf_foot"], info["grf_crutch_tip"]])
+    for _ in range(int(round(solution.cycle_time / env.dt))):
+        _, _, terminated, _, info = env.step(controller.act(env))
+        q.append(env.data.qpos.copy())
+        f.append(np.r_[info["grf_foot"], info["grf_crutch_tip"]])
+        if terminated:
+            return np.array(q), np.array(f), True
+    return np.array(q), np.array(f), False
+
+
+def closed_loop_errors(run, ref):
+    """(mm, deg, Fx %, Fy %, fell) of a closed-loop run against the reference run."""
+    q, f, fell = run
+    n = min(len(q), len(ref[0]))
+    dq = np.abs(q[:n] - ref[0][:n]) * SCALE
+    df = np.abs(f[:n] - ref[1][:n]) / np.abs(ref[1]).max() * 100
+    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max(), fell
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--window", type=float, default=0.3, help="open-loop window (s)")
+    parser.add_argument("--reference-dt", type=float, default=1e-5,
+                        help="step of the converged Euler reference (s)")
+    parser.add_argument("--gaits", nargs="*", default=["low", "low_noslip", "high"])
+    args = parser.parse_args()
+    print(f"# reference: semi-implicit Euler at {args.reference_dt * 1e3:g} ms; open loop "
+          f"{args.window:g} s from the crutch strike; closed loop one cycle, GaitController")
+    print(f"{'gait':<11} {'setting':<28} {'open: mm':>8} {'deg':>6} {'Fx %':>6} {'Fy %':>6}"
+          f" | {'closed: mm':>10} {'deg':>6} {'Fx %':>6} {'Fy %':>6}")
+    for gait in args.gaits:
+        t0 = time.perf_counter()
+        sol = Solution.load(references.reference_path(gait))
+        ref = replay(sol, dt=args.reference_dt, integrator="Euler", stop_on_fall=False)
+        ctrl = GaitController(sol, dt=0.01)
+        ref_closed = closed_loop(sol, ctrl, {"timestep": args.reference_dt,
+                                             "integrator": "Euler"})
+        if ref_closed[2]:
+            print(f"{gait:<11} the controller does not walk a cycle at the reference step")
+        for label, dt, integrator in SETTINGS:
+            ol = open_loop_errors(sol, dt, integrator, ref, args.window)
+            cl = closed_loop_errors(closed_loop(sol, ctrl, {"timestep": dt,
+                                                            "integrator": integrator}),
+                                    ref_closed)
+            fell = " (falls)" if cl[4] else ""
+            print(f"{gait:<11} {label:<28} {ol[0]:>8.2f} {ol[1]:>6.2f} {ol[2]:>6.1f} "
+                  f"{ol[3]:>6.1f} | {cl[0]:>10.2f} {cl[1]:>6.2f} {cl[2]:>6.1f} {cl[3]:>6.1f}"
+                  f"{fell}")
+        print(f"# {gait}: {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

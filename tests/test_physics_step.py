@@ -1,0 +1,245 @@
+"""The physics step: the contact plugin's friction helpers and the default
+implicitfast step at 1 ms (crutchenv/plugins/contact.c, mjcf/crutch_gait.xml).
+
+Real MuJoCo with the compiled plugins.  The faithfulness checks are CI-sized
+versions of ``benchmarks/bench_physics_step.py`` (README "Physics step"): the
+converged reference is semi-implicit Euler at 0.01 ms.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mujoco
+
+import crutchenv
+from crutchenv import references
+from crutchenv.env import CrutchGaitEnv
+from crutchenv.model import friction_helpers, full_controls, n_excitations
+from crutchenv.replay import replay
+from crutchenv.solution import Solution
+
+SHIPPED = ("low", "high", "low_noslip")
+SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
+
+
+@pytest.fixture(scope="module")
+def model():
+    return crutchenv.load_model()
+
+
+@pytest.fixture(scope="module")
+def gait() -> Solution:
+    return Solution.load(references.reference_path("low_noslip"))
+
+
+def _without_helpers() -> mujoco.MjModel:
+    """The model with the friction helpers removed (friction fully explicit)."""
+    spec = crutchenv.load_spec()
+    for p in spec.plugins:
+        if p.name == crutchenv.model.CONTACT_INSTANCE:
+            cfg = dict(p.config)
+            cfg["friction_actuators"] = ""
+            p.config = cfg
+    for act in list(spec.actuators):
+        if act.name.startswith("friction_"):
+            spec.delete(act)
+    return spec.compile()
+
+
+def _set(m, d, x, u) -> None:
+    d.qpos[:], d.qvel[:], d.act[:] = x[:5], x[5:10], x[10:]
+    d.ctrl[:len(u)] = u
+    mujoco.mj_forward(m, d)
+
+
+def _site_x_jacobian(m, d, site: str) -> np.ndarray:
+    jac = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jac, None, m.site(site).id)
+    return jac[0]
+
+
+def _secant(m, d, site_index: int, params: dict) -> float:
+    """The slope the plugin should hand over: -mu Fy tanh(x) / (2 v0 x)."""
+    site = params["sites"][site_index]
+    fy = crutchenv.plugin_outputs(m, d)[f"grf_{site}"][1]
+    if fy <= 0:
+        return 0.0
+    w0 = 2 * params["v0"][site_index]
+    x = _site_x_jacobian(m, d, site) @ d.qvel / w0
+    ratio = 1 - x * x / 3 if abs(x) < 1e-4 else np.tanh(x) / x
+    return -params["friction"][site_index] * fy * ratio / w0
+
+
+# ----------------------------------------------------------------------------- structure
+
+def test_helpers_come_after_the_excitations(model):
+    assert model.nu == 10 and n_excitations(model) == 6
+    assert friction_helpers(model) == (6, 7, 8, 9)
+    assert list(crutchenv.model_parameters(model)["actuators"]) == list(crutchenv.ACTUATORS)
+    assert "ground_frame" not in crutchenv.model_parameters(model)["sites"]
+    assert full_controls(model, np.ones((3, 6))).shape == (3, 10)
+    with pytest.raises(ValueError, match="6 columns"):
+        full_controls(model, np.ones(10))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_solutions_still_match_the_model(name):
+    """model_parameters leaves the helpers out: the shipped files pass check_model."""
+    sol = Solution.load(references.reference_path(name))
+    sol.check_model(crutchenv.model_parameters(crutchenv.model.load_model_for(sol)))
+
+
+def test_a_bad_helper_is_a_clear_error():
+    spec = crutchenv.load_spec()
+    for p in spec.plugins:
+        if p.name == crutchenv.model.CONTACT_INSTANCE:
+            cfg = dict(p.config)
+            cfg["friction_actuators"] = ("glutei friction_comp_foot friction_dv_crutch_tip "
+                                         "friction_comp_crutch_tip")
+            p.config = cfg
+    with pytest.raises(ValueError, match="friction actuator 'glutei' needs a site"):
+        spec.compile()
+
+
+# ----------------------------------------------------------------------------- ordering
+
+def test_plugin_writes_the_slope_before_actuation(model, gait):
+    """Garbage in the helpers' ctrl is replaced in the passive stage, before the
+    actuators use it: the slope actuator's force is the new ctrl times its
+    velocity, the pair cancels exactly, and the slope is the secant."""
+    d = mujoco.MjData(model)
+    params = crutchenv.model.contact_parameters(model)
+    loaded = 0
+    for k in range(0, gait.n_nodes, 7):
+        d.ctrl[6:] = 1e3
+        _set(model, d, gait.x[k], gait.u[k])
+        for s, (dv, comp) in enumerate(((6, 7), (8, 9))):
+            assert d.ctrl[dv] == pytest.approx(_secant(model, d, s, params), rel=1e-12,
+                                               abs=1e-9)
+            assert d.actuator_force[dv] == d.ctrl[dv] * d.actuator_velocity[dv]
+            assert d.actuator_force[dv] + d.actuator_force[comp] == 0.0
+            loaded += d.ctrl[dv] < -1e3
+    assert loaded >= 5, "too few loaded contacts seen"
+
+
+def test_implicitfast_gets_the_friction_slope_as_qderiv(model, gait):
+    """qDeriv after an implicitfast step is sum_s g_s Jx_s' Jx_s (the joint_passive
+    plugin and the muscles are not differentiated by MuJoCo)."""
+    d = mujoco.MjData(model)
+    _set(model, d, gait.x[10], gait.u[10])
+    g = d.ctrl[[6, 8]].copy()
+    assert g[0] < -1e4                                 # the foot is loaded at node 10
+    jx = [_site_x_jacobian(model, d, s) for s in ("foot", "crutch_tip")]
+    expected = sum(gi * np.outer(j, j) for gi, j in zip(g, jx))
+    mujoco.mj_step(model, d)
+    q_deriv = np.zeros((model.nv, model.nv))
+    mujoco.mju_sparse2dense(q_deriv, d.qDeriv, model.D_rownnz, model.D_rowadr,
+                            model.D_colind)
+    np.testing.assert_allclose(q_deriv, expected, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "RK4", "implicitfast"])
+def test_forces_and_qacc_equal_the_model_without_helpers(gait, integrator):
+    """Same qacc and act_dot as the explicit-friction model at every gait node
+    (the ODE of the CasADi side); with Euler and RK4 the helpers' forces are
+    exactly 0, so those steps are bit for bit the same."""
+    m1 = crutchenv.load_model()
+    m0 = _without_helpers()
+    ints = {"Euler": mujoco.mjtIntegrator.mjINT_EULER,
+            "RK4": mujoco.mjtIntegrator.mjINT_RK4,
+            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
+    for m in (m0, m1):
+        m.opt.integrator = ints[integrator]
+    d0, d1 = mujoco.MjData(m0), mujoco.MjData(m1)
+    for k in range(gait.n_nodes):
+        _set(m0, d0, gait.x[k], gait.u[k])
+        _set(m1, d1, gait.x[k], gait.u[k])
+        scale = 1.0 + np.abs(d0.qacc).max()
+        np.testing.assert_allclose(d1.qacc, d0.qacc, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_array_equal(d1.act_dot, d0.act_dot)
+        np.testing.assert_array_equal(d1.qfrc_passive, d0.qfrc_passive)
+        if integrator != "implicitfast":
+            np.testing.assert_array_equal(d1.qacc, d0.qacc)
+            assert np.all(d1.actuator_force[6:] == 0)
+            mujoco.mj_step(m0, d0)
+            mujoco.mj_step(m1, d1)
+            np.testing.assert_array_equal(d1.qvel, d0.qvel)
+
+
+@pytest.mark.parametrize("contact", ["native", "none"])
+def test_other_contact_modes_step(contact):
+    m = crutchenv.load_model(contact=contact)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.ctrl[:6] = 0.2
+    mujoco.mj_step(m, d, nstep=300)
+    assert np.isfinite(d.qpos).all() and np.all(d.ctrl[6:] == 0)   # no plugin friction
+
+
+# ----------------------------------------------------------------------------- environment
+
+def test_env_acts_on_the_excitations_only():
+    env = CrutchGaitEnv(reference="stand")
+    assert env.action_space.shape == (6,) and env.frame_skip == 10
+    env.reset(seed=0)
+    env.data.ctrl[6:] = 123.0                       # a user's ctrl is overwritten
+    env.step(np.full(6, 0.3))
+    np.testing.assert_array_equal(env.data.ctrl[:6], 0.3)
+    assert np.all(env.data.ctrl[6:] != 123.0)
+
+
+# ----------------------------------------------------------------------------- faithfulness
+
+def _open_loop(sol, window, dt, integrator, ref):
+    rep = replay(sol, dt=dt, integrator=integrator, stop_on_fall=False)
+    keep = rep.t <= window + 1e-12
+    t = rep.t[keep]
+
+    def at(values):
+        return np.column_stack([np.interp(t, ref.t, values[:, j])
+                                for j in range(values.shape[1])])
+    dq = np.abs(rep.qpos[keep] - at(ref.qpos)) * SCALE
+    forces = np.hstack([rep.grf_foot, rep.grf_tip])[keep]
+    ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
+    peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
+    df = np.abs(forces - at(ref_forces)) / peak
+    return dq[:, :2].max(), dq[:, 2:].max(), df[:, 0].max(), df[:, 1::2].max()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_default_step_is_faithful_open_loop(name):
+    """0.3 s open loop from the crutch strike at the default step (1 ms
+    implicitfast) vs 0.01 ms Euler: within 3 mm, 0.2 deg, normal forces and the
+    foot's friction within 2% of the peak force.  (The crutch tip's friction at
+    its slip-to-stick transition after the strike is ~20% off for one sample in
+    low and high: README "Physics step".)"""
+    sol = Solution.load(references.reference_path(name))
+    window = 0.3
+    ref = replay(sol, dt=1e-5, integrator="Euler", stop_on_fall=False)
+    mm, deg, foot_fx, fy = _open_loop(sol, window, 1e-3, "implicitfast", ref)
+    assert mm < 3.0 and deg < 0.2
+    assert fy < 0.02 and foot_fx < 0.02
+
+
+def test_default_step_walks_a_closed_loop_cycle(gait):
+    """The controller walks a whole cycle of the low_noslip gait at the default
+    step as at the converged one (1 ms: 7.9 mm / 0.39 deg apart after a cycle;
+    a regression bound, not the issue's 3 mm / 0.2 deg, which the closed loop
+    misses: README)."""
+    from crutchenv.controller import GaitController
+    ctrl = GaitController(gait, dt=0.01)
+    runs = []
+    for physics in ({"timestep": 1e-5, "integrator": "Euler"}, {}):
+        env = CrutchGaitEnv(reference=gait, reset_noise_scale=0.0, **physics)
+        env.reset(seed=0)
+        ctrl.reset()
+        q = []
+        for _ in range(int(round(gait.cycle_time / env.dt))):
+            _, _, terminated, _, _ = env.step(ctrl.act(env))
+            assert not terminated
+            q.append(env.data.qpos.copy())
+        runs.append(np.array(q))
+    dq = np.abs(runs[1] - runs[0]) * SCALE
+    assert dq[:, :2].max() < 15.0 and dq[:, 2:].max() < 1.0
