@@ -5,13 +5,15 @@ take random actions (``action_space.sample()``, seeded), resetting on
 termination or truncation; the sampling time is included, as for any agent.
 To be fair on a shared machine, they run interleaved in rounds (default 5
 rounds of 2,000 steps each: 10,000 steps per environment).  The default
-CrutchGait-v0 steps the model's faithful semi-implicit Euler at 0.05 ms (200
-steps per 10 ms control step, see the simulation paragraph of crutchenv/env.py);
-a third row runs the fast, unfaithful setting (RK4 at 2 ms, 5 steps per control
-step).  Also printed: the simulated time per wall second and the raw simulation
-speed of the crutch-gait model (``mj_step`` alone at the model's step, random
+CrutchGait-v0 steps the model's implicitfast at 1 ms (10 steps per 10 ms
+control step, the friction implicit through the contact plugin's helpers; see
+the simulation paragraph of crutchenv/env.py); further rows run FAST_PHYSICS
+(2 ms implicitfast) and, on a fifth of the steps, ACCURATE_PHYSICS (the former
+default, 0.05 ms semi-implicit Euler, 200 steps per control step).  Also
+printed: the simulated time per wall second and the raw simulation speed of
+the crutch-gait model (``mj_step`` alone at the model's step, random
 excitations held for one 10 ms control step).  Target: CrutchGait-v0 at least
-as many steps per second as Walker2d-v5.
+1.5x the steps per second of Walker2d-v5 (a ratio measured in one process).
 
     python benchmarks/bench_env.py [--steps 10000] [--rounds 5]
 """
@@ -30,12 +32,15 @@ import numpy as np
 import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
 from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS
 
+TARGET = 1.5
 # (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
-# control, 200 Euler steps of 0.05 ms; a fifth of the steps), Walker2d-v5 (125 Hz)
-# and the fast setting (5 RK4 steps of 2 ms per control step)
-ENVS = (("CrutchGait-v0", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2),
+# control, 10 implicitfast steps of 1 ms), Walker2d-v5 (125 Hz), the fast setting
+# (5 implicitfast steps of 2 ms) and the former default (200 Euler steps of 0.05 ms;
+# a fifth of the steps)
+ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
-        ("CrutchGait fast", "CrutchGait-v0", FAST_PHYSICS, 1.0))
+        ("CrutchGait fast", "CrutchGait-v0", dict(FAST_PHYSICS), 1.0),
+        ("CrutchGait 0.05ms", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2))
 
 
 def run_steps(env: gym.Env, n: int) -> float:
@@ -55,10 +60,10 @@ def raw_simulation_speed(n_control: int) -> float:
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     rng = np.random.default_rng(0)
-    ctrls = rng.uniform(0.0, 1.0, (n_control, m.nu))
+    ctrls = rng.uniform(0.0, 1.0, (n_control, crutchenv.model.n_excitations(m)))
     t0 = time.perf_counter()
     for u in ctrls:
-        d.ctrl[:] = u
+        d.ctrl[:len(u)] = u          # the excitations; the plugin sets the helpers
         mujoco.mj_step(m, d, nstep=frame_skip)
         if not 0.5 < d.qpos[1] < 1.5:
             mujoco.mj_resetDataKeyframe(m, d, 0)
@@ -102,10 +107,11 @@ def main() -> None:
     h = crutchenv.load_model().opt.timestep
     print(f"raw mj_step of the crutch-gait model ({h * 1000:g} ms steps): {raw:.1f} "
           f"simulated s per wall s")
-    for label in (ENVS[0][0], ENVS[2][0]):
+    for label in (ENVS[0][0], ENVS[2][0], ENVS[3][0]):
         ratio = rate[label] / rate["Walker2d-v5"]
-        verdict = "meets" if ratio >= 1.0 else "misses"
-        print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target >= 1)")
+        verdict = "meets" if ratio >= TARGET else "misses"
+        print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target "
+              f">= {TARGET:g})")
     for env in envs.values():
         env.close()
 
