@@ -24,7 +24,7 @@ import mujoco
 from crutchenv import perturb as pt
 from crutchenv.commands.perturb import run_battery
 from crutchenv.controller import GaitController, clear_cache
-from crutchenv.env import ACCURATE_PHYSICS
+from crutchenv.env import DEFAULT_PHYSICS
 from crutchenv.references import reference_path
 from crutchenv.solution import Solution
 
@@ -47,13 +47,13 @@ def main() -> None:
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}; {args.solution}: "
-          f"{len(trials['s'])} trials, 1 + 1 + {cycles} cycles, physics {ACCURATE_PHYSICS}")
+          f"{len(trials['s'])} trials, 1 + 1 + {cycles} cycles, physics {DEFAULT_PHYSICS}")
     print(f"controller gains: {controller.gains.compute_time:.2f} s "
           f"({gains_wall:.2f} s with the model), {len(controller.gains.t)} knots")
     wall, outcome = {}, {}
     for label, workers in (("serial", 1), ("parallel", args.workers)):
         t0 = time.perf_counter()
-        res = run_battery(solutions, trials, controllers, ACCURATE_PHYSICS, cycles, workers)
+        res = run_battery(solutions, trials, controllers, DEFAULT_PHYSICS, cycles, workers)
         wall[label] = time.perf_counter() - t0
         outcome[label] = [(r["name"], r["survived"]) for r in res["s"]]
         cpu = sum(r["wall_s"] for r in res["s"])

@@ -34,9 +34,10 @@ How the gains are computed (:func:`compute_gains`, about 0.7-1.3 s):
    ``v0 = 0.01 m/s``, is a viscous mode with eigenvalues down to -4.5e4 /s,
    outside RK4's stability region at 1-2 ms, where the simulated contact point
    chatters and the step map has no useful derivative; the exponential damps
-   it as the true dynamics do.  (So is the simulation only faithful at about
-   0.05 ms steps: :data:`crutchenv.env.ACCURATE_PHYSICS`.  At the
-   environment's default 2 ms the controller falls within a cycle.)
+   it as the true dynamics do.  (Explicit simulation is only faithful at about
+   0.05 ms steps; the environment's default, implicitfast at 1 ms, integrates
+   the friction implicitly; with 2 ms RK4 the controller falls within a
+   cycle.)
 3. Co-contraction (``cocontraction``, 0.05): half the time the optimized
    excitations are 0, where feedback could only raise them.  The nominal
    raises every actuator to at least 0.05 and balances the extra moment with
@@ -86,8 +87,7 @@ Example::
 
     import gymnasium as gym, crutchenv
     from crutchenv.controller import GaitController
-    from crutchenv.env import ACCURATE_PHYSICS
-    env = gym.make("CrutchGait-v0", max_episode_steps=4000, **ACCURATE_PHYSICS)
+    env = gym.make("CrutchGait-v0", max_episode_steps=4000)   # 1 ms implicitfast
     ctrl = GaitController.for_env(env)         # the env's reference (low SCI)
     obs, info = env.reset(seed=0)
     for _ in range(4000):                      # 20 gait cycles

@@ -502,13 +502,14 @@ def run_trial(solution, trial: Trial, controller, physics: dict | None = None,
     cycle ``settle``) unless the environment terminates (a fall).  ``survived``
     is True if it did not terminate and still walks: the hip advanced at least
     half a stride over the last cycle.  ``physics``: ``timestep``/``integrator``
-    arguments of the environment (default :data:`crutchenv.env.ACCURATE_PHYSICS`).
+    arguments of the environment (default: the model's own step, 1 ms
+    implicitfast, :data:`crutchenv.env.DEFAULT_PHYSICS`).
     """
     import time as _time
-    from .env import ACCURATE_PHYSICS, CrutchGaitEnv
+    from .env import CrutchGaitEnv
 
     t0 = _time.perf_counter()
-    physics = dict(ACCURATE_PHYSICS if physics is None else physics)
+    physics = dict(physics or {})
     T, stride = float(solution.cycle_time), float(solution.stride_length)
     kw = _env_kwargs(solution)
     pushes = []

@@ -21,10 +21,10 @@ largest impulse that, with every smaller one, was survived); --json writes
 all of it.  Progress goes to stderr.  The trials run in parallel, one process
 per core by default (--workers 1: serially).
 
-The simulation is the faithful one (semi-implicit Euler at 0.05 ms,
-crutchenv.env.ACCURATE_PHYSICS, the environment's default); --fast-physics
-uses 2 ms RK4 (FAST_PHYSICS), in which the crutch tips and feet slide (see the
-simulation paragraph of crutchenv/env.py).  The full battery of one low-SCI solution is 48
+The simulation is the environment's default (implicitfast at 1 ms, the
+friction implicit, crutchenv.env.DEFAULT_PHYSICS); --fast-physics uses 2 ms
+implicitfast (FAST_PHYSICS), coarser (see the simulation paragraph of
+crutchenv/env.py and the README's "Physics step").  The full battery of one low-SCI solution is 48
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
@@ -58,8 +58,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--impulses", type=str, default=None, metavar="J,J,...",
                         help="push impulses, N s (default 5,10,20,40,80)")
     parser.add_argument("--fast-physics", action="store_true",
-                        help="simulate with 2 ms RK4 (crutchenv.env.FAST_PHYSICS: fast, "
-                             "but the contacts slide) instead of the default 0.05 ms Euler")
+                        help="simulate with 2 ms implicitfast (crutchenv.env.FAST_PHYSICS: "
+                             "faster, coarser) instead of the default 1 ms implicitfast")
     parser.add_argument("--gains-cache", type=Path, default=None, metavar="DIR",
                         help="keep the controller gains in DIR (gains_<hash>.npz) and "
                              "reuse them on later runs")
@@ -211,7 +211,7 @@ def _impulses(text: str | None):
 def run(args) -> int:
     from crutchenv import perturb as pt
     from crutchenv.controller import GaitController
-    from crutchenv.env import ACCURATE_PHYSICS, CONTROL_PERIOD, FAST_PHYSICS
+    from crutchenv.env import CONTROL_PERIOD, DEFAULT_PHYSICS, FAST_PHYSICS
     from crutchenv.solution import Solution
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -221,7 +221,7 @@ def run(args) -> int:
     if cycles < 1:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
-    physics = dict(FAST_PHYSICS if args.fast_physics else ACCURATE_PHYSICS)
+    physics = dict(FAST_PHYSICS if args.fast_physics else DEFAULT_PHYSICS)
     labels = _labels(args.solutions)
     solutions = {label: Solution.load(path) for label, path in zip(labels, args.solutions)}
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
@@ -242,7 +242,7 @@ def run(args) -> int:
               file=sys.stderr, flush=True)
     total = sum(len(t) for t in trials.values())
     print(f"crutchgait perturb: {total} trials, {workers} worker(s), "
-          f"{'fast 2 ms RK4' if args.fast_physics else 'accurate 0.05 ms Euler'} physics, "
+          f"{'2 ms' if args.fast_physics else 'default 1 ms'} implicitfast physics, "
           f"{pt.SETTLE_CYCLES} + 1 + {cycles} cycles each", file=sys.stderr, flush=True)
 
     def progress(done, n, label, r):
