@@ -136,8 +136,8 @@ def test_default_reference_high_falls_back_to_stand_while_missing():
 
 def test_physics_arguments_and_default_control_rate():
     env = CrutchGaitEnv(reference="stand")
-    assert env.model.opt.timestep == 5e-5 and env.frame_skip == 200
-    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert env.model.opt.timestep == 1e-3 and env.frame_skip == 10
+    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     fine = CrutchGaitEnv(reference="stand", **ACCURATE_PHYSICS)
     assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"]
     assert fine.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
@@ -208,7 +208,7 @@ def test_actions_outside_range_are_clipped():
     wild = np.array([2.0, -1.0, 0.5, 1.5, -0.2, 0.3])
     env.reset(seed=0)
     env.step(wild)
-    np.testing.assert_array_equal(env.data.ctrl, np.clip(wild, 0, 1))
+    np.testing.assert_array_equal(env.data.ctrl[:6], np.clip(wild, 0, 1))
     wild_run = rollout(env, 0, 20, [wild] * 20)
     clipped_run = rollout(env, 0, 20, [np.clip(wild, 0, 1)] * 20)
     np.testing.assert_array_equal(wild_run, clipped_run)
@@ -347,7 +347,9 @@ def test_push_changes_com_velocity_by_impulse_over_mass(mass):
     for _ in range(5):
         env.step(np.zeros(6))
     dv = env.com_velocity() - v_before
-    assert dv[0] == pytest.approx(20.0 / env.total_mass, rel=1e-6)
+    # Euler-type steps conserve momentum to first order in the step: 1.2e-5 relative
+    # at the default 1 ms (it was below 1e-6 at 0.05 ms)
+    assert dv[0] == pytest.approx(20.0 / env.total_mass, rel=1e-4)
 
 
 def test_push_with_contact_moves_body_in_push_direction():
@@ -462,14 +464,14 @@ def test_action_delay(reference):
     for i, a in enumerate(actions):
         _, _, _, _, info = env.step(a)
         expected = actions[i - 3] if i >= 3 else np.zeros(6)
-        np.testing.assert_array_equal(env.unwrapped.data.ctrl, expected)
+        np.testing.assert_array_equal(env.unwrapped.data.ctrl[:6], expected)
         np.testing.assert_array_equal(info["applied_action"], expected)
     with pytest.raises(ValueError):
         env.step(np.full(6, np.nan))
     ref_env = ActionDelay(CrutchGaitEnv(reference=reference), steps=2)
     ref_env.reset(seed=0)
     ref_env.step(np.zeros(6))
-    np.testing.assert_allclose(ref_env.unwrapped.data.ctrl, reference.u[0])
+    np.testing.assert_allclose(ref_env.unwrapped.data.ctrl[:6], reference.u[0])
 
 
 def test_random_pushes_reproducible_from_seed():
