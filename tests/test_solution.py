@@ -605,10 +605,31 @@ def test_interpolate_endpoints_and_midpoints(sol):
 
 def test_interpolate_warm_start_onto_other_mesh(sol):
     coarse = make_solution(nodes=[0, 2, 5, 7, 10], n=11)
-    x, u = sol.interpolate(coarse.node_tau())
-    assert x.shape == (11, NX)
-    np.testing.assert_allclose(x[0], sol.x[0]) and np.testing.assert_allclose(x[-1], sol.x[-1])
-    np.testing.assert_allclose(sol.time_at_tau(coarse.node_tau()), coarse.t, atol=1e-12)
+    tau = coarse.node_tau()
+    x, u = sol.interpolate(tau)
+    assert x.shape == (11, NX) and u.shape == (11, NU)
+    # both ends of the cycle are the solution's own end nodes
+    np.testing.assert_array_equal(x[0], sol.x[0])
+    np.testing.assert_array_equal(x[-1], sol.x[-1])
+    np.testing.assert_array_equal(u[0], sol.u[0])
+    np.testing.assert_array_equal(u[-1], sol.u[-1])
+    # every node, interior ones included, against an independent per-phase
+    # piecewise-linear interpolation in time (np.interp over that phase's nodes)
+    times = sol.time_at_tau(tau)
+    np.testing.assert_allclose(times, coarse.t, atol=1e-12)
+    want_x, want_u = np.empty_like(x), np.empty_like(u)
+    for i, ti in enumerate(tau):
+        k = min(int(np.floor(ti)), sol.n_phases - 1)
+        lo, hi = NODES4[k], NODES4[k + 1]
+        tp = sol.t[lo:hi + 1]
+        tt = tp[0] + (ti - k) * (tp[-1] - tp[0])
+        want_x[i] = [np.interp(tt, tp, sol.x[lo:hi + 1, j]) for j in range(NX)]
+        want_u[i] = [np.interp(tt, tp, sol.u[lo:hi + 1, j]) for j in range(NU)]
+    # the interior coarse nodes fall between fine nodes (not on them), so the
+    # check exercises the weights, not only node look-up
+    assert not np.isin(np.round(times[1:-1], 12), np.round(sol.t, 12)).all()
+    np.testing.assert_allclose(x, want_x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u, want_u, rtol=0, atol=1e-12)
 
 
 def test_interpolate_out_of_range(sol):
