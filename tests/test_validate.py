@@ -17,7 +17,7 @@ import pytest
 
 from crutchenv import cli
 from crutchenv.model import load_model
-from crutchenv.replay import FallCriteria, control_schedule, replay
+from crutchenv.replay import FallCriteria, contact_outputs, control_schedule, replay
 from crutchenv.solution import Solution, SolutionError
 from optimize.solve import Optimizer, SolveOptions
 from optimize.validate import (DEFAULT_TOLERANCES, format_refine, format_report, refine,
@@ -170,21 +170,80 @@ def test_report_keys_and_phase_timing(report, gait):
     for key in REQUIRED_KEYS:
         assert key in report, key
     assert set(report["rms_per_coordinate"]) == {"root_x", "root_z", "trunk", "hip", "shoulder"}
+    # the solution's events, from the phase table's boundary times (cumulated
+    # durations: 4 phases double support, crutch stance, double support, foot stance)
+    assert gait.phase_contacts == [(True, True), (True, False), (True, True), (False, True)]
+    bounds = np.concatenate([[0.0], np.cumsum(gait.phase_durations)])
     events = solution_events(gait)
-    assert set(report["events"]) == {"crutch_strike", "foot_lift_off", "foot_strike",
-                                     "crutch_lift_off"}
-    starts = gait.t[gait.phase_start_nodes]
-    assert events["foot_lift_off"] == pytest.approx(starts[1])
-    assert events["crutch_strike"] == pytest.approx(gait.cycle_time)
-    lift = report["events"]["foot_lift_off"]["replay_s"]
-    assert lift == pytest.approx(starts[1], abs=0.02)     # before the drift builds up
+    want = {"foot_lift_off": bounds[1], "foot_strike": bounds[2],
+            "crutch_lift_off": bounds[3], "crutch_strike": bounds[4]}
+    assert set(events) == set(want) == set(report["events"])
+    for name, t in want.items():
+        assert events[name] == pytest.approx(t, abs=1e-12), name
+        assert report["events"][name]["solution_s"] == pytest.approx(t, abs=1e-12), name
+    # ... and from the physics: at each event node the contact point is at the
+    # ground (the transcription's boundary condition), below it (compliant
+    # contact) while in stance and never below it in swing (at the nodes)
+    model = load_model(**gait.model_kwargs())
+    _, _, heights = contact_outputs(model, gait.x[:, :5], gait.x[:, 5:10], gait.x[:, 10:],
+                                    gait.u)
+    node = dict(zip(want, gait.phase_start_nodes[1:]))
+    for name, col in (("foot_lift_off", 0), ("foot_strike", 0), ("crutch_lift_off", 1),
+                      ("crutch_strike", 1)):
+        assert abs(heights[node[name], col]) < 1e-6, (name, heights[node[name], col])
+    for k, contacts in enumerate(gait.phase_contacts):
+        inner = heights[gait.phase_nodes(k)][1:-1]          # interior nodes of phase k
+        for col, on in ((0, contacts[1]), (1, contacts[0])):  # foot, tip
+            if on:
+                assert inner[:, col].max() < 1e-6, (k, col)
+            else:
+                assert inner[:, col].min() > -1e-6, (k, col)
+    # the replay's events: the first one (foot lift-off, 0.07 s) comes before the
+    # open-loop drift builds up (measured 0.65 ms off); the crutch lift-off after
+    # a second of drift (measured 62 ms).  The foot "strike" of the replay is the
+    # swinging foot grazing the ground mid-swing (the optimum touches it at
+    # nodes, above), and the crutch strike comes after the drift, so those two
+    # are only checked for consistency.
+    ev = report["events"]
+    assert ev["foot_lift_off"]["replay_s"] == pytest.approx(bounds[1], abs=0.005)
+    assert ev["crutch_lift_off"]["replay_s"] == pytest.approx(bounds[3], abs=0.15)
+    for name, e in ev.items():
+        assert 0 < e["replay_s"] <= 2 * gait.cycle_time, name
+        assert e["difference_s"] == pytest.approx(e["replay_s"] - e["solution_s"]), name
+    # crutch-stance fraction: the tip is down from the crutch strike (t = 0) to
+    # the crutch lift-off
     assert report["crutch_stance_fraction_solution"] == pytest.approx(
-        gait.crutch_stance_fraction)
+        bounds[3] / bounds[4], abs=1e-12)
+    lift, strike = ev["crutch_lift_off"]["replay_s"], ev["crutch_strike"]["replay_s"]
+    assert report["crutch_stance_fraction_replay"] == pytest.approx(lift / strike)
     assert report["periodicity_residual"] <= 1e-6
+    # slow gaits are open-loop unstable (module docstring of optimize.validate):
+    # this one falls in its second cycle (measured 2.87 s of a 2.04 s cycle)
     fall = report["time_to_fall_s"]
-    assert fall is None or 0 < fall <= 2 * gait.cycle_time
+    assert fall is not None and gait.cycle_time < fall <= 2 * gait.cycle_time, fall
+    assert report["fall_reason"]
+    # the verdict: the agreement checks pass (values measured: residual 3e-13,
+    # MuJoCo vs CasADi 1e-4 mm / 3e-4 deg); the one-interval errors of so coarse
+    # a mesh (40 intervals of ~50 ms; measured 6.3 mm, 0.97 deg) exceed the
+    # default 1 mm / 0.5 deg, so the report fails on exactly those
+    checks = report["checks"]
+    for name in ("dynamics_residual", "model_integration_mm", "model_integration_deg",
+                 "converged"):
+        assert checks[name]["passed"], (name, checks[name])
+    for name, c in checks.items():
+        if name != "converged":
+            assert c["passed"] == (c["value"] <= c["tolerance"]), name
+    assert {n for n, c in checks.items() if not c["passed"]} == {"local_mm", "local_deg"}
+    assert report["local"]["local_max_mm"] < 15 and report["local"]["local_max_deg"] < 2.5
+    assert report["passed"] is False
     text = format_report(report)
-    assert "dynamics residual" in text and ("PASSED" in text or "FAILED" in text)
+    assert "dynamics residual" in text and text.splitlines()[-1] == "FAILED"
+    assert sum(line.rstrip().endswith("FAIL") for line in text.splitlines()) == 2
+    # the same gait with one-interval tolerances above the measured errors passes
+    loose = validate(gait, cycles=1, integrate=False,
+                     tolerances={"local_mm": 15.0, "local_deg": 2.5})
+    assert loose["passed"] is True
+    assert format_report(loose).splitlines()[-1] == "PASSED"
 
 
 def test_replay_stops_at_a_fall(gait):
@@ -195,21 +254,38 @@ def test_replay_stops_at_a_fall(gait):
 
 def test_cli_exit_codes_and_json(gait_file, tmp_path, capsys):
     out = tmp_path / "report.json"
-    loose = ["--tol-local-mm", "100", "--tol-local-deg", "100"]
+    # one-interval errors of the 40-interval gait: measured 6.3 mm and 0.97 deg
+    # (test_report_keys_and_phase_timing); tolerances ~2.5 times above them
+    loose = ["--tol-local-mm", "15", "--tol-local-deg", "2.5"]
     rc = cli.main(["validate", str(gait_file), "--cycles", "1", "--json", str(out)] + loose)
     assert rc == 0
     data = json.loads(out.read_text())
     for key in REQUIRED_KEYS:
         assert key in data, key
     assert data["passed"] is True
+    assert data["tolerances"]["local_mm"] == 15 and data["tolerances"]["local_deg"] == 2.5
+    # the figures (measured: residual 3e-13 relative, GRF 1e-10 N; MuJoCo vs
+    # CasADi RK4 1.3e-4 mm, 3.0e-4 deg; one interval 6.3 mm, 0.97 deg)
+    assert data["dynamics_residual"] <= 1e-11 and data["grf_model_residual_N"] <= 1e-7
+    mi = data["model_integration"]
+    assert mi["difference_max_mm"] <= 1e-2 and mi["difference_max_deg"] <= 1e-2
+    assert 1.0 < data["local"]["local_max_mm"] < 15
+    assert 0.1 < data["local"]["local_max_deg"] < 2.5
+    assert data["solution"]["nodes"] == 41 and data["cycles"] == 1
     assert "dynamics residual" in capsys.readouterr().out
-    # the one-cycle drift checked with a tolerance no open-loop replay meets
-    assert cli.main(["validate", str(gait_file), "--cycles", "1", "--tol-mm", "0.001"]
-                    + loose) == 1
+    # the one-cycle drift checked with a tolerance no open-loop replay meets:
+    # exit 1, and the failing check is the drift (the others pass)
+    out1 = tmp_path / "drift.json"
+    assert cli.main(["validate", str(gait_file), "--cycles", "1", "--tol-mm", "0.001",
+                     "--json", str(out1)] + loose) == 1
+    checks = json.loads(out1.read_text())["checks"]
+    assert {n for n, c in checks.items() if not c["passed"]} == {"max_mm"}
+    assert capsys.readouterr().out.rstrip().splitlines()[-2] == "FAILED"
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a solution")
     assert cli.main(["validate", str(bad)]) == 2
     assert cli.main(["validate", str(tmp_path / "missing.npz")]) == 2
+    assert cli.main(["validate", str(gait_file), "--cycles", "0"]) == 2
 
 
 def test_default_tolerances_are_documented():
@@ -226,8 +302,23 @@ def test_native_contact_replay_is_reported(gait):
                 "crutch_stance_fraction_replay", "time_to_fall_s", "vs_plugin_max_mm"):
         assert key in native, key
     assert native["contact"] == "native" and native["model_differences"] == []
-    assert native["grf_foot_max_N"] is not None
-    assert "native replay" in format_report(rep)
+    # Measured on the 40-interval gait (one cycle, 2.04 s): native vs the
+    # solution max 947 mm / 67 deg, vs the plugin replay 426 mm / 58 deg (the
+    # open-loop drift with another contact law), GRF deviations 1.2 kN (foot)
+    # and 3.1 kN (tip impacts), foot lift-off 26 ms early, no fall.  Bounds ~2x
+    # above, and below: MuJoCo's contacts are another law, so a native replay
+    # that equals the plugin one has lost its contacts' switch.
+    assert 1.0 < native["vs_plugin_max_mm"] < 1000
+    assert 0.1 < native["vs_plugin_max_deg"] < 120
+    assert native["max_mm"] < 2000 and native["max_deg"] < 135
+    assert 100 < native["grf_foot_max_N"] < 2500 and native["grf_tip_max_N"] < 6500
+    lift = native["events"]["foot_lift_off"]
+    assert lift["replay_s"] == pytest.approx(lift["solution_s"], abs=0.06)
+    assert native["time_to_fall_s"] is None and native["cycles_completed"] == 1
+    text = format_report(rep)
+    assert "native replay" in text
+    assert f"native vs plugin replay (first cycle): max {native['vs_plugin_max_mm']:.3g} mm" \
+        in text
 
 
 def test_native_model_needs_the_native_option(gait):
