@@ -342,15 +342,14 @@ def test_tight_max_iter_fails_clearly(low_solution_40):
 
 
 def test_paper_two_phase_sequence():
-    """The paper's two phases at 30 nodes: both contacts switch at once, so both
-    heights are 0 at each switch.  Measured: converges (~3.5 s, J ~0.39; J
-    varies strongly with the mesh: 0.20/0.39/0.29 at 20/30/40 nodes)."""
-    sol = quiet_optimizer().solve(SolveOptions(nodes=30, phases="paper"))
-    if not sol.success:
-        assert sol.status != "Solve_Succeeded" and sol.status in FAILED
-        pytest.xfail(f"paper sequence did not converge at 30 nodes: {sol.status}")
+    """The paper's two phases: both contacts switch at once, so both heights
+    are 0 at each switch.  Solved cold at 100 nodes, where it converges
+    (measured: 635 iterations, ~16 s on the loaded 2-core machine, J 0.76; on
+    coarse meshes convergence comes and goes with the mesh), and required to:
+    a failed solve is a failed test, not an expected failure."""
+    sol = quiet_optimizer().solve(SolveOptions(nodes=100, phases="paper"))
+    assert sol.success and sol.status == "Solve_Succeeded", sol.status
     check_solution(sol)
     assert sol.phase_names == ["crutch_stance", "foot_stance"]
+    assert sol.phase_contacts == [(True, False), (False, True)]
     assert np.max(np.abs(switch_heights(sol))) <= HEIGHT_TOL
-    print(f"\npaper 30: J={sol.objective:.4f} it={sol.iterations} "
-          f"durations={np.round(sol.phase_durations, 4)}")
