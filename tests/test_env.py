@@ -15,8 +15,8 @@ from gymnasium.envs.mujoco.utils import check_mujoco_reset_state
 from gymnasium.utils.env_checker import check_env
 
 import crutchenv
-from crutchenv.env import (ACCURATE_PHYSICS, ENV_ID, CrutchGaitEnv, default_reference_path,
-                           register_envs)
+from crutchenv.env import (ACCURATE_PHYSICS, ENV_ID, FAST_PHYSICS, INTEGRATORS, CrutchGaitEnv,
+                           default_reference_path, register_envs)
 from crutchenv.perturb import (ActionDelay, ObservationNoise, Push, RandomPushes,
                                ground_height, ground_profile, ground_slope, ground_step)
 from crutchenv.references import load_reference, reference_path
@@ -119,33 +119,69 @@ def test_default_reference_is_the_shipped_low_gait():
     env.close()
 
 
-def test_default_reference_high_falls_back_to_stand_while_missing():
+def test_default_reference_high_falls_back_to_stand_while_missing(tmp_path, monkeypatch):
+    # the shipped gait is used while it is there ...
+    shipped = CrutchGaitEnv(sci="high")
+    assert shipped.reference is not None and shipped.reference.options.get("sci") == "high"
+    # ... and with the data folder pointed at an empty directory the environment
+    # falls back to the keyframe (the branch a fresh checkout without data takes)
+    empty = tmp_path / "data"
+    empty.mkdir()
+    monkeypatch.setattr(crutchenv.references, "reference_path",
+                        lambda name: empty / f"{name}.npz")
+    assert default_reference_path("high") is None and default_reference_path("low") is None
     env = CrutchGaitEnv(sci="high")
     obs, info = env.reset(seed=0)
-    if default_reference_path("high") is None:         # high.npz not generated yet
-        assert not reference_path("high").exists()
-        assert env.reference is None and obs.shape == (15,) and info["phase"] is None
-        np.testing.assert_allclose(env.data.qpos, env.model.key("stand").qpos, atol=5e-3)
-    else:
-        assert env.reference is not None and obs.shape == (17,)
-        assert env.reference.options.get("sci") == "high"
+    assert env.reference is None and obs.shape == (15,) and info["phase"] is None
+    assert env.observation_space.shape == (15,)
+    # the keyframe, within the reset noise (5e-3)
+    np.testing.assert_allclose(env.data.qpos, env.model.key("stand").qpos, atol=5e-3)
+    np.testing.assert_array_equal(env.data.act, 0.0)
+    with pytest.raises(FileNotFoundError, match="regenerate"):
+        crutchenv.references.load_reference("high")
     assert default_reference_path("bogus") is None    # load_model reports the bad sci
     with pytest.raises(ValueError, match="sci"):
         CrutchGaitEnv(sci="bogus")
 
 
 def test_physics_arguments_and_default_control_rate():
-    env = CrutchGaitEnv(reference="stand")
-    assert env.model.opt.timestep == 5e-5 and env.frame_skip == 200
-    assert env.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    fine = CrutchGaitEnv(reference="stand", **ACCURATE_PHYSICS)
-    assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"]
-    assert fine.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    assert fine.frame_skip == 200 and fine.dt == pytest.approx(0.01)
+    """The default is ACCURATE_PHYSICS; FAST_PHYSICS and a finer step than the
+    default take effect and keep the 100 Hz control rate.  From the keyframe
+    (no noise), 0.4 s at constant excitation: halving the default step changes
+    the motion by < 5e-5 (measured 4e-5 m/rad: the default is converged);
+    FAST_PHYSICS by 2.4 mm and 0.011 rad (bounded 1 cm, 0.04 rad), and at
+    least 1e-4 (it really runs another step and integrator)."""
+    def run(**kw):
+        env = CrutchGaitEnv(reference="stand", reset_noise_scale=0.0, **kw)
+        env.reset(seed=0)
+        out = []
+        for _ in range(40):
+            _, _, terminated, _, info = env.step(np.full(6, 0.3))
+            assert not terminated
+            out.append(env.data.qpos.copy())
+        assert info["time"] == pytest.approx(0.4) and env.data.time == pytest.approx(0.4)
+        return env, np.array(out)
+
+    default, q_default = run()
+    assert default.model.opt.timestep == ACCURATE_PHYSICS["timestep"] == 5e-5
+    assert default.model.opt.integrator == INTEGRATORS[ACCURATE_PHYSICS["integrator"]] \
+        == mujoco.mjtIntegrator.mjINT_EULER
+    assert default.frame_skip == 200 and default.dt == pytest.approx(0.01)
+    fine, q_fine = run(timestep=2.5e-5, integrator="Euler")
+    assert fine.model.opt.timestep == 2.5e-5 and fine.frame_skip == 400
+    fast, q_fast = run(**FAST_PHYSICS)
+    assert FAST_PHYSICS == {"timestep": 2e-3, "integrator": "RK4"}
+    assert fast.model.opt.timestep == 2e-3 and fast.frame_skip == 5
+    assert fast.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert fast.dt == pytest.approx(0.01)
+    assert np.abs(q_fine - q_default).max() < 5e-5
+    d = np.abs(q_fast - q_default).max(axis=0)
+    assert d[:2].max() < 0.01 and d[2:].max() < 0.04 and d.max() > 1e-4, d
     assert CrutchGaitEnv(reference="stand", timestep=0.001, frame_skip=4).dt == \
         pytest.approx(0.004)
-    clone = pickle.loads(pickle.dumps(fine))
-    assert clone.model.opt.timestep == fine.model.opt.timestep and clone.frame_skip == 200
+    clone = pickle.loads(pickle.dumps(fast))
+    assert clone.model.opt.timestep == 2e-3 and clone.frame_skip == 5
+    assert clone.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     with pytest.raises(ValueError, match="timestep"):
         CrutchGaitEnv(reference="stand", timestep=0.0)
     with pytest.raises(ValueError, match="integrator"):
@@ -277,16 +313,34 @@ def test_tracking_term(reference):
     assert -0.05 < info["reward_tracking"] <= 0.0
 
 
-def test_reward_terms_add_up():
-    env = stand_env()
+def test_reward_terms_add_up(reference):
+    """Every term recomputed from the simulation itself, with non-default weights:
+    the velocity from root_x before and after the step over the control period
+    (timestep x frame_skip), the effort from the activations (exponent 3), the
+    tracking error against the reference interpolated here with np.interp."""
+    w = dict(forward_reward_weight=2.5, effort_weight=0.7, effort_exponent=3.0,
+             healthy_reward=0.4, tracking_weight=3.0, target_speed=0.8)
+    env = CrutchGaitEnv(reference=reference, reset_noise_scale=0.0, **w)
     env.reset(seed=0)
-    _, reward, _, _, info = env.step(np.full(6, 0.3))
-    terms = (info["reward_forward"] + info["reward_survive"] + info["reward_effort"]
-             + info["reward_tracking"])
-    assert reward == pytest.approx(terms)
-    assert info["reward_effort"] == pytest.approx(-np.sum(info["activations"] ** 2))
-    v = info["x_velocity"]
-    assert info["reward_forward"] == pytest.approx(1 - ((v - 0.6) / 0.6) ** 2)
+    dt = env.model.opt.timestep * env.frame_skip
+    for action in (np.full(6, 0.3), np.linspace(0.0, 1.0, 6)):
+        x_before = float(env.data.qpos[0])
+        _, reward, terminated, _, info = env.step(action)
+        assert not terminated
+        v = (float(env.data.qpos[0]) - x_before) / dt
+        assert abs(v) > 1e-3                               # it moves: the term is not trivial
+        forward = 2.5 * (1 - ((v - 0.8) / 0.8) ** 2)
+        effort = 0.7 * float(np.sum(np.abs(env.data.act) ** 3))
+        t = float(env.data.time)                           # gait time: reset at phase 0
+        q_ref = [np.interp(t, reference.t, reference.x[:, j]) for j in range(1, 5)]
+        tracking = 3.0 * float(np.sum((env.data.qpos[1:] - q_ref) ** 2))
+        assert tracking > 0 and effort > 0
+        assert info["x_velocity"] == pytest.approx(v, rel=1e-12)
+        assert info["reward_forward"] == pytest.approx(forward, rel=1e-9)
+        assert info["reward_survive"] == 0.4
+        assert info["reward_effort"] == pytest.approx(-effort, rel=1e-9)
+        assert info["reward_tracking"] == pytest.approx(-tracking, rel=1e-9)
+        assert reward == pytest.approx(forward + 0.4 - effort - tracking, rel=1e-9)
 
 
 # ----------------------------------------------------------------------------- falls
