@@ -7,6 +7,7 @@ bounds and phase bookkeeping of a real one.
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -58,6 +59,36 @@ def solution_file(tmp_path_factory, solution):
 
 def _pixel_std(img: np.ndarray) -> float:
     return float(np.asarray(img, float).std())
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio of two uint8 images (dB)."""
+    mse = float(np.mean((np.asarray(a, float) - np.asarray(b, float)) ** 2))
+    return math.inf if mse == 0 else 10 * math.log10(255 ** 2 / mse)
+
+
+def _poses_at(solution: Solution, times: np.ndarray) -> np.ndarray:
+    """qpos at times within the first cycle, interpolated here with np.interp
+    (independently of crutchenv.render.solution_frames)."""
+    return np.column_stack([np.interp(times, solution.t, solution.x[:, j]) for j in range(5)])
+
+
+# PSNR of a decoded h264 frame (crf default) against a fresh render of the same
+# pose, 160x120: measured 34.6-38.6 dB without overlays, 31.5-34.2 dB with
+# caption and GRF arrows; against the pose of any other frame <= 23.2 dB.
+SAME_POSE_DB = 30.0
+OTHER_POSE_DB = 26.0
+
+
+def _check_frames_match_poses(video: np.ndarray, rendered: np.ndarray) -> None:
+    """Decoded frame k matches the render of pose k and no other pose better."""
+    assert video.shape == rendered.shape
+    psnr = np.array([[_psnr(v, r) for r in rendered] for v in video])
+    for k in range(len(video)):
+        assert psnr[k, k] > SAME_POSE_DB, (k, psnr[k])
+        others = np.delete(psnr[k], k)
+        if others.size:
+            assert others.max() < OTHER_POSE_DB, (k, psnr[k])
 
 
 # ------------------------------------------------------------------ backend
@@ -133,18 +164,45 @@ def test_model_for_uses_solution_options():
 
 # ------------------------------------------------------------------ video
 
-def test_solution_video_round_trip(tmp_path, solution, model):
+@pytest.mark.parametrize("overlays", [False, True])
+def test_solution_video_round_trip(tmp_path, solution, model, overlays):
+    """Decoded frame k is the render of the solution's pose at t = k / fps
+    (PSNR above the encoder's loss, below it for every other frame's pose)."""
     import mediapy
+    fps = 20
     out = render.render_solution_video(solution, tmp_path / "v.mp4", model=model,
-                                       cycles=0.5, fps=20, width=160, height=120)
-    assert out == tmp_path / "v.mp4" and out.stat().st_size > 1000
+                                       cycles=0.5, fps=fps, width=160, height=120,
+                                       grf=overlays, caption=overlays)
+    assert out == tmp_path / "v.mp4"
     video = mediapy.read_video(out)
-    assert video.shape == (10, 120, 160, 3)
-    assert video.metadata.fps == pytest.approx(20)
-    assert min(_pixel_std(f) for f in video) > 10  # not blank
-    change = np.abs(video[0].astype(int) - video[-1]).mean()
-    assert change > 1  # the body moves
+    n = round(0.5 * solution.cycle_time * fps)
+    assert video.shape == (n, 120, 160, 3) and n == 10
+    assert video.metadata.fps == pytest.approx(fps)
+    poses = _poses_at(solution, np.arange(n) / fps)
+    kwargs = {}
+    if overlays:
+        play = render.solution_frames(solution, model, fps, cycles=0.5)
+        np.testing.assert_allclose(play.qpos, poses, atol=1e-12)
+        kwargs = dict(grf=play.grf, caption=render.solution_caption(solution, play))
+    _check_frames_match_poses(video, render.render_frames(model, poses, 160, 120, **kwargs))
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files
+
+
+def test_shipped_gait_video(tmp_path):
+    """A real gait (the shipped low-SCI one) rendered on its own model: a short
+    clip whose frames are the gait's poses (root_x included: the camera follows)."""
+    import mediapy
+    low = Solution.load(Path(crutchenv.__file__).parent / "data" / "low.npz")
+    fps, seconds = 10, 0.6
+    out = render.render_solution_video(low, tmp_path / "low.mp4", cycles=seconds / low.cycle_time,
+                                       fps=fps, width=160, height=120, grf=False,
+                                       caption=False)
+    video = mediapy.read_video(out)
+    assert video.shape == (round(seconds * fps), 120, 160, 3)
+    poses = _poses_at(low, np.arange(len(video)) / fps)
+    assert np.ptp(poses[:, 0]) > 0.1          # it walks: the hip moves forward in the clip
+    _check_frames_match_poses(video, render.render_frames(render.model_for(low), poses,
+                                                          160, 120))
 
 
 def test_odd_sizes(tmp_path, solution, model):
@@ -220,7 +278,14 @@ def test_figure_and_video_commands(tmp_path, solution_file):
                                 "--height", "64", "--no-grf"],
                          capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "v.mp4").stat().st_size > 500
+    import mediapy
+    from PIL import Image
+    video = mediapy.read_video(tmp_path / "v.mp4")
+    n = round(0.25 * Solution.load(solution_file).cycle_time * 12)
+    assert video.shape == (n, 64, 96, 3) and video.metadata.fps == pytest.approx(12)
+    for name in ("strobe.png", "plots.png"):
+        with Image.open(tmp_path / "fig" / name) as im:
+            assert min(im.size) >= 200 and _png_std(tmp_path / "fig" / name) > 20
     res = subprocess.run(cmd + ["video", str(tmp_path / "missing.npz")],
                          capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 2 and "missing.npz" in res.stderr
