@@ -6,7 +6,10 @@ gait: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
 0.05 ms physics) twice in one process, once serially and once with a process
 pool (default one worker per core), checks that both give the same outcomes
 (the simulation is deterministic), and prints the wall times, their ratio and
-the controller's gain computation time.
+the controller's gain computation time, and the times of the gain caches
+(in memory, on disk) against a fresh computation (moved here from
+tests/test_controller.py, where wall-time bounds failed at random on a loaded
+machine).
 
     python benchmarks/bench_perturb.py [--workers N] [--quick] [SOLUTION.npz]
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,10 +27,30 @@ import mujoco
 
 from crutchenv import perturb as pt
 from crutchenv.commands.perturb import run_battery
-from crutchenv.controller import GaitController, clear_cache
+from crutchenv.controller import GaitController, clear_cache, compute_gains
 from crutchenv.env import ACCURATE_PHYSICS
 from crutchenv.references import reference_path
 from crutchenv.solution import Solution
+
+
+def bench_gains_cache(solution: Solution) -> None:
+    """Wall time of compute_gains: computed, from the in-memory cache, from disk."""
+    with tempfile.TemporaryDirectory() as folder:
+        clear_cache()
+        t0 = time.perf_counter()
+        gains = compute_gains(solution, cache_dir=folder)
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        compute_gains(solution)
+        memory = time.perf_counter() - t0
+        clear_cache()
+        t0 = time.perf_counter()
+        compute_gains(solution, cache_dir=folder)
+        disk = time.perf_counter() - t0
+    clear_cache()
+    print(f"gains: computed {cold:.2f} s (of which Riccati etc. {gains.compute_time:.2f} s), "
+          f"in-memory cache {memory * 1e3:.2f} ms, from disk {disk * 1e3:.1f} ms "
+          f"(the tests used to require < 10 s, < 0.5 s and < 0.5 s + half the computation)")
 
 
 def main() -> None:
@@ -44,6 +68,7 @@ def main() -> None:
     controller = GaitController(solution)
     gains_wall = time.perf_counter() - t0
     controllers, solutions = {"s": controller}, {"s": solution}
+    bench_gains_cache(solution)
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}; {args.solution}: "

@@ -8,6 +8,7 @@ Euler at 0.05 ms); at the environment's default 2 ms RK4 the crutch tips slide
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pickle
@@ -20,7 +21,9 @@ from crutchenv import cli, model_parameters
 from crutchenv.controller import (NS, GaitController, Gains, box_qp, clear_cache,
                                   compute_gains, expm, model_for_reference)
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
-from crutchenv.perturb import Push, battery_trials, largest_push_survived
+from crutchenv.perturb import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
+                              BATTERY_STEPS, SETTLE_CYCLES, Push, battery_trials,
+                              largest_push_survived, run_trial)
 from crutchenv.references import load_reference, reference_path
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -65,32 +68,34 @@ def test_expm_and_box_qp():
     np.testing.assert_allclose(box_qp(S, np.array([2.0, -1.0]), lo, hi), [1.0, 0.0])
 
 
-def test_gains_fast_stable_and_cached(reference, tmp_path):
+def test_gains_stable_and_cached(reference, tmp_path):
+    """Stable gains, and both caches really used: the in-memory one returns the
+    same object, the on-disk one the file's content (a file altered on disk
+    comes back altered, so it was read, not recomputed).  The times of the
+    computation and of the cache look-ups are measured in
+    benchmarks/bench_perturb.py, not asserted here."""
     clear_cache()
-    t0 = time.perf_counter()
     gains = compute_gains(reference, cache_dir=tmp_path)     # computed, then saved
-    elapsed = time.perf_counter() - t0
-    print(f"\ngains: {gains.compute_time:.2f} s compute, {elapsed:.2f} s with the model; "
-          f"{len(gains.t)} knots, {gains.sweeps} Riccati sweeps, one-cycle growth "
-          f"{gains.open_loop_rho:.3g} open loop, {gains.closed_loop_rho:.3g} closed loop")
-    assert elapsed < 10.0
     n = int(round(reference.cycle_time / 0.01))
     assert gains.K.shape == (n, 6, NS) and gains.S.shape == (n, 6, 6)
     assert gains.open_loop_rho > 1.0 > 0.1 > gains.closed_loop_rho   # unstable -> stable
     assert np.nanmin(gains.swing_heights[:, 0]) > 0.0   # the swinging foot clears the ground
-    t0 = time.perf_counter()
     assert compute_gains(reference) is gains             # the in-memory cache
-    assert time.perf_counter() - t0 < 0.5
     files = list(tmp_path.glob("gains_*.npz"))
     assert len(files) == 1 and gains.key in files[0].name
     again = Gains.load(files[0])
     np.testing.assert_array_equal(again.K, gains.K)
     assert again.closed_loop_rho == gains.closed_loop_rho and again.key == gains.key
     clear_cache()
-    t0 = time.perf_counter()
     from_disk = compute_gains(reference, cache_dir=tmp_path)    # read back, not computed
-    assert time.perf_counter() - t0 < 0.5 + elapsed / 2
+    assert from_disk is not gains
     np.testing.assert_array_equal(from_disk.S, gains.S)
+    assert from_disk.compute_time == gains.compute_time
+    altered = dataclasses.replace(gains, K=2 * gains.K)
+    altered.save(files[0])
+    clear_cache()
+    np.testing.assert_array_equal(compute_gains(reference, cache_dir=tmp_path).K, 2 * gains.K)
+    clear_cache()
     # other settings, another key
     other = compute_gains(reference, cocontraction=0.0, clearance_iterations=0)
     assert other.key != gains.key
@@ -161,10 +166,79 @@ def test_battery_trials_and_largest_push(reference):
     assert kinds.count("baseline") == 1 and kinds.count("push") == 2 * 5 * 4
     assert kinds.count("step") == 4 and kinds.count("weakness") == 3
     assert len({t.name for t in trials}) == len(trials)
-    assert len(battery_trials(reference, quick=True)) == 3
+    # the pushes: both ways, every impulse, at the middle of every phase (from
+    # the phase durations)
+    bounds = np.concatenate([[0.0], np.cumsum(reference.phase_durations)])
+    mids = dict(zip(reference.phase_names, 0.5 * (bounds[:-1] + bounds[1:]) / bounds[-1]))
+    pushes = [t for t in trials if t.kind == "push"]
+    assert {(t.phase_name, t.impulse) for t in pushes} == {
+        (name, sign * j) for name in mids for sign in (1, -1) for j in BATTERY_IMPULSES}
+    for t in pushes:
+        assert t.phase == pytest.approx(mids[t.phase_name], abs=1e-12)
+        assert t.direction == ("forward" if t.impulse > 0 else "backward")
+    assert sorted(t.step_height for t in trials if t.kind == "step") == sorted(BATTERY_STEPS)
+    assert [t.hip_strength for t in trials if t.kind == "weakness"] == \
+        list(BATTERY_HIP_STRENGTHS)
+    # weakness trials only for a full-strength low-SCI gait
+    assert "weakness" not in {t.kind for t in battery_trials(load_reference("high"))}
+    quick = battery_trials(reference, quick=True)
+    assert [(t.kind, t.impulse, t.phase_name) for t in quick] == [
+        ("baseline", 0.0, None), ("push", 10.0, "crutch_stance"),
+        ("push", -80.0, "crutch_stance")]
     res = [{"kind": "push", "direction": "forward", "phase_name": "p", "impulse_Ns": j,
             "survived": ok} for j, ok in ((5, True), (10, True), (20, False), (40, True))]
-    assert largest_push_survived(res) == {("forward", "p"): 10}
+    res += [{"kind": "push", "direction": "backward", "phase_name": "p", "impulse_Ns": -j,
+             "survived": ok} for j, ok in ((10, True), (5, True))]   # unsorted input
+    res += [{"kind": "step", "survived": False}]                  # not a push: ignored
+    assert largest_push_survived(res) == {("forward", "p"): 10, ("backward", "p"): 10}
+    # nothing survives: 0 for every group, not a missing entry
+    none = [{"kind": "push", "direction": d, "phase_name": ph, "impulse_Ns": s * j,
+             "survived": False}
+            for d, s in (("forward", 1), ("backward", -1)) for ph in ("a", "b")
+            for j in (5, 10)]
+    assert largest_push_survived(none) == {(d, ph): 0 for d in ("forward", "backward")
+                                           for ph in ("a", "b")}
+    assert largest_push_survived([]) == {}
+
+
+def test_battery_step_and_weakness_trials(reference, controller):
+    """The battery's ground steps and hip weakness, run as the battery runs them
+    (faithful physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on low_noslip
+    (README): a 2 cm step up and hip strength 0.75 are walked through; both 5 cm
+    steps fall, hip strength 0.5 (after 1.7 cycles) and 0.25 (0.5) fall; the
+    weaker the hips, the sooner.  No step trial falls before its feet reach the
+    step."""
+    trials = {t.name: t for t in battery_trials(reference)
+              if t.kind in ("step", "weakness")}
+    res = {name: run_trial(reference, t, controller) for name, t in trials.items()}
+    total = SETTLE_CYCLES + 1 + BATTERY_CYCLES
+    stride = reference.stride_length
+    for name, r in res.items():
+        assert r["finite"], name
+        if r["survived"]:
+            assert not r["fell"] and r["cycles_walked"] == pytest.approx(total, abs=0.01)
+            assert r["last_cycle_progress_m"] >= 0.5 * stride
+            assert r["distance_m"] == pytest.approx(total * stride, rel=0.25), name
+        else:
+            assert r["fell"] and r["cycles_walked"] < total, name
+    steps = {r["step_height_m"]: r for r in res.values() if r["kind"] == "step"}
+    assert set(steps) == set(BATTERY_STEPS)
+    assert steps[0.02]["survived"]
+    assert not steps[0.05]["survived"] and not steps[-0.05]["survived"]
+    # the edge is half a stride ahead of the crutch strike that starts cycle
+    # SETTLE_CYCLES, so the feet first meet it at that cycle's foot strike; no
+    # fall before (measured 1.97, 2.42, 3.97 cycles; with the edge one stride
+    # earlier 1.15, 1.44, 1.79)
+    bounds = np.concatenate([[0.0], np.cumsum(reference.phase_durations)])
+    first_contact = SETTLE_CYCLES + bounds[2] / bounds[-1]      # foot strike: phase 2 starts
+    for r in steps.values():
+        if r["fell"]:
+            assert r["cycles_walked"] > first_contact, (r["name"], r["cycles_walked"])
+    weak = sorted((r for r in res.values() if r["kind"] == "weakness"),
+                  key=lambda r: -r["hip_strength"])
+    assert [r["hip_strength"] for r in weak] == [0.75, 0.5, 0.25]
+    assert [r["survived"] for r in weak] == [True, False, False]
+    assert weak[1]["cycles_walked"] > weak[2]["cycles_walked"]       # weaker: sooner
 
 
 def test_perturb_command_quick_writes_json(tmp_path, capsys):
