@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 # (name, module, one-line help), in the order --help lists them.
 COMMANDS = [
@@ -31,6 +33,19 @@ COMMANDS = [
     ("doctor", "doctor", "check compiler, plugins, rendering, ffmpeg and IPOPT"),
     ("view", "view", "open the model in MuJoCo's interactive viewer (needs a display)"),
 ]
+
+
+_interrupted = False
+
+
+def _on_sigint(signum, frame):
+    """Ctrl-C: remember it and raise KeyboardInterrupt as Python does.  CasADi
+    catches a KeyboardInterrupt raised while IPOPT runs and returns the status
+    NonIpopt_Exception_Thrown instead, so without the flag an interrupted solve
+    would end as "did not converge" (exit 1) instead of 130."""
+    global _interrupted
+    _interrupted = True
+    raise KeyboardInterrupt
 
 
 def _load(module: str):
@@ -66,14 +81,24 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    global _interrupted
+    _interrupted = False
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_handler = signal.signal(signal.SIGINT, _on_sigint) if main_thread else None
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
     except KeyboardInterrupt:
-        print("crutchgait: interrupted", file=sys.stderr)
-        return 130
+        code = 130
     except (ValueError, FileNotFoundError, RuntimeError, OSError) as exc:
         print(f"crutchgait {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
+    finally:
+        if old_handler is not None:
+            signal.signal(signal.SIGINT, old_handler)
+    if code == 130 or _interrupted:
+        print("crutchgait: interrupted", file=sys.stderr)
+        return 130
+    return code
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ loads and whose options match, and failed ones unless ``retry_failed``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import fcntl
@@ -413,6 +414,8 @@ def _run_case(case: Case, guess, task: ChainTask) -> CaseResult:
         row = {"status": status, "success": False, "solve_time_s": elapsed,
                "warm_start": source, "chain": task.chain}
         return CaseResult(case.name, None, source, elapsed, status, row)
+    if _SIGINT["seen"]:   # CasADi turned a Ctrl-C during IPOPT into a failed status
+        raise KeyboardInterrupt
     elapsed = time.perf_counter() - t0
     row = _solution_row(solution, validate=task.validate and solution.success)
     row.update({"solve_time_s": elapsed, "warm_start": source, "chain": task.chain})
@@ -760,8 +763,9 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, scheduler: str | None
         if scheduler is not None and tasks:
             _run_dask(tasks, scheduler, collector)
         elif parallel == 1:
-            for task in tasks:
-                run_chain(task, sink=collector.handle)
+            with _catch_sigint():
+                for task in tasks:
+                    run_chain(task, sink=collector.handle)
         elif tasks:
             _run_pool(tasks, parallel, collector)
         collector.write_index()
@@ -849,6 +853,33 @@ def _drain(results, collector: _Collector) -> None:
 
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
+
+
+_SIGINT = {"seen": False}
+
+
+@contextlib.contextmanager
+def _catch_sigint():
+    """While chains run in this process: a Ctrl-C stops the sweep.  CasADi
+    catches the KeyboardInterrupt of a Ctrl-C during IPOPT and reports the
+    status NonIpopt_Exception_Thrown, which would record the case as failed (and
+    a resume would keep it) and go on with the next case; the flag makes
+    _run_case raise instead, so the case stays unfinished."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        _SIGINT["seen"] = True
+        raise KeyboardInterrupt
+
+    _SIGINT["seen"] = False
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        _SIGINT["seen"] = False
 
 
 def _stop_pool(pool) -> None:
