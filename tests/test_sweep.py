@@ -241,3 +241,181 @@ def test_report_writes_non_blank_pngs(pool_run, tmp_path, capsys):
         assert str(p) in printed
         img = imread(p)
         assert img.shape[0] > 100 and np.std(img[..., :3]) > 0.05  # not blank
+
+
+# ------------------------------------------------------------------ resume, corruption, lock, CLI
+# Two cases of the pool's grid (hip strength 1 at both speeds: two chains, each
+# from the default path, as in the pool run), so their files can be copied.
+SUB = {k: v for k, v in GRID.items() if k != "axes"}
+SUB["axes"] = {"hip_strength": [1.0], "speed": [0.6, 0.7]}
+SUB_NAMES = ["hip_strength=1_speed=0.6", "hip_strength=1_speed=0.7"]
+SUB_TOML = textwrap.dedent("""\
+    nodes = 24
+    validate = false
+    max_slip = 0.05
+    [axes]
+    hip_strength = [1.0]
+    speed = [0.6, 0.7]
+    """)
+
+
+def _copy_pool_cases(pool_run, out: Path) -> dict[str, float]:
+    """The SUB cases' files from the pool run into `out`; {case: objective}."""
+    import shutil
+    out.mkdir(parents=True, exist_ok=True)
+    rows = _by_case(pool_run[1].rows)
+    for name in SUB_NAMES:
+        shutil.copy2(pool_run[0].output / f"{name}.npz", out / f"{name}.npz")
+    return {name: rows[name]["objective"] for name in SUB_NAMES}
+
+
+def _mtimes(out: Path) -> dict[str, int]:
+    return {n: (out / f"{n}.npz").stat().st_mtime_ns for n in SUB_NAMES}
+
+
+def test_resume_solves_again_the_files_of_changed_options(pool_run, tmp_path):
+    out = tmp_path / "out"
+    objective = _copy_pool_cases(pool_run, out)
+    spec = parse_spec({**SUB, "output": str(out)})
+    assert case_states(spec) == dict.fromkeys(SUB_NAMES, "done")
+    before = _mtimes(out)
+    same = run_sweep(spec, workers=1, printer=_quiet)
+    assert same.skipped == 2 and same.solved_now == 0 and same.converged == 2
+    assert _mtimes(out) == before
+    # the options changed (max_iter): the files are stale and solved again
+    changed = parse_spec({**SUB, "max_iter": 2500, "output": str(out)})
+    assert case_states(changed) == dict.fromkeys(SUB_NAMES, "solve")
+    res = run_sweep(changed, workers=1, printer=_quiet)
+    assert res.complete and res.solved_now == 2 and res.skipped == 0 and res.converged == 2
+    after = _mtimes(out)
+    for name in SUB_NAMES:
+        assert after[name] != before[name], name
+        sol = Solution.load(out / f"{name}.npz")
+        assert sol.success and sol.diagnostics["sweep"]["case_options"]["max_iter"] == 2500
+        # the same problem (max_iter does not bind), so the same optimum
+        assert math.isclose(sol.objective, objective[name], rel_tol=1e-6), name
+    assert case_states(changed) == dict.fromkeys(SUB_NAMES, "done")
+    assert case_states(spec) == dict.fromkeys(SUB_NAMES, "solve")      # now the old ones are stale
+    rows = _by_case(read_index(out)[1])
+    assert [rows[n]["file"] for n in SUB_NAMES] == [f"{n}.npz" for n in SUB_NAMES]
+
+
+def test_corrupt_case_file_is_solved_again(pool_run, tmp_path):
+    out = tmp_path / "out"
+    objective = _copy_pool_cases(pool_run, out)
+    bad, good = (out / f"{n}.npz" for n in SUB_NAMES)
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) // 2])             # e.g. a disk that filled up
+    (out / f"{SUB_NAMES[0]}.failed.npz").write_bytes(b"garbage")
+    kept = good.stat().st_mtime_ns
+    spec = parse_spec({**SUB, "output": str(out)})
+    assert case_states(spec) == {SUB_NAMES[0]: "solve", SUB_NAMES[1]: "done"}
+    res = run_sweep(spec, workers=1, printer=_quiet)
+    assert res.complete and res.solved_now == 1 and res.skipped == 1 and res.converged == 2
+    sol = Solution.load(bad)
+    assert sol.success and math.isclose(sol.objective, objective[SUB_NAMES[0]], rel_tol=1e-6)
+    assert not (out / f"{SUB_NAMES[0]}.failed.npz").exists()
+    assert good.stat().st_mtime_ns == kept
+    _assert_intact(out)
+
+
+def _start_cli_sweep(spec_path: Path, workers: int) -> tuple[subprocess.Popen, str]:
+    """A CLI sweep in its own session, once it holds the folder's lock (its first
+    progress line is printed after taking it)."""
+    proc = subprocess.Popen([sys.executable, "-m", "crutchenv.cli", "sweep", str(spec_path),
+                             "--workers", str(workers)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    first = proc.stderr.readline()
+    if not first.startswith("sweep: "):
+        proc.kill()
+        raise AssertionError(f"the sweep did not start: {first}{proc.stderr.read()}")
+    return proc, first
+
+
+def test_folder_lock_and_ctrl_c(tmp_path, capsys):
+    """A second sweep on a folder in use is refused (exit 2); Ctrl-C (SIGINT)
+    stops the first during a solve with exit 130 without recording the
+    interrupted case as failed; the lock goes with the process."""
+    import fcntl
+
+    from crutchenv.cli import main
+    from optimize.sweep import LOCK_NAME
+    out = tmp_path / "out"
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(f'output = "{out}"\n' + SUB_TOML)
+    proc, _ = _start_cli_sweep(spec_path, workers=1)
+    try:
+        assert main(["sweep", str(spec_path), "--workers", "1"]) == 2
+        assert "another sweep is running" in capsys.readouterr().err
+        with pytest.raises(RuntimeError, match="another sweep is running"):
+            run_sweep(load_spec(spec_path), workers=1, printer=_quiet)
+        os.kill(proc.pid, signal.SIGINT)                # Ctrl-C, mid-solve
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "crutchgait: interrupted" in err and "Traceback" not in err
+    assert not list(out.glob("*.failed.npz")), err
+    states = case_states(load_spec(spec_path))
+    assert "failed" not in states.values() and "solve" in states.values(), states
+    _assert_intact(out)
+    with open(out / LOCK_NAME, "a") as f:               # free again
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of a process's children (Linux /proc)."""
+    out = []
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return out
+    for c in kids:
+        try:
+            out.append((int(c), Path(f"/proc/{c}/cmdline").read_text()))
+        except OSError:
+            pass                                        # it just ended
+    return out
+
+
+def test_sweep_command_exit_codes(pool_run, tmp_path, capsys):
+    from crutchenv.cli import main
+    # 0: every case has a result (here all from earlier runs)
+    done = tmp_path / "done"
+    _copy_pool_cases(pool_run, done)
+    spec_done = tmp_path / "done.toml"
+    spec_done.write_text(f'output = "{done}"\n' + SUB_TOML)
+    assert main(["sweep", str(spec_done), "--workers", "1"]) == 0
+    assert "2 cases: 2 converged, 0 failed, 0 unfinished" in capsys.readouterr().out
+    # 2: bad input
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+    assert main(["sweep", str(spec_done), "--workers", "0"]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'output = "{tmp_path / "b"}"\nnodez = 24\n[axes]\nspeed = [0.6]\n')
+    assert main(["sweep", str(bad)]) == 2
+    assert "'nodez'" in capsys.readouterr().err
+    # 1: some cases unfinished: a pool worker killed while solving
+    out = tmp_path / "killed"
+    spec_path = tmp_path / "killed.toml"
+    spec_path.write_text(f'output = "{out}"\n' + SUB_TOML)
+    proc, _ = _start_cli_sweep(spec_path, workers=2)
+    try:
+        worker = None
+        for _ in range(600):                            # up to 30 s for the pool to start
+            workers = [c for c in _children(proc.pid) if "spawn_main" in c[1]]
+            if workers:
+                worker = workers[0][0]
+                break
+            time.sleep(0.05)
+        assert worker is not None, "no pool worker appeared"
+        os.kill(worker, signal.SIGKILL)
+        stdout, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1, err
+    assert "a worker process died" in err and "unfinished" in stdout
+    _assert_intact(out)
