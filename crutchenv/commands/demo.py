@@ -19,6 +19,7 @@ does not converge is reported and skipped; the exit code is then 1.
 Example:
     crutchgait demo                      # both cases
     crutchgait demo --cases low --no-video
+    crutchgait demo --cases low --nodes 40   # a quick, coarser run
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--speed", type=float, default=0.6,
                         help="walking speed of both cases, m/s (default 0.6; high SCI has "
                              "gaits up to 0.65 m/s, see the README)")
+    parser.add_argument("--nodes", type=int, default=None,
+                        help="mesh intervals of the solves (default: the solver's 100; "
+                             "fewer for a quick, coarser run, e.g. 40)")
     parser.add_argument("--solutions", type=Path, default=Path("solutions"),
                         help="folder for solution files (default solutions/)")
     parser.add_argument("--videos", type=Path, default=Path("videos"),
@@ -64,13 +68,16 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
-def _solve(case: str, folder: Path, force: bool, optimizer, speed: float):
+def _solve(case: str, folder: Path, force: bool, optimizer, speed: float,
+           nodes: int | None = None):
     from crutchenv.model import load_model, model_parameters
     from crutchenv.references import SETTINGS
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
     options = SolveOptions(sci=case, speed=speed)
+    if nodes is not None:
+        options = options.replace(nodes=nodes)
     path = folder / f"{case}.npz"
     params = model_parameters(load_model(**options.model_kwargs()))
     solution = None if force else _existing(path, options, params)
@@ -154,7 +161,8 @@ def run(args) -> int:
     done, failed = {}, []
     for case in cases:
         try:
-            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed)
+            solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed,
+                                    args.nodes)
         except ValueError as exc:          # e.g. a speed outside the known range
             _say(f"{case}: {exc}")
             failed.append(case)
