@@ -280,6 +280,7 @@ def test_figure_and_video_commands(tmp_path, solution_file):
     assert res.returncode == 0, res.stderr
     import mediapy
     from PIL import Image
+    mediapy.set_ffmpeg(render.find_ffmpeg())    # encoded in the subprocess
     video = mediapy.read_video(tmp_path / "v.mp4")
     n = round(0.25 * Solution.load(solution_file).cycle_time * 12)
     assert video.shape == (n, 64, 96, 3) and video.metadata.fps == pytest.approx(12)

@@ -1,0 +1,87 @@
+"""The demo pipeline end to end at a reduced size (``--cases low --nodes 40``):
+a real cold solve, validation, figures, video and table (~16 s), then a second
+run that reuses everything, and the failure exit codes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from crutchenv.features import format_table, gait_features
+from crutchenv.solution import Solution
+from test_ocp import check_solution
+
+
+def demo(cwd, *args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "crutchenv.cli", "demo", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=timeout,
+                          env=dict(os.environ))
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("demo")
+    res = demo(cwd, "--cases", "low", "--nodes", "40")
+    return cwd, res
+
+
+def test_demo_solves_validates_and_renders(first_run):
+    import mediapy
+    from PIL import Image
+
+    from crutchenv.render import find_ffmpeg
+    mediapy.set_ffmpeg(find_ffmpeg())       # the video was encoded in the subprocess
+    cwd, res = first_run
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    sol = Solution.load(cwd / "solutions" / "low.npz")
+    # a genuine 40-node low-SCI solve at 0.6 m/s, independently re-checked
+    assert sol.n_nodes == 41 and sol.options["sci"] == "low" and sol.options["nodes"] == 40
+    assert sol.options["speed"] == 0.6
+    check_solution(sol)
+    # the validation report of that solution
+    report = json.loads((cwd / "solutions" / "low.validation.json").read_text())
+    assert report["solution"]["nodes"] == 41
+    assert report["dynamics_residual"] <= 1e-8
+    assert report["passed"] == all(c["passed"] for c in report["checks"].values())
+    verdict = "passed" if report["passed"] else "FAILED"
+    assert f"[demo] low: validation {verdict}" in res.stdout
+    # figures and a 2-cycle video at 30 fps, 640x480
+    for name in ("low_strobe.png", "low_plots.png"):
+        with Image.open(cwd / "figures" / name) as im:
+            assert min(im.size) >= 200 and np.asarray(im.convert("L")).std() > 10
+    video = mediapy.read_video(cwd / "videos" / "low.mp4")
+    assert video.shape == (round(2 * sol.cycle_time * 30), 480, 640, 3)
+    # the comparison table of the solved gait
+    assert format_table([gait_features(sol)], ["low SCI"]) in res.stdout
+    assert not (cwd / "figures" / "compare_plots.png").exists()    # one case: no comparison
+
+
+def test_second_run_reuses_everything(first_run):
+    cwd, res = first_run
+    assert res.returncode == 0
+    files = [cwd / "solutions" / "low.npz", cwd / "solutions" / "low.validation.json",
+             cwd / "figures" / "low_strobe.png", cwd / "videos" / "low.mp4"]
+    before = {p: p.stat().st_mtime_ns for p in files}
+    again = demo(cwd, "--cases", "low", "--nodes", "40")
+    assert again.returncode == 0, again.stderr[-2000:]
+    for what in ("solutions/low.npz", "solutions/low.validation.json", "videos/low.mp4"):
+        assert f"[demo] low: reusing {what}" in again.stdout
+    assert "solving" not in again.stdout
+    assert {p: p.stat().st_mtime_ns for p in files} == before
+    # an unknown case stops before any solve: exit 2
+    bad = demo(cwd, "--cases", "low,medium")
+    assert bad.returncode == 2 and "medium" in bad.stderr
+
+
+def test_demo_reports_a_case_that_cannot_converge(tmp_path):
+    """2 m/s is outside high SCI's feasible range: reported, skipped, exit 1."""
+    res = demo(tmp_path, "--cases", "high", "--speed", "2.0", "--nodes", "40", "--no-video")
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "[demo] not converged: high" in res.stdout
+    assert "outside the range" in res.stdout
+    assert not (tmp_path / "solutions" / "high.npz").exists()
