@@ -152,8 +152,10 @@ def _mark(r: dict | None) -> str:
     return f"fell {r['cycles_walked']:.1f}" if r["fell"] else "stalled"
 
 
-def print_tables(labels: list[str], trials: dict, results: dict, out=sys.stdout) -> None:
-    """Every trial (rows) by solution (columns), then the largest pushes."""
+def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> None:
+    """Every trial (rows) by solution (columns), then the largest pushes
+    (to ``out``, default the current ``sys.stdout``)."""
+    out = sys.stdout if out is None else out
     names: list[str] = []
     for label in labels:
         for t in trials[label]:
