@@ -146,7 +146,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `crutch_length`            | float         | `None`       | shoulder-to-tip length, m (default 1.42 x body_height / 1.8) |
 | `ground`                   | float/profile | `None`       | ground height (m) or `(x_breakpoints, heights)`; see `crutchenv.perturb` |
 | `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `sci`: `crutchenv/data/low_noslip.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `sci`: `crutchenv/data/low.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
@@ -221,7 +221,7 @@ _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 def default_reference_path(sci: str = "low") -> Path | None:
     """The packaged default reference gait for an SCI level if it is shipped
-    (``crutchenv/data/low_noslip.npz``, ``high.npz``: ``ENV_REFERENCES``); None
+    (``crutchenv/data/low.npz``, ``high.npz``: ``ENV_REFERENCES``); None
     if that file does not exist or ``sci`` is not a reference case
     (``load_model`` then reports the bad ``sci``)."""
     if sci not in _references.ENV_REFERENCES:
