@@ -1,5 +1,5 @@
 """The demo pipeline end to end at a reduced size (``--cases low --nodes 40``):
-a real cold solve, validation, figures, video and table (~16 s), then a second
+the default path (a re-solve of the shipped gait on 40 nodes), validation, figures, video and table (~16 s), then a second
 run that reuses everything, and the failure exit codes."""
 
 from __future__ import annotations

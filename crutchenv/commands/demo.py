@@ -1,14 +1,16 @@
 """The whole pipeline on the two reference cases: solve, validate, render, compare.
 
 For low SCI (all hip muscles) and high SCI (no hip muscle control) at one
-speed, the default 0.6 m/s, with the default 100 trapezoidal nodes and effort
-cost:
+speed, by default the reference speed of the shipped gaits (0.5 m/s), with the
+default 100 trapezoidal nodes, effort cost and planted contacts:
 
-1. solve into solutions/<case>.npz: at 0.6 m/s a cold solve from the key-pose
-   guess (about 20 s each on an idle 2-core machine), at another speed the
-   default path (optimize/paths.py: warm-started continuation from the shipped
-   gait), or reuse a file that is there and still valid (converged, same
-   options, same model);
+1. solve into solutions/<case>.npz along the default path (optimize/paths.py):
+   at the reference speed a re-solve of the shipped gait, the best of a
+   documented 18-start multistart, from its own primal-dual point (it must stay
+   put: that checks the optimum against the current model and solver); at
+   another speed, branch-following continuation from it; with --cold, one cold
+   solve from the key-pose guess instead (a single local optimum); or reuse a
+   file that is there and still valid (converged, same options, same model);
 2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
 3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
 4. print a table comparing the gaits, and write figures/compare_plots.png.
@@ -32,9 +34,12 @@ CASES = ("low", "high")
 def add_arguments(parser) -> None:
     parser.add_argument("--cases", default="low,high",
                         help="comma-separated cases among low, high (default: both)")
-    parser.add_argument("--speed", type=float, default=0.6,
-                        help="walking speed of both cases, m/s (default 0.6; high SCI has "
-                             "gaits up to 0.65 m/s, see the README)")
+    parser.add_argument("--speed", type=float, default=None,
+                        help="walking speed of both cases, m/s (default: the shipped gaits' "
+                             "0.5; see the README's speed map for each case's range)")
+    parser.add_argument("--cold", action="store_true",
+                        help="solve each case cold from the key-pose guess (one local optimum) "
+                             "instead of the default path")
     parser.add_argument("--nodes", type=int, default=None,
                         help="mesh intervals of the solves (default: the solver's 100; "
                              "fewer for a quick, coarser run, e.g. 40)")
@@ -68,14 +73,15 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
-def _solve(case: str, folder: Path, force: bool, optimizer, speed: float,
-           nodes: int | None = None):
+def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
+           nodes: int | None = None, cold: bool = False):
     from crutchenv.model import load_model, model_parameters
-    from crutchenv.references import SETTINGS
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
-    options = SolveOptions(sci=case, speed=speed)
+    options = SolveOptions(sci=case)
+    if speed is not None:
+        options = options.replace(speed=speed)
     if nodes is not None:
         options = options.replace(nodes=nodes)
     path = folder / f"{case}.npz"
@@ -85,9 +91,6 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float,
         _say(f"{case}: reusing {path}")
         return solution, path
     _say(f"{case}: solving (sci={case}, {options.speed} m/s, {options.nodes} nodes)")
-    # A genuine solve, not a copy of the shipped gait: cold at the reference speed,
-    # else continuation from the shipped gait.
-    cold = speed == SETTINGS[case]["speed"]
     solution = (optimizer.solve(options) if cold
                 else solve_default(options, optimizer=optimizer, printer=_say))
     if not solution.success:
@@ -162,7 +165,7 @@ def run(args) -> int:
     for case in cases:
         try:
             solution, path = _solve(case, args.solutions, args.force, optimizer, args.speed,
-                                    args.nodes)
+                                    args.nodes, args.cold)
         except ValueError as exc:          # e.g. a speed outside the known range
             _say(f"{case}: {exc}")
             failed.append(case)
