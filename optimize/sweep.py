@@ -369,10 +369,39 @@ def _solve_case(case: Case, guess: tuple[str, Solution] | None, start: str
     options = SolveOptions.from_dict(case.options)
     optimizer = _optimizer()
     if guess is not None and guess[1].options.get("phases") == options.phases:
-        return optimizer.solve(options, guess=guess[1]), guess[0]
+        return continue_from(guess[1], options, optimizer), guess[0]
     if start == "cold":
         return optimizer.solve(options), "cold"
     return solve_default(options, optimizer, printer=lambda s: None), "default-path"
+
+
+def continue_from(neighbour: Solution, options: SolveOptions, optimizer: Optimizer
+                  ) -> Solution:
+    """`options` reached from a converged neighbour case: by branch-following
+    continuation (:class:`optimize.paths.Continuation`) when the two differ in the
+    speed or in one hip strength alone, else by one warm start."""
+    from .paths import (SPEED_STEPS, STRENGTH_STEPS, Continuation, _with_strength,
+                        target_strength)
+    base = SolveOptions.from_dict(neighbour.options)
+    walk = Continuation(optimizer, lambda s: None)
+    same = {k: v for k, v in options.to_dict().items() if k not in ("speed", "sci",
+                                                                      "hip_strength")}
+    if any(base.to_dict().get(k) != v for k, v in same.items()):
+        return optimizer.solve(options, guess=neighbour)
+    s0, s1 = target_strength(base), target_strength(options)
+    if base.speed != options.speed and (s0, base.sci) == (s1, options.sci):
+        solution = walk.walk(neighbour, lambda v: options.replace(speed=v), base.speed,
+                             options.speed, "speed", SPEED_STEPS)
+    elif base.speed == options.speed and None not in (s0, s1) and s0 != s1:
+        solution = walk.walk(neighbour, lambda v: _with_strength(options, v), s0, s1,
+                             "hip strength", STRENGTH_STEPS)
+    else:
+        return optimizer.solve(options, guess=neighbour)
+    if solution.success:
+        solution.options = options.to_dict()     # the same problem, named as the case
+    solution.diagnostics["path"] = walk.log
+    solution.diagnostics["path_events"] = walk.events
+    return solution
 
 
 def run_chain(task: ChainTask, sink: Callable[[CaseResult], None] | None = None
