@@ -685,6 +685,11 @@ class GaitController:
             perturbation.
         dt: the control period (s): the environment's ``env.dt`` (0.01).
         use_feedforward: add ``k_ff`` (default True).
+        gain_scale: factor on the feedback gains ``K`` (default 1; 0 =
+            feedforward only: the nominal excitations plus ``k_ff``, no
+            feedback and no re-timing, i.e. the gait walked open loop;
+            values between 0 and 1 weaken the feedback, above 1 strengthen
+            it).  The LQR cost-to-go of the box allocation is unchanged.
         retime: correct the controller's clock towards the nearest reference
             state (see :meth:`_gait_clock`; default True); False indexes the
             reference by the environment's gait time alone.
@@ -701,20 +706,31 @@ class GaitController:
             ``clearance_iterations``, ``cache_dir``: see :func:`compute_gains`.
 
     :meth:`policy` (``obs -> action``) and :meth:`act` (``env -> action``) return
-    excitations (6,) in 0..1.
+    excitations (6,) in 0..1.  After each call, :attr:`last_feedforward` holds
+    the feedforward part of those excitations (the nominal plus ``k_ff``,
+    clipped to 0..1: what the controller would send with no error); the
+    feedback part is the difference.
     """
 
     def __init__(self, reference, model: mujoco.MjModel | None = None, dt: float = 0.01,
                  use_feedforward: bool = True, allocate: bool = True, retime: bool = True,
                  retime_window: float = 0.05, retime_velocity_weight: float = 0.3,
-                 retime_limit: float = 0.15, **settings):
+                 retime_limit: float = 0.15, gain_scale: float = 1.0, **settings):
         if not isinstance(reference, Solution):
             reference = Solution.load(reference)
+        try:
+            gain_scale = float(gain_scale)
+        except (TypeError, ValueError):
+            gain_scale = math.nan
+        if not (math.isfinite(gain_scale) and gain_scale >= 0):
+            raise ValueError(f"gain_scale must be a finite number >= 0 (0 = feedforward "
+                             f"only, 1 = the LQR gains), got {gain_scale!r}")
         self.reference = reference
         self.gains = compute_gains(reference, model, dt, **settings)
+        self.gain_scale = gain_scale
         self.use_feedforward = bool(use_feedforward)
         self.allocate = bool(allocate)
-        self.retime = bool(retime)
+        self.retime = bool(retime) and gain_scale > 0   # re-timing is feedback too
         self.retime_window = float(retime_window)
         self.retime_velocity_weight = float(retime_velocity_weight)
         self.retime_limit = float(retime_limit)
@@ -735,7 +751,7 @@ class GaitController:
         """Per-knot arrays, padded with the first knot at t = T for interpolation."""
         g = self.gains
         ff = g.k_ff if self.use_feedforward else np.zeros_like(g.k_ff)
-        self._K = np.concatenate([g.K, g.K[:1]])
+        self._K = self.gain_scale * np.concatenate([g.K, g.K[:1]])
         self._ff = np.concatenate([ff, ff[:1]])
         self._u_nom = np.concatenate([g.u_ff, g.u_ff[:1]])
         self._S = g.S
@@ -756,6 +772,7 @@ class GaitController:
         self._offset = 0.0
         self._support: float | None = None
         self.clock_offset_history: list[float] = []
+        self.last_feedforward: np.ndarray | None = None
 
     def _gait_clock(self, env_time: float, s: np.ndarray) -> float:
         """The controller's gait time for the environment's ``env_time`` (s).
@@ -791,9 +808,10 @@ class GaitController:
                 "use_feedforward": self.use_feedforward, "allocate": self.allocate,
                 "retime": self.retime, "retime_window": self.retime_window,
                 "retime_velocity_weight": self.retime_velocity_weight,
-                "retime_limit": self.retime_limit}
+                "retime_limit": self.retime_limit, "gain_scale": self.gain_scale}
 
     def __setstate__(self, state):
+        state.setdefault("gain_scale", 1.0)
         self.__dict__.update(state)
         _CACHE.setdefault(self.gains.key, self.gains)
         self._prepare()
@@ -814,6 +832,8 @@ class GaitController:
         err = s - ((1.0 - w) * self._s_ref[k] + w * self._s_ref[k + 1])
         v = (1.0 - w) * self._ff[k] + w * self._ff[k + 1] - K @ err
         u_nom = (1.0 - w) * self._u_nom[k] + w * self._u_nom[k + 1]
+        self.last_feedforward = np.clip(
+            u_nom + (1.0 - w) * self._ff[k] + w * self._ff[k + 1], 0.0, 1.0)
         if self.allocate:
             v = box_qp(self._S[k if w < 0.5 else (k + 1) % self._n], v, -u_nom, 1.0 - u_nom)
         return np.clip(u_nom + v, 0.0, 1.0)

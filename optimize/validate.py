@@ -21,7 +21,17 @@ with a report (a JSON-able dict) of:
 - ``local``: each mesh interval integrated alone from its start node (the
   transcription's one-interval error, free of the open-loop instability);
 - ``periodicity`` of the solution (x(T) - x(0), all states but root_x);
-- ``time_to_fall_s`` of the open-loop replay over ``cycles`` cycles.
+- ``time_to_fall_s`` of the open-loop replay over ``cycles`` cycles;
+- with ``closed_loop_cycles``: the closed-loop walk (:func:`closed_loop`, from
+  :mod:`crutchenv.closed_loop`): the gait walked under its tracking
+  controller at the environment's default physics, ``report["closed_loop"]``,
+  its headline figures (``closed_loop_cycles``, ``closed_loop_rms_mm``,
+  ``closed_loop_max_mm``, ``closed_loop_max_deg``, ``feedback_share``) also
+  at the top level.
+
+``open_loop_passed`` is the open-loop consistency checks below,
+``closed_loop_passed`` the closed-loop walk (None when not run), ``passed``
+both; :func:`verdict` says in one line which check a gait passed.
 
 Why the one-cycle drift is not checked by default.  Slow swing-through gaits
 are strongly open-loop unstable: the 100-node low-SCI gait at 0.6 m/s
@@ -49,6 +59,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from crutchenv.closed_loop import closed_loop, closed_loop_verdict
 from crutchenv.features import SKATING_M, solution_sliding
 from crutchenv.model import load_model
 from crutchenv.replay import (ContactReader, FallCriteria, Replay, control_schedule,
@@ -351,7 +362,8 @@ def _checks(report: dict, tol: dict) -> dict:
 def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
              tolerances: dict | None = None, contact: str = "plugin",
              allow_mismatch: bool = False, fall: FallCriteria = FallCriteria(),
-             local: bool = True, integrate: bool = True) -> dict:
+             local: bool = True, integrate: bool = True,
+             closed_loop_cycles: int | None = None, gain_scale: float = 1.0) -> dict:
     """Validate ``solution`` against its MuJoCo replay; return the report dict.
 
     Args:
@@ -368,10 +380,15 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
             replay with MuJoCo's own contacts, side by side.
         local: compute the one-interval errors (``report["local"]``).
         integrate: integrate the CasADi model with RK4 too (``model_integration``).
+        closed_loop_cycles: also walk the gait closed loop for that many
+            cycles (:func:`closed_loop`); None (default): open loop only.
+        gain_scale: the controller's feedback gain factor for the closed-loop
+            walk (0 = feedforward only).
 
     Returns:
-        dict with the keys described in the module docstring, ``checks`` and
-        ``passed``; :func:`format_report` prints it.
+        dict with the keys described in the module docstring, ``checks``,
+        ``open_loop_passed``, ``closed_loop_passed`` and ``passed``;
+        :func:`format_report` prints it.
     """
     if contact not in ("plugin", "native"):
         raise ValueError(f"contact must be 'plugin' or 'native', got {contact!r}")
@@ -408,7 +425,19 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["sliding"] = solution_sliding(solution, model)
     report["tolerances"] = tol
     report["checks"] = _checks(report, tol)
-    report["passed"] = all(c["passed"] for c in report["checks"].values())
+    report["open_loop_passed"] = all(c["passed"] for c in report["checks"].values())
+    report["closed_loop"] = None
+    report["closed_loop_passed"] = None
+    if closed_loop_cycles is not None:
+        cl = closed_loop(solution, cycles=closed_loop_cycles, gain_scale=gain_scale)
+        report["closed_loop"] = cl
+        report["closed_loop_passed"] = cl["passed"]
+        for key in ("closed_loop_cycles", "closed_loop_rms_mm", "closed_loop_max_mm",
+                    "closed_loop_rms_deg", "closed_loop_max_deg", "feedback_share"):
+            report[key] = cl[key]
+    report["passed"] = bool(report["open_loop_passed"]
+                            and report["closed_loop_passed"] is not False)
+    report["verdict"] = verdict(report)
     report["wall_time_s"] = time.perf_counter() - wall0
     return report
 
@@ -444,6 +473,34 @@ def _native(solution, rep_plugin, grf_ref, cycles, dt, fall) -> dict:
 
 
 # ----------------------------------------------------------------------------- printing
+
+OPEN_LOOP_CHECKS = "open-loop consistency (dynamics residual, per-interval error)"
+
+
+def verdict(report: dict) -> str:
+    """One line saying which check a validated gait passed: the open-loop
+    consistency checks, the closed-loop walk, both or neither, e.g. ``PASSED:
+    open-loop consistency (...); closed loop: walks 5 of 5 cycles`` or
+    ``FAILED: closed loop: FALLS at cycle 1.36 of 5; open-loop consistency
+    (...) passed``.  A gait that falls never reads PASSED without the fall on
+    the same line."""
+    open_ok = report.get("open_loop_passed", report.get("passed"))
+    cl = report.get("closed_loop")
+    closed = closed_loop_verdict(cl)
+    if cl is None:
+        if open_ok:
+            return f"PASSED: {OPEN_LOOP_CHECKS}; {closed}"
+        failed = [n for n, c in report.get("checks", {}).items() if not c["passed"]]
+        return f"FAILED: {OPEN_LOOP_CHECKS} ({', '.join(failed)} failed); {closed}"
+    if open_ok and cl["passed"]:
+        return f"PASSED: {OPEN_LOOP_CHECKS}; {closed}"
+    if open_ok:
+        return f"FAILED: {closed}; {OPEN_LOOP_CHECKS} passed"
+    failed = [n for n, c in report.get("checks", {}).items() if not c["passed"]]
+    if cl["passed"]:
+        return f"FAILED: {OPEN_LOOP_CHECKS} ({', '.join(failed)} failed); {closed} (passed)"
+    return f"FAILED: {OPEN_LOOP_CHECKS} ({', '.join(failed)} failed); {closed}"
+
 
 def _fmt(v, spec="{:.3g}") -> str:
     if v is None:
@@ -538,8 +595,30 @@ def format_report(report: dict) -> str:
     for name, c in report["checks"].items():
         lines.append(f"  {name:<24}{_fmt(c['value'], '{:.3g}'):>12}  <= "
                      f"{c['tolerance']!s:<10} {'ok' if c['passed'] else 'FAIL'}")
-    lines.append(f"PASSED" if report["passed"] else "FAILED")
+    cl = report.get("closed_loop")
+    if cl is not None:
+        lines.append("")
+        lines.append(f"closed loop ({cl['closed_loop_cycles_asked']} cycles under the "
+                     f"tracking controller, gain scale {cl['gain_scale']:g}, "
+                     f"{_physics_label(cl['physics'])}):")
+        lines.append(f"  cycles walked                   {cl['closed_loop_cycles']:.2f}"
+                     f" of {cl['closed_loop_cycles_asked']}")
+        lines.append(f"  RMS / max root_x, root_z (mm)   {_fmt(cl['closed_loop_rms_mm'])} / "
+                     f"{_fmt(cl['closed_loop_max_mm'])}  (root_x vs the stride-shifted "
+                     f"reference)")
+        lines.append(f"  RMS / max angles (deg)          {_fmt(cl['closed_loop_rms_deg'])} / "
+                     f"{_fmt(cl['closed_loop_max_deg'])}")
+        lines.append(f"  feedback share (RMS fb / ff)    {_fmt(cl['feedback_share'])}")
+        lines.append(f"  saturated by feedback           "
+                     f"{100 * cl['closed_loop_saturated_fraction']:.1f}% of excitation samples")
+    lines.append(verdict(report))
     return "\n".join(lines)
+
+
+def _physics_label(physics: dict) -> str:
+    ts, integ = physics.get("timestep"), physics.get("integrator")
+    ts = f"{1000 * ts:g} ms" if isinstance(ts, (int, float)) else str(ts)
+    return f"{ts} {integ}" 
 
 
 # ----------------------------------------------------------------------------- refine

@@ -11,12 +11,24 @@ and the time until the open-loop replay falls over.  Slow gaits are strongly
 open-loop unstable, so the drift is only checked when you give --tol-mm or
 --tol-deg.
 
-Exit code: 0 all checks passed, 1 a check failed, 2 bad input (unreadable
-solution file, a model that differs from the solution's, bad options).
+--closed-loop also walks the gait under its tracking controller
+(crutchenv.controller.GaitController, a periodic LQR) for --cycles cycles in
+MuJoCo at the environment's default physics (1 ms implicitfast) and reports the
+cycles walked before a fall, the RMS/max deviation from the periodic reference
+(root_x against the stride-shifted reference) and the feedback share (RMS of
+the feedback part of the excitations over the feedforward part's).
+--gain-scale scales the feedback gains (0: feedforward only, which falls).
+The last line says which check the gait passed: the open-loop consistency
+checks, the closed-loop walk, or both.
+
+Exit code: 0 all checks passed (with --closed-loop: and it walks every cycle),
+1 a check failed or it falls, 2 bad input (unreadable solution file, a model
+that differs from the solution's, bad options).
 
 Examples:
     crutchgait validate solutions/low.npz
     crutchgait validate solutions/low.npz --cycles 10 --json low_validation.json
+    crutchgait validate crutchenv/data/low.npz --closed-loop --cycles 20
     crutchgait validate solutions/low.npz --contact native
     crutchgait validate solutions/low.npz --refine --nodes 50,100,200
 """
@@ -40,7 +52,8 @@ def _nodes(text: str) -> tuple[int, ...]:
 def add_arguments(parser) -> None:
     parser.add_argument("solution", type=Path, help="solution file (.npz) from crutchgait optimize")
     parser.add_argument("--cycles", type=int, default=5,
-                        help="cycles replayed open loop to find the time to fall (default 5)")
+                        help="cycles replayed open loop to find the time to fall, and "
+                             "walked closed loop with --closed-loop (default 5)")
     parser.add_argument("--dt", type=float, default=1e-4,
                         help="largest integration step, s (default 1e-4)")
     parser.add_argument("--json", type=Path, metavar="PATH", help="also write the report as JSON")
@@ -60,6 +73,12 @@ def add_arguments(parser) -> None:
                         help="one-interval error tolerance, deg (default 0.5)")
     parser.add_argument("--allow-mismatch", action="store_true",
                         help="replay even if the model's parameters differ from the solution's")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="also walk the gait --cycles cycles under its tracking "
+                             "controller at the default physics; it must not fall")
+    parser.add_argument("--gain-scale", type=float, default=1.0, metavar="G",
+                        help="factor on the controller's feedback gains with --closed-loop "
+                             "(default 1; 0 = feedforward only)")
     parser.add_argument("--refine", action="store_true",
                         help="also re-solve on several meshes and report the convergence")
     parser.add_argument("--nodes", type=str, default="50,100,200",
@@ -108,9 +127,15 @@ def run(args) -> int:
     if unknown:
         raise ValueError(f"--methods: unknown {sorted(unknown)}; use trapezoidal,hermite-simpson")
     nodes = _nodes(args.nodes)
+    if not (math.isfinite(args.gain_scale) and args.gain_scale >= 0):
+        raise ValueError(f"--gain-scale must be a finite number >= 0, got {args.gain_scale}")
+    if args.gain_scale != 1.0 and not args.closed_loop:
+        raise ValueError("--gain-scale applies to the closed-loop walk: add --closed-loop")
     solution = Solution.load(args.solution)
     report = validate(solution, cycles=args.cycles, dt=args.dt, tolerances=_tolerances(args),
-                      contact=args.contact, allow_mismatch=args.allow_mismatch)
+                      contact=args.contact, allow_mismatch=args.allow_mismatch,
+                      closed_loop_cycles=args.cycles if args.closed_loop else None,
+                      gain_scale=args.gain_scale)
     print(format_report(report))
     if args.refine:
         print()
@@ -121,4 +146,6 @@ def run(args) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n")
         print(f"wrote {args.json}")
+    if args.refine or args.json:
+        print(report["verdict"])      # the verdict stays the last word
     return 0 if report["passed"] else 1

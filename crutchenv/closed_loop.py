@@ -1,0 +1,212 @@
+r"""Closed-loop validation: walk a gait under its tracking controller in MuJoCo.
+
+The open-loop replay (:mod:`crutchenv.replay`, ``crutchgait validate``) checks
+that MuJoCo and the optimizer run one model and that the mesh resolves the
+motion, but an optimized swing-through gait is strongly open-loop unstable, so
+the replay drifts and falls within a cycle or two whatever its accuracy.
+:func:`closed_loop` answers the other question -- *can the predicted gait be
+walked?* -- by walking it in ``CrutchGait-v0`` (the model's default physics,
+1 ms implicitfast, unless ``physics`` says otherwise) under the periodic LQR of
+:class:`crutchenv.controller.GaitController` for ``cycles`` cycles from its
+crutch strike (no reset noise) and comparing the walk with the gait's periodic
+reference:
+
+- ``closed_loop_cycles``: gait cycles walked before a fall (the
+  environment's termination: trunk angle or hip height out of range, or a
+  diverged state), or ``cycles`` when it walked them all;
+- ``closed_loop_rms_mm`` / ``closed_loop_max_mm``: RMS / largest deviation of
+  root_x and root_z (mm) from the reference at the environment's gait time,
+  root_x against the stride-shifted reference (``root_x(t) - (root_x_ref(t mod
+  T) + floor(t / T) * stride)``; positive = ahead), sampled after every 10 ms
+  control step up to the end or the fall;
+- ``closed_loop_rms_deg`` / ``closed_loop_max_deg``: the same for the trunk,
+  hip and shoulder angles (deg);
+- ``feedback_share``: RMS of the feedback part of the excitations (what the
+  controller sent minus its feedforward part, the nominal excitations plus the
+  LQR's ``k_ff``) over the RMS of the feedforward part, over all six
+  excitations and steps: 0 when the gait walks on its own excitations, large
+  when the controller has to correct a lot;
+- ``passed``: it walked all ``cycles`` cycles without falling and still walks
+  at the end (the hip advanced at least half a stride over the last cycle);
+  ``reason`` says why not.
+
+``gain_scale`` multiplies the feedback gains (0 = feedforward only, no
+re-timing: the gait's own excitations, i.e. open loop in the environment's
+physics; it falls, and ``passed`` is False with the reason).
+
+Units: m and mm, s, rad and deg as named; excitations 0..1.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .solution import Solution
+
+__all__ = ["closed_loop", "closed_loop_verdict", "DEFAULT_CYCLES"]
+
+DEFAULT_CYCLES = 5
+_TRANSLATIONS = (0, 1)     # root_x, root_z
+_ANGLES = (2, 3, 4)        # trunk, hip, shoulder
+
+
+def _controller_for(solution: Solution, dt: float, gain_scale: float, controller,
+                    cache_dir):
+    from .controller import GaitController
+    if controller is None:
+        return GaitController(solution, dt=dt, gain_scale=gain_scale, cache_dir=cache_dir)
+    if abs(controller.gains.dt - dt) > 1e-12:
+        raise ValueError(f"the controller's period {controller.gains.dt} s differs from the "
+                         f"environment's control step {dt} s")
+    return controller
+
+
+def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
+                physics: dict | None = None, controller=None,
+                cache_dir=None) -> dict:
+    """Walk ``solution`` for ``cycles`` cycles under its tracking controller.
+
+    Args:
+        solution: the gait (a :class:`~crutchenv.solution.Solution` or a path).
+        cycles: gait cycles to walk (>= 1).
+        gain_scale: factor on the controller's feedback gains (>= 0; 0 =
+            feedforward only).  Ignored if ``controller`` is given.
+        physics: ``timestep``/``integrator`` arguments of the environment
+            (default: the model's own step, 1 ms implicitfast).
+        controller: a ready :class:`~crutchenv.controller.GaitController` for
+            this gait at the environment's 10 ms control period (default: one
+            designed for the gait's own body).
+        cache_dir: folder of the controller's on-disk gains cache, or None.
+
+    Returns:
+        A JSON-able dict: the keys of the module docstring, plus
+        ``closed_loop_cycles_asked``, ``gain_scale``, ``fell``,
+        ``closed_loop_fall_time_s`` (gait time of the fall, s, or None),
+        ``closed_loop_per_cycle`` (largest mm / deg deviation in each cycle
+        walked), ``closed_loop_max_per_coordinate`` (mm for root_x, root_z;
+        deg for the angles), ``last_cycle_progress_m``, ``closed_loop_saturated_fraction``
+        (share of excitation samples at 0 or 1 where the feedforward part is
+        not: the controller out of authority), ``physics``,
+        ``controller`` (gain time s, linear one-cycle growth open / closed
+        loop) and ``wall_s``.
+
+    Raises:
+        ValueError: cycles < 1, gain_scale < 0, or a controller whose period
+            differs from the environment's control step.
+    """
+    from .env import CrutchGaitEnv
+    from .perturb import _env_kwargs
+
+    if not isinstance(solution, Solution):
+        solution = Solution.load(solution)
+    if int(cycles) != cycles or cycles < 1:
+        raise ValueError(f"cycles must be a whole number >= 1, got {cycles!r}")
+    cycles = int(cycles)
+    t_start = time.perf_counter()
+    physics = dict(physics or {})
+    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **_env_kwargs(solution),
+                        **physics)
+    ctrl = _controller_for(solution, env.dt, gain_scale, controller, cache_dir)
+    T, stride = float(solution.cycle_time), float(solution.stride_length)
+    n_steps = int(math.ceil(cycles * T / env.dt - 1e-9))
+    steps_per_cycle = T / env.dt
+    ctrl.reset()
+    env.reset(seed=0)
+    dev = np.zeros((n_steps, 5))
+    ff = np.zeros((n_steps, 6))
+    fb = np.zeros((n_steps, 6))
+    sat = np.zeros((n_steps, 6), dtype=bool)
+    terminated, info, done = False, {}, 0
+    x_last_cycle_start = None
+    for i in range(n_steps):
+        u = ctrl.act(env)
+        u_ff = ctrl.last_feedforward
+        ff[i], fb[i] = u_ff, u - u_ff
+        sat[i] = ((u <= 0.0) | (u >= 1.0)) & (u != u_ff)
+        _, _, terminated, _, info = env.step(u)
+        done = i + 1
+        ref = env.reference_state(env.gait_time)
+        dev[i] = env.data.qpos[:5] - ref[:5]
+        if x_last_cycle_start is None and done >= (cycles - 1) * steps_per_cycle:
+            x_last_cycle_start = info["x_position"]
+        if terminated:
+            break
+    env.close()
+    dev, ff, fb, sat = dev[:done], ff[:done], fb[:done], sat[:done]
+    mm = np.abs(dev[:, _TRANSLATIONS]) * 1000.0
+    deg = np.degrees(np.abs(dev[:, _ANGLES]))
+    t_end = float(env.gait_time)
+    walked = min(float(cycles), t_end / T) if terminated else float(cycles)
+    progress = (None if x_last_cycle_start is None or terminated
+                else float(info["x_position"] - x_last_cycle_start))
+    stalled = not terminated and (progress is None or progress < 0.5 * stride)
+    passed = not terminated and not stalled
+    per_cycle = []
+    cycle_of = (np.arange(done) + 1) * env.dt / T
+    for c in range(int(math.ceil(walked - 1e-9))):
+        sel = (cycle_of > c) & (cycle_of <= c + 1 + 1e-9)
+        if sel.any():
+            per_cycle.append({"cycle": c + 1, "max_mm": float(mm[sel].max()),
+                              "max_deg": float(deg[sel].max())})
+    rms_ff = float(np.sqrt(np.mean(ff ** 2)))
+    if terminated:
+        finite = bool(info.get("finite", True))
+        reason = (f"FALLS at cycle {walked:.2f} of {cycles}"
+                  + ("" if finite else " (the simulation diverged)"))
+    elif stalled:
+        reason = (f"stalls: the hip advanced {progress or 0.0:.3f} m over the last cycle, "
+                  f"less than half the stride {stride:.3f} m")
+    else:
+        reason = f"walks {cycles} of {cycles} cycles"
+    if ctrl.gain_scale == 0:
+        reason += " (gain scale 0: feedforward only)"
+    elif ctrl.gain_scale != 1:
+        reason += f" (gain scale {ctrl.gain_scale:g})"
+    g = ctrl.gains
+    return {
+        "closed_loop_cycles": walked,
+        "closed_loop_cycles_asked": cycles,
+        "closed_loop_rms_mm": float(np.sqrt(np.mean(mm ** 2))),
+        "closed_loop_max_mm": float(mm.max()),
+        "closed_loop_rms_deg": float(np.sqrt(np.mean(deg ** 2))),
+        "closed_loop_max_deg": float(deg.max()),
+        "closed_loop_max_per_coordinate": {
+            name: float(v) for name, v in zip(
+                ("root_x_mm", "root_z_mm", "trunk_deg", "hip_deg", "shoulder_deg"),
+                np.concatenate([mm.max(axis=0), deg.max(axis=0)]))},
+        "feedback_share": float(np.sqrt(np.mean(fb ** 2))) / rms_ff if rms_ff > 0 else None,
+        "closed_loop_saturated_fraction": float(sat.mean()),
+        "closed_loop_per_cycle": per_cycle,
+        "fell": bool(terminated),
+        "closed_loop_fall_time_s": t_end if terminated else None,
+        "last_cycle_progress_m": progress,
+        "passed": bool(passed),
+        "reason": reason,
+        "gain_scale": float(ctrl.gain_scale),
+        "physics": {"timestep": float(env.model.opt.timestep),
+                    "integrator": _integrator_name(env.model)},
+        "controller": {"compute_s": float(g.compute_time),
+                       "open_loop_rho": float(g.open_loop_rho),
+                       "closed_loop_rho": float(g.closed_loop_rho), "knots": len(g.t)},
+        "wall_s": time.perf_counter() - t_start,
+    }
+
+
+def _integrator_name(m) -> str:
+    import mujoco
+    return {int(mujoco.mjtIntegrator.mjINT_EULER): "Euler", int(mujoco.mjtIntegrator.mjINT_RK4):
+            "RK4", int(mujoco.mjtIntegrator.mjINT_IMPLICIT): "implicit",
+            int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): "implicitfast"}.get(
+                int(m.opt.integrator), str(int(m.opt.integrator)))
+
+
+def closed_loop_verdict(result: dict | None) -> str:
+    """One phrase for a :func:`closed_loop` result: ``closed loop: walks 5 of 5
+    cycles`` / ``closed loop: FALLS at cycle 1.36 of 5`` / ``closed loop: not
+    checked``."""
+    if result is None:
+        return "closed loop: not checked (--closed-loop)"
+    return f"closed loop: {result['reason']}"

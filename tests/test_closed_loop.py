@@ -1,0 +1,125 @@
+"""Closed-loop validation: every shipped gait walked under its tracking
+controller (crutchenv.controller.GaitController) in MuJoCo at the default
+physics (1 ms implicitfast), through ``crutchgait validate --closed-loop`` and
+:func:`crutchenv.closed_loop.closed_loop`.  Real plugins, no mocks.
+
+The shipped gaits are whatever ``crutchenv/data/*.npz`` holds: nothing here
+names a file or assumes a cycle time."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from crutchenv import cli
+from crutchenv.closed_loop import closed_loop
+from crutchenv.controller import GaitController
+from crutchenv.env import default_reference_path
+from crutchenv.references import data_dir
+from crutchenv.solution import Solution
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+SHIPPED = sorted(data_dir().glob("*.npz"))
+KEYS = ("closed_loop_cycles", "closed_loop_rms_mm", "closed_loop_max_mm",
+        "closed_loop_max_deg", "feedback_share")
+
+
+def test_there_are_shipped_gaits():
+    assert SHIPPED, f"no *.npz in {data_dir()}"
+
+
+@pytest.fixture(scope="module")
+def first_gait():
+    """The environment's default (low-SCI) reference gait."""
+    return default_reference_path("low")
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_gait_walks_a_few_cycles(path):
+    r = closed_loop(path, cycles=3)
+    assert r["passed"], f"{path.name}: {r['reason']}"
+    assert r["closed_loop_cycles"] == 3 and not r["fell"]
+    assert r["reason"] == "walks 3 of 3 cycles"
+    assert 0 <= r["feedback_share"] < 2.0
+    assert r["last_cycle_progress_m"] > 0.5 * Solution.load(path).stride_length
+    assert [c["cycle"] for c in r["closed_loop_per_cycle"]] == [1, 2, 3]
+    assert r["physics"] == {"timestep": 1e-3, "integrator": "implicitfast"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_gait_walks_20_cycles(path):
+    r = closed_loop(path, cycles=20)
+    assert r["passed"], f"{path.name}: {r['reason']}"
+    assert r["closed_loop_cycles"] == 20
+    # it keeps the gait: trunk, hip and shoulder stay near the reference
+    assert r["closed_loop_max_deg"] < 30.0
+
+
+def test_feedforward_only_falls_and_says_so(first_gait):
+    r = closed_loop(first_gait, cycles=3, gain_scale=0.0)
+    assert not r["passed"] and r["fell"]
+    assert r["closed_loop_cycles"] < 3
+    assert r["reason"].startswith("FALLS at cycle ") and "feedforward only" in r["reason"]
+    assert r["feedback_share"] == pytest.approx(0.0, abs=0.1)   # (bounds clip a little)
+    walk = closed_loop(first_gait, cycles=1)
+    assert walk["feedback_share"] > r["feedback_share"]
+
+
+def test_gain_scale_is_checked_and_pickled(first_gait):
+    with pytest.raises(ValueError, match="gain_scale"):
+        GaitController(first_gait, gain_scale=-1.0)
+    with pytest.raises(ValueError, match="gain_scale"):
+        GaitController(first_gait, gain_scale=float("nan"))
+    with pytest.raises(ValueError, match="cycles"):
+        closed_loop(first_gait, cycles=0)
+    half = GaitController(first_gait, gain_scale=0.5)
+    full = GaitController(first_gait)
+    assert half.gains is full.gains                       # the same cached design
+    again = pickle.loads(pickle.dumps(half))
+    assert again.gain_scale == 0.5 and again.retime
+    s = full.gains.s_ref[3] + 0.01
+    u_full, u_half = full.control(0.03, s), again.control(0.03, s)
+    ff = full.last_feedforward
+    np.testing.assert_allclose(again.last_feedforward, ff)
+    assert np.abs(u_half - ff).sum() < np.abs(u_full - ff).sum()
+    assert not GaitController(first_gait, gain_scale=0.0).retime
+
+
+def test_validate_closed_loop_cli(first_gait, tmp_path, capsys):
+    out = tmp_path / "report.json"
+    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
+                     "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    doc = json.loads(out.read_text())
+    for key in KEYS + ("passed", "open_loop_passed", "closed_loop_passed"):
+        assert key in doc, key
+    assert doc["closed_loop_cycles"] == 2 and doc["passed"] and doc["closed_loop"]["passed"]
+    assert doc["closed_loop_max_mm"] >= doc["closed_loop_rms_mm"] > 0
+    last = printed.strip().splitlines()[-1]
+    assert last.startswith("PASSED: open-loop consistency") and "walks 2 of 2 cycles" in last
+
+
+def test_validate_closed_loop_zero_gain_fails_with_reason(first_gait, tmp_path, capsys):
+    out = tmp_path / "report.json"
+    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
+                     "--gain-scale", "0", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 1
+    verdict = [line for line in printed.splitlines() if line.startswith(("PASSED", "FAILED"))]
+    assert verdict and all(line.startswith("FAILED: closed loop: FALLS at cycle")
+                           for line in verdict), verdict
+    assert "feedforward only" in verdict[-1]
+    doc = json.loads(out.read_text())
+    assert doc["open_loop_passed"] and doc["closed_loop_passed"] is False
+    assert not doc["passed"] and doc["closed_loop_cycles"] < 2
+
+
+def test_validate_closed_loop_bad_input(first_gait):
+    assert cli.main(["validate", str(first_gait), "--closed-loop", "--gain-scale", "-1"]) == 2
+    assert cli.main(["validate", str(first_gait), "--gain-scale", "0.5"]) == 2  # no --closed-loop
