@@ -1,14 +1,16 @@
-"""Benchmark: wall time of the standard perturbation battery, serial vs parallel.
+"""Benchmark: wall time of the standard perturbation battery, per shipped gait.
 
-Runs the battery of ``crutchgait perturb`` (48 trials for the shipped low-SCI
-gait: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
-+-2 and +-5 cm steps, 3 hip-weakness levels; 1 + 1 + 5 cycles each, faithful
-0.05 ms physics) twice in one process, once serially and once with a process
-pool (default one worker per core), checks that both give the same outcomes
-(the simulation is deterministic), and prints the wall times, their ratio and
-the controller's gain computation time.
+Runs the battery of ``crutchgait perturb`` (for a full-strength low-SCI gait 48
+trials: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
++-2 and +-5 cm steps, 3 hip-weakness levels; 1 + 1 + 5 cycles each) at the
+default physics (1 ms implicitfast) on a process pool (default one worker per
+core) for every gait in ``crutchenv/data/*.npz`` (or the files named), and
+prints per gait the wall time against the target (<= 20 s for 48 trials on 2
+cores), the survival and the survival per phase.  ``--serial`` also runs each
+battery serially and checks that the outcomes are the same (the simulation is
+deterministic).
 
-    python benchmarks/bench_perturb.py [--workers N] [--quick] [SOLUTION.npz]
+    python benchmarks/bench_perturb.py [--workers N] [--serial] [--quick] [SOLUTION.npz ...]
 """
 
 from __future__ import annotations
@@ -22,47 +24,57 @@ from pathlib import Path
 import mujoco
 
 from crutchenv import perturb as pt
-from crutchenv.commands.perturb import run_battery
+from crutchenv.commands.perturb import per_phase, run_battery
 from crutchenv.controller import GaitController, clear_cache
 from crutchenv.env import DEFAULT_PHYSICS
-from crutchenv.references import reference_path
+from crutchenv.references import data_dir
 from crutchenv.solution import Solution
+
+TARGET_S = 20.0       # for 48 trials on 2 cores
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("solution", type=Path, nargs="?", default=reference_path("low_noslip"))
+    parser.add_argument("solutions", type=Path, nargs="*")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--serial", action="store_true", help="also run serially")
     parser.add_argument("--quick", action="store_true", help="3 trials, 2 cycles after")
     args = parser.parse_args()
-
-    solution = Solution.load(args.solution)
+    paths = args.solutions or sorted(data_dir().glob("*.npz"))
     cycles = 2 if args.quick else pt.BATTERY_CYCLES
-    trials = {"s": pt.battery_trials(solution, quick=args.quick)}
-    clear_cache()
-    t0 = time.perf_counter()
-    controller = GaitController(solution)
-    gains_wall = time.perf_counter() - t0
-    controllers, solutions = {"s": controller}, {"s": solution}
-
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}; {args.solution}: "
-          f"{len(trials['s'])} trials, 1 + 1 + {cycles} cycles, physics {DEFAULT_PHYSICS}")
-    print(f"controller gains: {controller.gains.compute_time:.2f} s "
-          f"({gains_wall:.2f} s with the model), {len(controller.gains.t)} knots")
-    wall, outcome = {}, {}
-    for label, workers in (("serial", 1), ("parallel", args.workers)):
+          f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}; physics "
+          f"{DEFAULT_PHYSICS}; 1 + 1 + {cycles} cycles per trial; {args.workers} workers")
+    for path in paths:
+        solution = Solution.load(path)
+        trials = {"s": pt.battery_trials(solution, quick=args.quick)}
+        clear_cache()
         t0 = time.perf_counter()
-        res = run_battery(solutions, trials, controllers, DEFAULT_PHYSICS, cycles, workers)
-        wall[label] = time.perf_counter() - t0
-        outcome[label] = [(r["name"], r["survived"]) for r in res["s"]]
-        cpu = sum(r["wall_s"] for r in res["s"])
-        print(f"{label:<9} workers {workers:>2}: wall {wall[label]:7.1f} s "
-              f"(trials' own time {cpu:.1f} s), survived "
-              f"{sum(ok for _, ok in outcome[label])}/{len(outcome[label])}")
-    same = outcome["serial"] == outcome["parallel"]
-    print(f"serial / parallel wall time = {wall['serial'] / wall['parallel']:.2f} "
-          f"with {args.workers} workers; outcomes identical: {same}")
+        controller = GaitController(solution)
+        gains_wall = time.perf_counter() - t0
+        runs = [("parallel", args.workers)] + ([("serial", 1)] if args.serial else [])
+        outcome = {}
+        for label, workers in runs:
+            t0 = time.perf_counter()
+            res = run_battery({"s": solution}, trials, {"s": controller}, DEFAULT_PHYSICS,
+                              cycles, workers)["s"]
+            wall = time.perf_counter() - t0
+            outcome[label] = [(r["name"], r["survived"]) for r in res]
+            n = len(res)
+            scaled = wall * 48 / n
+            ok = sum(r["survived"] for r in res)
+            print(f"{path.name}: {label:<8} {workers:>2} worker(s): {wall:6.1f} s for {n} "
+                  f"trials ({scaled:.1f} s per 48; target <= {TARGET_S:g} s on 2 cores: "
+                  f"{'met' if scaled <= TARGET_S else 'MISSED'}); survived {ok}/{n}; "
+                  f"gains {gains_wall:.2f} s")
+            if label == "parallel":
+                phases = per_phase(res)
+                print("    per phase: " + ", ".join(
+                    f"{name} {row['survived']}/{row['trials']} (largest "
+                    f"{row['largest_forward_Ns']:g} fwd / {row['largest_backward_Ns']:g} bwd N s)"
+                    for name, row in phases.items()))
+        if args.serial:
+            print(f"    outcomes serial == parallel: {outcome['serial'] == outcome['parallel']}")
 
 
 if __name__ == "__main__":

@@ -123,3 +123,34 @@ def test_validate_closed_loop_zero_gain_fails_with_reason(first_gait, tmp_path, 
 def test_validate_closed_loop_bad_input(first_gait):
     assert cli.main(["validate", str(first_gait), "--closed-loop", "--gain-scale", "-1"]) == 2
     assert cli.main(["validate", str(first_gait), "--gain-scale", "0.5"]) == 2  # no --closed-loop
+
+
+# ----------------------------------------------------------------------------- battery
+
+def test_battery_survival_per_phase():
+    from crutchenv.commands.perturb import per_phase, summarize
+    res = [{"kind": "push", "direction": d, "phase_name": p, "impulse_Ns": j, "survived": ok,
+            "name": f"{d}{p}{j}"}
+           for p, rows in (("a", ((5, True, True), (10, True, False))),
+                           ("b", ((5, False, True), (10, False, True))))
+           for j, fwd, bwd in rows for d, ok in (("forward", fwd), ("backward", bwd))]
+    res.append({"kind": "baseline", "survived": True, "name": "baseline"})
+    phases = per_phase(res)
+    assert list(phases) == ["a", "b"]
+    assert phases["a"] == {"trials": 4, "survived": 3, "largest_forward_Ns": 10,
+                           "largest_backward_Ns": 5}
+    assert phases["b"] == {"trials": 4, "survived": 2, "largest_forward_Ns": 0.0,
+                           "largest_backward_Ns": 10}
+    assert summarize(res)["per_phase"] == phases
+
+
+def test_perturb_runs_every_shipped_gait_by_default(tmp_path, capsys):
+    out = tmp_path / "perturb.json"
+    code = cli.main(["perturb", "--quick", "--cycles", "1", "--workers", "2",
+                     "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert sorted(doc["solutions"]) == sorted(p.stem for p in SHIPPED)
+    for entry in doc["solutions"].values():
+        assert entry["summary"]["trials"] == 3 and "per_phase" in entry["summary"]
+    assert "pushes survived per phase" in capsys.readouterr().out

@@ -21,14 +21,15 @@ from crutchenv.controller import (NS, GaitController, Gains, box_qp, clear_cache
                                   compute_gains, expm, model_for_reference)
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
 from crutchenv.perturb import Push, battery_trials, largest_push_survived
-from crutchenv.references import load_reference, reference_path
+from crutchenv.env import default_reference_path
+from crutchenv.solution import Solution
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
 @pytest.fixture(scope="module")
 def reference():
-    return load_reference("low_noslip")
+    return Solution.load(default_reference_path("low"))   # the env's low-SCI gait
 
 
 @pytest.fixture(scope="module")
@@ -169,16 +170,16 @@ def test_battery_trials_and_largest_push(reference):
 
 def test_perturb_command_quick_writes_json(tmp_path, capsys):
     out = tmp_path / "perturb.json"
-    code = cli.main(["perturb", str(reference_path("low_noslip")), "--quick", "--workers", "2",
+    code = cli.main(["perturb", str(default_reference_path("low")), "--quick", "--workers", "2",
                      "--json", str(out)])
     assert code == 0
     doc = json.loads(out.read_text())
-    trials = doc["solutions"]["low_noslip"]["trials"]
+    trials = doc["solutions"][default_reference_path("low").stem]["trials"]
     assert len(trials) == 3 and all(isinstance(t["survived"], bool) for t in trials)
     by_name = {t["name"]: t for t in trials}
     assert by_name["baseline"]["survived"]
     assert by_name["push -80 N s @ crutch_stance"]["fell"]
-    summary = doc["solutions"]["low_noslip"]["summary"]
+    summary = doc["solutions"][default_reference_path("low").stem]["summary"]
     assert summary["baseline_survived"] and summary["trials"] == 3
     printed = capsys.readouterr()
     assert "largest push survived" in printed.out and "[3/3]" in printed.err
@@ -186,4 +187,4 @@ def test_perturb_command_quick_writes_json(tmp_path, capsys):
 
 def test_perturb_command_bad_input(tmp_path):
     assert cli.main(["perturb", str(tmp_path / "missing.npz"), "--quick"]) == 2
-    assert cli.main(["perturb", str(reference_path("low_noslip")), "--workers", "0"]) == 2
+    assert cli.main(["perturb", str(default_reference_path("low")), "--workers", "0"]) == 2

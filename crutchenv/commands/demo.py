@@ -9,7 +9,10 @@ cost:
    default path (optimize/paths.py: warm-started continuation from the shipped
    gait), or reuse a file that is there and still valid (converged, same
    options, same model);
-2. replay it in MuJoCo and write the validation report solutions/<case>.validation.json;
+2. validate it: replay it open loop in MuJoCo (the consistency checks) and walk
+   it closed loop under its tracking controller for 5 cycles at the default
+   physics, write the report solutions/<case>.validation.json and say which
+   check the gait passed (open-loop consistency, closed-loop walking, or both);
 3. render videos/<case>.mp4 (headless) and figures/<case>_strobe.png, figures/<case>_plots.png;
 4. print a table comparing the gaits, and write figures/compare_plots.png.
 
@@ -26,6 +29,7 @@ from __future__ import annotations
 from pathlib import Path
 
 CASES = ("low", "high")
+CLOSED_LOOP_CYCLES = 5
 
 
 def add_arguments(parser) -> None:
@@ -100,18 +104,21 @@ def _validate(case, solution, path: Path, force: bool) -> dict:
     import os
     import tempfile
 
-    from optimize.validate import format_report, validate
+    from optimize.validate import format_report, validate, verdict
     out = path.with_suffix(".validation.json")
     if out.exists() and not force and out.stat().st_mtime >= path.stat().st_mtime:
-        _say(f"{case}: reusing {out}")
-        return json.loads(out.read_text())
-    report = validate(solution)
+        report = json.loads(out.read_text())
+        if report.get("closed_loop") is not None:      # older reports lack the walk
+            _say(f"{case}: reusing {out}")
+            _say(f"{case}: {verdict(report)}")
+            return report
+    report = validate(solution, closed_loop_cycles=CLOSED_LOOP_CYCLES)
     print(format_report(report))
     fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         json.dump(report, f, indent=2, default=float)
     os.replace(tmp, out)
-    _say(f"{case}: validation {'passed' if report.get('passed') else 'FAILED'} -> {out}")
+    _say(f"{case}: {report['verdict']} -> {out}")
     return report
 
 

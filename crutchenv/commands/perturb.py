@@ -13,12 +13,15 @@ unperturbed walking, then the perturbation, then 5 more cycles:
     solutions only), the controller still designed for full strength;
   * and the unperturbed baseline.
 
+With no solution named, it runs every shipped gait (crutchenv/data/*.npz).
+
 A trial is survived if the body did not fall (the environment's termination:
 trunk angle or hip height out of range) and still walks at its end (the hip
 advanced at least half a stride in the last cycle).  The tables (stdout) list
-every trial and the largest push survived per direction and phase (the
-largest impulse that, with every smaller one, was survived); --json writes
-all of it.  Progress goes to stderr.  The trials run in parallel, one process
+every trial, the largest push survived per direction and phase (the
+largest impulse that, with every smaller one, was survived) and the survival
+per phase (pushes of that phase survived, of 2 x the number of impulses);
+--json writes all of it (``summary.per_phase``).  Progress goes to stderr.  The trials run in parallel, one process
 per core by default (--workers 1: serially).
 
 The simulation is the environment's default (implicitfast at 1 ms, the
@@ -28,7 +31,8 @@ crutchenv/env.py and the README's "Physics step").  The full battery of one low-
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
-    crutchgait perturb crutchenv/data/low_noslip.npz --json results/perturb_low.json
+    crutchgait perturb --json results/perturb.json      # every shipped gait
+    crutchgait perturb crutchenv/data/low.npz --json results/perturb_low.json
     crutchgait perturb low.npz high.npz          # both side by side
     crutchgait perturb low.npz --quick --workers 1
 """
@@ -43,8 +47,9 @@ from pathlib import Path
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("solutions", type=Path, nargs="+",
-                        help="solution files (.npz); several are run side by side")
+    parser.add_argument("solutions", type=Path, nargs="*",
+                        help="solution files (.npz); several are run side by side "
+                             "(default: every shipped gait, crutchenv/data/*.npz)")
     parser.add_argument("--json", type=Path, default=None, metavar="PATH",
                         help="write every trial's result and the summary as JSON")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
@@ -129,11 +134,31 @@ def _labels(paths: list[Path]) -> list[str]:
     return stems if len(set(stems)) == len(stems) else [str(p) for p in paths]
 
 
+def per_phase(results: list[dict]) -> dict:
+    """{phase name: {"trials", "survived", "largest_forward_Ns",
+    "largest_backward_Ns"}} over the push trials, phases in gait order."""
+    from crutchenv.perturb import largest_push_survived
+    largest = largest_push_survived(results)
+    out: dict = {}
+    for r in results:
+        if r["kind"] != "push":
+            continue
+        row = out.setdefault(r["phase_name"], {"trials": 0, "survived": 0})
+        row["trials"] += 1
+        row["survived"] += bool(r["survived"])
+    for name, row in out.items():
+        row["largest_forward_Ns"] = largest.get(("forward", name), 0.0)
+        row["largest_backward_Ns"] = largest.get(("backward", name), 0.0)
+    return out
+
+
 def summarize(results: list[dict]) -> dict:
-    """Counts, the largest pushes survived and the step/weakness outcomes."""
+    """Counts, the largest pushes survived, survival per phase and the
+    step/weakness outcomes."""
     from crutchenv.perturb import largest_push_survived
     largest = largest_push_survived(results)
     return {
+        "per_phase": per_phase(results),
         "trials": len(results),
         "survived": sum(r["survived"] for r in results),
         "baseline_survived": next((r["survived"] for r in results if r["kind"] == "baseline"),
@@ -152,8 +177,11 @@ def _mark(r: dict | None) -> str:
     return f"fell {r['cycles_walked']:.1f}" if r["fell"] else "stalled"
 
 
-def print_tables(labels: list[str], trials: dict, results: dict, out=sys.stdout) -> None:
-    """Every trial (rows) by solution (columns), then the largest pushes."""
+def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> None:
+    """Every trial (rows) by solution (columns), then the largest pushes and
+    the survival per phase; to ``out`` (default: the current ``sys.stdout``)."""
+    if out is None:
+        out = sys.stdout       # looked up now: a default bound at import goes stale
     names: list[str] = []
     for label in labels:
         for t in trials[label]:
@@ -181,6 +209,25 @@ def print_tables(labels: list[str], trials: dict, results: dict, out=sys.stdout)
         cells = "".join((f"{largest[label][(d, p)]:g}" if (d, p) in largest[label] else "-")
                         .rjust(cw) for label in labels)
         print(f"{d} @ {p}".ljust(kw) + cells, file=out)
+    print(file=out)
+    print("pushes survived per phase (largest forward / backward, N s)", file=out)
+    phases = {label: per_phase(results[label]) for label in labels}
+    order: list = []
+    for label in labels:
+        for name in phases[label]:
+            if name not in order:
+                order.append(name)
+    pw = max([len(n) for n in order] + [10]) + 2
+    cw2 = max(cw, 18)
+    print("phase".ljust(pw) + "".join(label.rjust(cw2) for label in labels), file=out)
+    for name in order:
+        cells = []
+        for label in labels:
+            row = phases[label].get(name)
+            cells.append("-" if row is None else
+                         f"{row['survived']}/{row['trials']} ({row['largest_forward_Ns']:g}/"
+                         f"{row['largest_backward_Ns']:g})")
+        print(name.ljust(pw) + "".join(c.rjust(cw2) for c in cells), file=out)
     print(file=out)
     print("survived".ljust(kw) + "".join(
         f"{sum(r['survived'] for r in results[label])}/{len(results[label])}".rjust(cw)
@@ -222,6 +269,12 @@ def run(args) -> int:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
     physics = dict(FAST_PHYSICS if args.fast_physics else DEFAULT_PHYSICS)
+    if not args.solutions:
+        from crutchenv.references import data_dir
+        args.solutions = sorted(data_dir().glob("*.npz"))
+        if not args.solutions:
+            raise FileNotFoundError(f"no shipped gaits (*.npz) in {data_dir()}; name a "
+                                    f"solution file")
     labels = _labels(args.solutions)
     solutions = {label: Solution.load(path) for label, path in zip(labels, args.solutions)}
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
