@@ -22,9 +22,10 @@ from pathlib import Path
 from .solution import Solution
 
 REFERENCE_SPEED = 0.5   # m/s
-NAMES = ("low", "high")
+NAMES = ("low", "high", "low_fast")
 SETTINGS = {"low": {"sci": "low", "speed": REFERENCE_SPEED},
-            "high": {"sci": "high", "speed": REFERENCE_SPEED}}
+            "high": {"sci": "high", "speed": REFERENCE_SPEED},
+            "low_fast": {"sci": "low", "speed": 1.0}}
 # The Gymnasium environment's default reference gait per SCI level.
 ENV_REFERENCES = {"low": "low", "high": "high"}
 

@@ -101,7 +101,10 @@ def _describe(solution: Solution | None, task: StartTask) -> dict:
            "noise": v.get("noise", ""), "seed": v.get("seed", "")}
     if solution is None:
         return dict(row, status="error", success=False)
-    return dict(row, status=solution.status, success=solution.success,
+    if not solution.success:     # the last iterate of a failed start is no gait
+        return dict(row, status=solution.status, success=False,
+                    iterations=solution.iterations)
+    return dict(row, status=solution.status, success=True,
                 J=solution.objective, iterations=solution.iterations,
                 cycle_time=solution.cycle_time,
                 crutch_stance_fraction=solution.crutch_stance_fraction)

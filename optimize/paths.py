@@ -7,8 +7,9 @@ each changing one thing a little from a converged neighbour
 (:class:`Continuation`: secant predictor, adaptive steps, a step shrunk on
 failure or on a jump of J to a costlier branch):
 
-1. start from the shipped reference nearest in hip strength (``low`` for a
-   strength >= 0.5, else ``high``; without one, a cold solve of that case at
+1. start from the shipped reference nearest in hip strength (low SCI for a
+   strength >= 0.5, else high SCI), then in speed (``low`` at the reference
+   speed or ``low_fast`` at 1.0 m/s; without one, a cold solve of that case at
    the reference speed) and re-solve it with the requested body, mesh, method,
    cost and contact bounds;
 2. walk the hip strength to the requested one (``STRENGTH_STEPS``), at the
@@ -265,13 +266,14 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     return solution
 
 
-def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, bool]:
+def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, bool, float]:
     """Sort key of the shipped references for a start: the nearest case first,
-    then the one with the requested contact bounds."""
+    then the one with the requested contact bounds, then the nearest in speed."""
     ref = SolveOptions(**SETTINGS[name])
     case = "high" if ref.sci == "high" else "low"
     return (case != nearest, (ref.max_slip, ref.max_slide) != (options.max_slip,
-                                                                options.max_slide))
+                                                                options.max_slide),
+            abs(ref.speed - options.speed))
 
 
 def _start(options: SolveOptions, strength: float | None, references, start,
