@@ -92,7 +92,7 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.3, help="open-loop window (s)")
     parser.add_argument("--reference-dt", type=float, default=1e-5,
                         help="step of the converged Euler reference (s)")
-    parser.add_argument("--gaits", nargs="*", default=["low", "low_noslip", "high"])
+    parser.add_argument("--gaits", nargs="*", default=["low", "high"])
     args = parser.parse_args()
     print(f"# reference: semi-implicit Euler at {args.reference_dt * 1e3:g} ms; open loop "
           f"{args.window:g} s from the crutch strike; closed loop one cycle, GaitController")

@@ -20,7 +20,7 @@ from crutchenv.model import friction_helpers, full_controls, n_excitations
 from crutchenv.replay import replay
 from crutchenv.solution import Solution
 
-SHIPPED = ("low", "high", "low_noslip")
+SHIPPED = sorted(p.stem for p in references.data_dir().glob("*.npz"))
 SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
 
 
@@ -31,7 +31,7 @@ def model():
 
 @pytest.fixture(scope="module")
 def gait() -> Solution:
-    return Solution.load(references.reference_path("low_noslip"))
+    return Solution.load(references.reference_path("low"))
 
 
 def _without_helpers() -> mujoco.MjModel:
@@ -224,7 +224,7 @@ def test_default_step_is_faithful_open_loop(name):
 
 
 def test_default_step_walks_a_closed_loop_cycle(gait):
-    """The controller walks a whole cycle of the low_noslip gait at the default
+    """The controller walks a whole cycle of the shipped low gait at the default
     step as at the converged one (1 ms: 7.9 mm / 0.39 deg apart after a cycle;
     a regression bound, not the issue's 3 mm / 0.2 deg, which the closed loop
     misses: README)."""
