@@ -5,6 +5,7 @@ crutch-gait MJCF can be compiled afterwards.  Main entry points:
 
 - :func:`load_model` -- the compiled MuJoCo model for an SCI level and body.
 - :func:`model_parameters` -- every parameter of a compiled model.
+- :func:`show` -- a solution's gait as a video inline in Jupyter (``crutchenv.notebook``).
 """
 
 import os
@@ -45,4 +46,14 @@ except plugins.PluginError as _exc:
 __all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
            "model_parameters", "mjcf_path", "plugin_outputs", "plugin_state_layout", "plugins", "PLUGIN_ERROR"]
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # crutchenv.show without importing the renderer and mediapy at `import crutchenv`
+    if name in ("show", "gait_frames"):
+        from . import notebook
+        return getattr(notebook, name)
+    raise AttributeError(f"module 'crutchenv' has no attribute {name!r}")
+
+
 from .env import register_envs as _register_envs; _register_envs()  # noqa: E402,E702
