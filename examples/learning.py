@@ -12,9 +12,11 @@ controller's state scales, with the phase clock and a bias; actions clipped to
 iteration samples a population of W around the mean, scores every candidate on
 the same episodes (same seeds: common random numbers), and moves the mean and
 spread to the elite.  The learning curve shows the return of the mean W and of
-the controller alone (W = 0) on each iteration's episodes.
+the controller alone (W = 0) on each iteration's episodes; at the end both are
+scored on held-out episodes (seeds not used in training): mean return and the
+fraction of episodes that did not fall.
 
-    python examples/learning.py           # 12 iterations, population 12, 4 envs
+    python examples/learning.py           # 12 iterations, population 12, 4 envs, 8 held out
     python examples/learning.py --quick   # 2 iterations, population 3, 2 envs, 0.3 s
 """
 
@@ -35,9 +37,9 @@ from crutchenv.perturb import RandomPushes  # noqa: E402
 
 args = arguments(__doc__, seed=dict(type=int, default=0, help="random seed"))
 if args.quick:
-    iterations, population, n_envs, steps = 2, 3, 2, 30
+    iterations, population, n_envs, steps, held_out = 2, 3, 2, 30, 1
 else:
-    iterations, population, n_envs, steps = 12, 12, 4, 300
+    iterations, population, n_envs, steps, held_out = 12, 12, 4, 300, 8
 elite, sigma0 = max(1, population // 4), 0.02
 
 spec = replace(gym.spec("CrutchGait-v0"), max_episode_steps=steps)
@@ -55,22 +57,27 @@ def features(obs: np.ndarray) -> np.ndarray:
     return np.hstack([(obs[:, :15] - s_mean) / s_scale, obs[:, 15:17], np.ones((len(obs), 1))])
 
 
-def episode_return(w: np.ndarray, seed: int) -> float:
-    """Mean return over the sub-environments of one episode each (no reward after
-    a sub-environment's first termination or truncation)."""
+def episode(w: np.ndarray, seed: int) -> tuple[float, float]:
+    """(mean return, fraction not fallen) over the sub-environments, one episode
+    each (no reward after a sub-environment's first termination or truncation)."""
     for c in controllers:
         c.reset()
     obs, _ = envs.reset(seed=seed)
-    total, alive = np.zeros(n_envs), np.ones(n_envs, bool)
+    total, alive, fell = np.zeros(n_envs), np.ones(n_envs, bool), np.zeros(n_envs, bool)
     for _ in range(steps):
         base = np.stack([c.policy(o) for c, o in zip(controllers, obs)])
         action = np.clip(base + features(obs) @ w.reshape(n_actions, n_features).T, 0, 1)
         obs, reward, terminated, truncated, _ = envs.step(action.astype(np.float32))
         total += np.where(alive, reward, 0.0)
+        fell |= alive & terminated
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    return float(total.mean())
+    return float(total.mean()), float(1.0 - fell.mean())
+
+
+def episode_return(w: np.ndarray, seed: int) -> float:
+    return episode(w, seed)[0]
 
 
 rng = np.random.default_rng(args.seed)
@@ -91,6 +98,13 @@ for it in range(iterations):
     print(f"iteration {it + 1:2d}: mean W {row['mean_W']:7.2f}  controller alone "
           f"{row['controller']:7.2f}  population mean {row['population']:7.2f}  best "
           f"{row['best']:7.2f}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+held = {}
+for label, w in (("controller alone", np.zeros_like(mean)), ("controller + residual", mean)):
+    scores = np.array([episode(w, 10**6 + k) for k in range(held_out)])
+    held[label] = scores.mean(axis=0)
+    print(f"held out ({held_out} x {n_envs} episodes), {label}: mean return "
+          f"{held[label][0]:.1f}, not fallen {100 * held[label][1]:.0f}%")
 envs.close()
 
 import matplotlib  # noqa: E402
@@ -98,7 +112,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 x = [r["iteration"] for r in curve]
-fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4), width_ratios=(2.2, 1),
+                             constrained_layout=True)
 ax.plot(x, [r["mean_W"] for r in curve], "o-", label="controller + residual (mean W)")
 ax.plot(x, [r["controller"] for r in curve], "s--", label="controller alone (W = 0)")
 ax.plot(x, [r["population"] for r in curve], ".:", label="population mean")
@@ -108,6 +123,15 @@ ax.set_title(f"Learning a linear residual with CEM on {n_envs} vector envs "
              f"(population {population})", fontsize=10)
 ax.grid(alpha=0.3)
 ax.legend(fontsize=8)
+labels = list(held)
+bars = bx.bar(labels, [100 * held[k][1] for k in labels], color=["#999999", "#1f77b4"])
+for b, k in zip(bars, labels):
+    bx.text(b.get_x() + b.get_width() / 2, b.get_height() + 1,
+            f"return {held[k][0]:.0f}", ha="center", fontsize=8)
+bx.set_ylim(0, 110)
+bx.set_ylabel("held-out episodes not fallen (%)")
+bx.set_title(f"{held_out * n_envs} held-out pushed episodes", fontsize=10)
+bx.tick_params(axis="x", labelsize=8)
 path = args.out / "learning.png"
 fig.savefig(path, dpi=110)
 print(f"wrote {path}")

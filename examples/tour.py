@@ -3,7 +3,8 @@
 Question: what does the whole pipeline look like from Python?  Predict one gait
 cycle by optimal control (CasADi + IPOPT, warm-started on the default path from the
 shipped reference), replay it in MuJoCo with the same C plugins and compare, then
-render a headless video and a stick-figure strobe (``docs/tour.png``).
+render a headless video (``videos/tour.mp4``; beside the figure with ``--out``) and a
+stick-figure strobe (``docs/tour.png``).
 
     python examples/tour.py            # 100 nodes, about 10-20 s on 2 cores
     python examples/tour.py --quick    # 40 nodes, a short low-resolution video
@@ -13,10 +14,11 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _gallery import arguments  # noqa: E402
+from _gallery import DOCS, REPO, arguments  # noqa: E402
 
 args = arguments(__doc__)
 nodes, size = (40, (320, 240)) if args.quick else (100, (640, 480))
+video = REPO / "videos" / "tour.mp4" if args.out == DOCS else args.out / "tour.mp4"
 
 # ---- the tour: ten lines -----------------------------------------------------
 import optimize                                                   # noqa: E402
@@ -28,11 +30,11 @@ gait = optimize.solve_default(optimize.SolveOptions(sci="low", speed=0.6, nodes=
 print(gait, f"crutch-stance fraction {gait.crutch_stance_fraction:.2f}")
 report = validate(gait, cycles=2)                                 # replay in MuJoCo
 print(format_report(report))
-render_solution_video(gait, args.out / "tour.mp4", cycles=1, width=size[0], height=size[1])
+render_solution_video(gait, video, cycles=1, width=size[0], height=size[1])
 strobe(gait, args.out / "tour.png", labels=[f"low SCI, 0.6 m/s, {nodes} nodes"], spread=0.25)
 # ------------------------------------------------------------------------------
 
-print(f"wrote {args.out / 'tour.png'} and {args.out / 'tour.mp4'}")
+print(f"wrote {args.out / 'tour.png'} and {video}")
 # on the coarse --quick mesh the one-interval replay errors exceed the default
 # tolerances (a few mm): the validation then reports FAILED, as it should
 print(f"solve {gait.status}; validation {'passed' if report['passed'] else 'FAILED'}")

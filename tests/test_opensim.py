@@ -125,6 +125,18 @@ def test_cli_writes_the_set(tmp_path, capsys):
     assert main(["export", str(reference_path("high"))]) == 2     # nothing to write
 
 
+def test_a_scaled_body_exports_as_it_is(tmp_path):
+    """Masses, lengths and the crutch tip come from the compiled model."""
+    model = crutchenv.load_model(mass=60, height=1.65, crutch_length=1.30)
+    path = ox.write_model(model, tmp_path / "small.osim")
+    root = ET.parse(path).getroot()
+    masses = [float(e.text) for e in root.iter("mass")]
+    assert sum(masses) == pytest.approx(float(model.body_mass.sum()))
+    tip = next(e for e in root.iter("Marker") if e.get("name") == "crutch_tip")
+    assert [float(v) for v in tip.find("location").text.split()] == pytest.approx(
+        [0.0, -1.30, 0.0])
+
+
 def test_refuses_a_non_planar_model():
     spec = crutchenv.load_spec()
     spec.joint("hip").axis = [1, 0, 0]

@@ -11,7 +11,8 @@ external loads) and ``<stem>_id_setup.xml`` (an inverse-dynamics run on them); s
 Examples:
     crutchgait export solutions/low.npz low.sto low.csv
     crutchgait export solutions/low.npz --opensim opensim/
-    (cd opensim && opensim-cmd run-tool low_id_setup.xml)
+    (cd opensim && opensim-cmd run-tool low_id_setup.xml)   # desktop OpenSim; or in Python:
+    #   opensim.InverseDynamicsTool("low_id_setup.xml").run()
 """
 
 from __future__ import annotations
