@@ -4,19 +4,19 @@ Gymnasium API on vector environments, raise the return under random pushes?
 Method: ``gymnasium.make_vec("CrutchGait-v0", vectorization_mode="sync")`` with
 ``crutchenv.perturb.RandomPushes`` on every sub-environment (one push per
 episode on the trunk, 10-30 N s forward or backward, at a random time in 0.5-1.5
-s), episodes of 3 s at the faithful physics.  The policy is the controller of
+s), episodes of 2.5 s at the faithful physics.  The policy is the controller of
 ``crutchenv.controller`` (one per sub-environment: it keeps its own clock) plus
 a linear residual ``W @ phi(obs)``, ``phi`` the observation normalized by the
 controller's state scales, with the phase clock and a bias; actions clipped to
 0..1.  W (6 x 18) is trained by the cross-entropy method (numpy only): each
 iteration samples a population of W around the mean, scores every candidate on
 the same episodes (same seeds: common random numbers), and moves the mean and
-spread to the elite.  The learning curve shows the return of the mean W and of
-the controller alone (W = 0) on each iteration's episodes; at the end both are
-scored on held-out episodes (seeds not used in training): mean return and the
-fraction of episodes that did not fall.
+spread to the elite.  The learning curve shows the return of the new mean W and
+of the controller alone (W = 0) on fresh episodes after each iteration (seeds not
+used for selection, so the curve is not biased by it); at the end both are scored
+on more held-out episodes: mean return and the fraction that did not fall.
 
-    python examples/learning.py           # 12 iterations, population 12, 4 envs, 8 held out
+    python examples/learning.py           # 10 iterations, population 10, 8 envs, 6 held out
     python examples/learning.py --quick   # 2 iterations, population 3, 2 envs, 0.3 s
 """
 
@@ -39,7 +39,7 @@ args = arguments(__doc__, seed=dict(type=int, default=0, help="random seed"))
 if args.quick:
     iterations, population, n_envs, steps, held_out = 2, 3, 2, 30, 1
 else:
-    iterations, population, n_envs, steps, held_out = 12, 12, 4, 300, 8
+    iterations, population, n_envs, steps, held_out = 10, 10, 8, 250, 6
 elite, sigma0 = max(1, population // 4), 0.02
 
 spec = replace(gym.spec("CrutchGait-v0"), max_episode_steps=steps)
@@ -91,8 +91,9 @@ for it in range(iterations):
     scores = np.array([episode_return(w, seed) for w in candidates])
     best = candidates[np.argsort(scores)[-elite:]]
     mean, sigma = best.mean(axis=0), np.maximum(best.std(axis=0), 0.1 * sigma0)
-    row = {"iteration": it + 1, "mean_W": episode_return(mean, seed),
-           "controller": episode_return(np.zeros_like(mean), seed),
+    fresh = 10_000 + seed                       # episodes the selection did not see
+    row = {"iteration": it + 1, "mean_W": episode_return(mean, fresh),
+           "controller": episode_return(np.zeros_like(mean), fresh),
            "best": float(scores.max()), "population": float(scores.mean())}
     curve.append(row)
     print(f"iteration {it + 1:2d}: mean W {row['mean_W']:7.2f}  controller alone "
@@ -116,8 +117,8 @@ fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4), width_ratios=(2.2, 1),
                              constrained_layout=True)
 ax.plot(x, [r["mean_W"] for r in curve], "o-", label="controller + residual (mean W)")
 ax.plot(x, [r["controller"] for r in curve], "s--", label="controller alone (W = 0)")
-ax.plot(x, [r["population"] for r in curve], ".:", label="population mean")
-ax.set_xlabel("CEM iteration (each on new pushed episodes)")
+ax.plot(x, [r["population"] for r in curve], ".:", label="population mean (training episodes)")
+ax.set_xlabel("CEM iteration (mean W and W = 0 scored on fresh pushed episodes)")
 ax.set_ylabel(f"mean episode return ({steps * 0.01:g} s episodes)")
 ax.set_title(f"Learning a linear residual with CEM on {n_envs} vector envs "
              f"(population {population})", fontsize=10)
