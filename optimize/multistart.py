@@ -17,8 +17,11 @@ severalfold).  A reported optimum is therefore the best of a documented search:
    pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``;
 3. the ``refine`` best converged starts warm-started on the requested mesh
    (when ``start_nodes`` differs from ``options.nodes``);
-4. the best converged result returned; every start recorded in the table
-   (``<folder>/starts.csv`` and ``.json``), a failed start recorded, not fatal.
+4. the best converged result returned (with ``validated``, the best whose
+   mesh resolves its dynamics: the open-loop checks of
+   :func:`optimize.validate.validate`, e.g. a per-interval error <= 1 mm, pass);
+   every start recorded in the table (``<folder>/starts.csv`` and ``.json``),
+   a failed start recorded, not fatal.
 
 Work is capped in iterations (``max_iter`` per stage), never in wall time, so
 the same call gives the same gait on an idle or a busy machine.  Each finished
@@ -48,8 +51,8 @@ from .solve import Optimizer, SolveOptions
 
 START_MAX_ITER = 1000    # IPOPT iterations per stage of a start
 TABLE_COLUMNS = ("start", "kind", "status", "success", "J", "iterations", "cycle_time",
-                 "crutch_stance_fraction", "refined_J", "best", "shares", "cycle_scale",
-                 "trunk_lean_deg", "noise", "seed")
+                 "crutch_stance_fraction", "refined_J", "validated", "best", "shares",
+                 "cycle_scale", "trunk_lean_deg", "noise", "seed")
 
 
 def start_variants(count: int, seed: int, phases: str = "swing-through"
@@ -178,6 +181,7 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
                start_nodes: int | None = None, references: tuple[str, ...] = NAMES,
                folder: str | Path = "multistart", table: str | Path | None = None,
                workers: int | None = None, scheduler: str | None = None,
+               validated: bool = False,
                printer: Callable[[str], None] = print) -> MultistartResult:
     """Solve `options` from many starts and return the best; see the module docstring.
 
@@ -193,6 +197,8 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         table: the table's CSV path (default ``<folder>/starts.csv``; a JSON
             copy with the options goes beside it).
         workers, scheduler: see :func:`optimize.executor.map_tasks`.
+        validated: return the best start that also passes validation's open-loop
+            checks (the others are marked ``validated`` False in the table).
     """
     if starts < 1:
         raise ValueError(f"starts must be >= 1, got {starts}")
@@ -212,35 +218,57 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         printer(f"multistart: start {row['start']:2d} ({row['kind']}): {J}")
 
     map_tasks(run_start, todo, workers=workers, scheduler=scheduler, on_result=report)
-    best = _pick(options, coarse, tasks, rows, refine, printer)
+    best = _pick(options, coarse, tasks, rows, refine, printer, validated)
     table = _write_table(Path(table or folder / "starts.csv"), rows, best, options, seed)
     if best is not None:
         best.diagnostics["multistart"] = _summary(rows, seed, best, table)
     return MultistartResult(best, rows, table)
 
 
-def _pick(options, coarse, tasks, rows, refine, printer) -> Solution | None:
-    """The best converged start, refined on the requested mesh if it differs."""
-    ok = sorted((r for r in rows if r.get("success")), key=lambda r: r["J"])
-    if not ok:
-        return None
+def _pick(options, coarse, tasks, rows, refine, printer, validated=False
+          ) -> Solution | None:
+    """The best converged start (refined on the requested mesh if it differs);
+    with `validated`, the best that passes validation's open-loop checks."""
+    ok = sorted((r for r in rows if r.get("success")), key=lambda r: (r["J"], r["start"]))
     if coarse.nodes == options.nodes:
-        best = Solution.load(tasks[ok[0]["start"]].path)
-        best.options = options.to_dict()
-        return best
+        candidates = ((r, Solution.load(tasks[r["start"]].path)) for r in ok)
+    else:
+        candidates = _refined(options, tasks, ok[:refine], printer)
+    for row, solution in candidates:
+        if validated and not _passes_validation(solution, row, printer):
+            continue
+        solution.options = options.to_dict()
+        return solution
+    return None
+
+
+def _refined(options, tasks, rows, printer):
+    """(row, solution) of the given starts warm-started on the requested mesh,
+    best J first."""
     optimizer = Optimizer(print_every=0, printer=lambda s: None)
     refined = []
-    for r in ok[:refine]:
+    for r in rows:
         solution = optimizer.solve(options, guess=Solution.load(tasks[r["start"]].path))
         r["refined_J"] = solution.objective if solution.success else solution.status
         printer(f"multistart: start {r['start']} on {options.nodes} nodes: "
                 f"{solution.status}, J {solution.objective:.4f}")
         if solution.success:
             solution.diagnostics["multistart_start"] = asdict(tasks[r["start"]])
-            refined.append((solution.objective, r["start"], solution))
-    if not refined:
-        return None
-    return min(refined, key=lambda t: (t[0], t[1]))[2]
+            refined.append((solution.objective, r["start"], r, solution))
+    return [(r, s) for _, _, r, s in sorted(refined, key=lambda t: (t[0], t[1]))]
+
+
+def _passes_validation(solution: Solution, row: dict, printer) -> bool:
+    """Validation's open-loop checks (dynamics residual, MuJoCo vs the optimizer's
+    integration, per-interval error, convergence); recorded in the row."""
+    from .validate import validate
+    report = validate(solution, cycles=1)
+    failed = [k for k, c in report["checks"].items() if not c["passed"]]
+    row["validated"] = not failed
+    if failed:
+        printer(f"multistart: start {row['start']} (J {row['J']:.4f}) fails validation "
+                f"({', '.join(failed)}): not taken")
+    return not failed
 
 
 def _summary(rows, seed, best, table) -> dict:

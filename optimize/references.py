@@ -7,7 +7,8 @@
 Each case (``crutchenv.references.SETTINGS``) is the best of a multistart
 (:func:`optimize.multistart.multistart`): ``--starts`` variants of the
 key-pose guess plus the shipped gaits (of both cases) as warm starts, at the
-reference mesh.  The table of the starts is written beside the gait
+reference mesh; the best converged start that passes validation's open-loop
+checks (its mesh resolves its dynamics: a per-interval error <= 1 mm ...).  The table of the starts is written beside the gait
 (``crutchenv/data/<name>.starts.csv``); the starts themselves go to a scratch
 folder (``--work``, default ``reference-starts/``) so an interrupted run
 resumes.  A case is written only if some start converged, and the new gait
@@ -36,7 +37,7 @@ def regenerate(names=NAMES, starts: int = 16, seed: int = 0, work: str | Path =
         printer(f"{name}: multistart of {starts} starts at {options.speed} m/s")
         result = multistart(options, starts=starts, seed=seed, folder=Path(work) / name,
                             table=path.with_suffix(".starts.csv"), workers=workers,
-                            printer=printer)
+                            validated=True, printer=printer)
         if result.best is None:
             raise RuntimeError(f"reference {name!r}: no start converged (table: "
                                f"{result.table})")

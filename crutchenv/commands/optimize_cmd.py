@@ -96,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--start-nodes", type=int, default=None, metavar="N",
                    help="multistart: mesh of the starts (default --nodes); the best 3 are "
                         "refined on --nodes")
+    s.add_argument("--validated", action="store_true",
+                   help="multistart: keep the best start that also passes validation's "
+                        "open-loop checks (its mesh resolves its dynamics)")
     s.add_argument("--workers", type=int, default=None,
                    help="multistart: local worker processes (default one per core)")
     s.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -229,7 +232,7 @@ def _multistart(options, output: Path, args):
                         start_nodes=args.start_nodes,
                         folder=output.with_name(output.stem + ".starts"),
                         table=_table(output), workers=args.workers,
-                        scheduler=args.scheduler,
+                        scheduler=args.scheduler, validated=args.validated,
                         printer=lambda m: print(m, file=sys.stderr, flush=True))
     if result.best is not None:
         ms = result.best.diagnostics["multistart"]
