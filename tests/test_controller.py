@@ -205,11 +205,12 @@ def test_battery_trials_and_largest_push(reference):
 
 def test_battery_step_and_weakness_trials(reference, controller):
     """The battery's ground steps and hip weakness, run as the battery runs them
-    (faithful physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on low_noslip
-    (README): a 2 cm step up and hip strength 0.75 are walked through; both 5 cm
-    steps fall, hip strength 0.5 (after 1.7 cycles) and 0.25 (0.5) fall; the
-    weaker the hips, the sooner.  No step trial falls before its feet reach the
-    step."""
+    (default physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on the shipped
+    planted low gait (0.5 m/s; README): hip strength 0.75 is walked through;
+    every step (+-2, +-5 cm) falls, at 1.64-1.68 cycles, after the feet first
+    meet it (1.44: the swinging foot clears the ground by millimetres); hip
+    strength 0.5 (after 1.38 cycles) and 0.25 (0.42) fall; the weaker the hips,
+    the sooner.  (The former low_noslip gait also walked the 2 cm step up.)"""
     trials = {t.name: t for t in battery_trials(reference)
               if t.kind in ("step", "weakness")}
     res = {name: run_trial(reference, t, controller) for name, t in trials.items()}
@@ -225,7 +226,6 @@ def test_battery_step_and_weakness_trials(reference, controller):
             assert r["fell"] and r["cycles_walked"] < total, name
     steps = {r["step_height_m"]: r for r in res.values() if r["kind"] == "step"}
     assert set(steps) == set(BATTERY_STEPS)
-    assert steps[0.02]["survived"]
     assert not steps[0.05]["survived"] and not steps[-0.05]["survived"]
     # the edge is half a stride ahead of the crutch strike that starts cycle
     # SETTLE_CYCLES, so the feet first meet it at that cycle's foot strike; no

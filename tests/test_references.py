@@ -61,7 +61,7 @@ def test_shipped_gait_passes_validation(path):
     report = validate(solution, cycles=1)
     failed = {k: c for k, c in report["checks"].items() if not c["passed"]}
     assert report["passed"] and not failed, failed
-    assert format_report(report).splitlines()[-1] == "PASSED"
+    assert format_report(report).splitlines()[-1].startswith("PASSED: open-loop consistency")
     assert report["model_differences"] == []
     # the first contact event of the replay comes before the open-loop drift
     # builds up (measured within 1.1 ms on the three shipped gaits)

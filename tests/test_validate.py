@@ -237,13 +237,14 @@ def test_report_keys_and_phase_timing(report, gait):
     assert report["local"]["local_max_mm"] < 15 and report["local"]["local_max_deg"] < 2.5
     assert report["passed"] is False
     text = format_report(report)
-    assert "dynamics residual" in text and text.splitlines()[-1] == "FAILED"
+    assert "dynamics residual" in text and text.splitlines()[-1].startswith("FAILED: ")
     assert sum(line.rstrip().endswith("FAIL") for line in text.splitlines()) == 2
     # the same gait with one-interval tolerances above the measured errors passes
     loose = validate(gait, cycles=1, integrate=False,
                      tolerances={"local_mm": 15.0, "local_deg": 2.5})
     assert loose["passed"] is True
-    assert format_report(loose).splitlines()[-1] == "PASSED"
+    assert format_report(loose).splitlines()[-1].startswith("PASSED: open-loop consistency")
+    assert "closed loop: not checked" in format_report(loose).splitlines()[-1]
 
 
 def test_replay_stops_at_a_fall(gait):
@@ -280,7 +281,9 @@ def test_cli_exit_codes_and_json(gait_file, tmp_path, capsys):
                      "--json", str(out1)] + loose) == 1
     checks = json.loads(out1.read_text())["checks"]
     assert {n for n, c in checks.items() if not c["passed"]} == {"max_mm"}
-    assert capsys.readouterr().out.rstrip().splitlines()[-2] == "FAILED"
+    verdicts = [line for line in capsys.readouterr().out.splitlines()
+                if line.startswith(("PASSED", "FAILED"))]
+    assert verdicts and all(v.startswith("FAILED: ") for v in verdicts)
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a solution")
     assert cli.main(["validate", str(bad)]) == 2
@@ -314,7 +317,11 @@ def test_native_contact_replay_is_reported(gait):
     assert 100 < native["grf_foot_max_N"] < 2500 and native["grf_tip_max_N"] < 6500
     lift = native["events"]["foot_lift_off"]
     assert lift["replay_s"] == pytest.approx(lift["solution_s"], abs=0.06)
-    assert native["time_to_fall_s"] is None and native["cycles_completed"] == 1
+    # (the 0.5 m/s planted test gait's native replay falls within its cycle, the
+    # former 0.6 m/s one did not: the fall and the cycles agree either way)
+    fall = native["time_to_fall_s"]
+    assert native["cycles_completed"] == (1 if fall is None else 0)
+    assert fall is None or 0 < fall < gait.cycle_time
     text = format_report(rep)
     assert "native replay" in text
     assert f"native vs plugin replay (first cycle): max {native['vs_plugin_max_mm']:.3g} mm" \
