@@ -9,9 +9,9 @@ failure or on a jump of J to a costlier branch):
 
 1. start from the shipped reference nearest in hip strength (low SCI for a
    strength >= 0.5, else high SCI), then in speed (``low`` at the reference
-   speed or ``low_fast`` at 1.0 m/s; without one, a cold solve of that case at
-   the reference speed) and re-solve it with the requested body, mesh, method,
-   cost and contact bounds;
+   speed or ``low_fast`` at 1.0 m/s), then in contact bounds (without any, a
+   cold solve of that case at the reference speed), and re-solve it with the
+   requested body, mesh, method, cost and contact bounds;
 2. walk the hip strength to the requested one (``STRENGTH_STEPS``), at the
    reference speed;
 3. walk the speed to the requested one (``SPEED_STEPS``).
@@ -266,14 +266,13 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     return solution
 
 
-def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, bool, float]:
+def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, float, bool]:
     """Sort key of the shipped references for a start: the nearest case first,
-    then the one with the requested contact bounds, then the nearest in speed."""
+    then the nearest in speed, then the one with the requested contact bounds."""
     ref = SolveOptions(**SETTINGS[name])
     case = "high" if ref.sci == "high" else "low"
-    return (case != nearest, (ref.max_slip, ref.max_slide) != (options.max_slip,
-                                                                options.max_slide),
-            abs(ref.speed - options.speed))
+    return (case != nearest, round(abs(ref.speed - options.speed), 6),
+            (ref.max_slip, ref.max_slide) != (options.max_slip, options.max_slide))
 
 
 def _start(options: SolveOptions, strength: float | None, references, start,
