@@ -44,9 +44,10 @@ GROW = 1.5              # ... by this factor
 JUMP_REL = 0.03         # J may differ from the secant prediction by this fraction of J ...
 FIRST_JUMP_REL = 0.25   # ... or, with no secant yet (first step), from the last J by this
 
-# Speeds (m/s) at which the default path converged (100 nodes, trapezoidal,
-# effort cost, 75 kg, 1.80 m, 1.42 m crutches); see the README table.
-KNOWN_RANGES = {"low": (0.3, 1.08), "high": (0.25, 0.66)}
+# Speeds (m/s) the speed map walked from the shipped gaits (100 nodes, trapezoidal,
+# effort cost, 75 kg, 1.80 m, 1.42 m crutches, the default planted contacts; low
+# SCI down to the mapped window's 0.1 m/s); see the README table.
+KNOWN_RANGES = {"low": (0.1, 1.22), "high": (0.22, 0.59)}
 
 
 class OutsideRangeError(ValueError):
@@ -56,12 +57,14 @@ class OutsideRangeError(ValueError):
 def check_range(options: SolveOptions) -> None:
     """Refuse low SCI (full strength) or high SCI outside its known speed range.
 
-    Partial strengths and other bodies are not checked (their range is not
-    mapped).  Raises OutsideRangeError with the range and the reason.
+    Partial strengths, other bodies and other contact bounds are not checked
+    (their range is not mapped).  Raises OutsideRangeError with the range and the
+    reason.
     """
     strength = target_strength(options)
     default_body = (options.mass, options.height, options.crutch_length) == (75.0, 1.8, None)
-    if strength not in (0.0, 1.0) or not default_body:
+    default_contacts = (options.max_slide, options.max_slip) == (SolveOptions.max_slide, None)
+    if strength not in (0.0, 1.0) or not default_body or not default_contacts:
         return
     lo, hi = KNOWN_RANGES["low" if strength == 1.0 else "high"]
     if not lo - 1e-9 <= options.speed <= hi + 1e-9:
@@ -303,11 +306,13 @@ def range_note(options: SolveOptions, strength: float | None) -> str:
     key = "low" if strength == 1.0 else "high"
     lo, hi = KNOWN_RANGES[key]
     where = "inside" if lo <= options.speed <= hi else "outside"
-    why = ("beyond it the speed continuation stops locally infeasible" if key == "low" else
+    why = ("beyond it the continuation from the shipped gait stops locally infeasible"
+           if key == "low" else
            "without hip muscles the shoulders are the only active actuators and their torque "
-           "capacity binds: flexors and extensors reach full activation at every speed of "
-           "the range, and faster gaits leave them less time (IPOPT finds no gait above "
-           "0.66 m/s; MODEL.md sec. 9 reports 0.65); below 0.25 m/s is not mapped")
-    return (f"speed {options.speed} m/s is {where} the range where the default path converged "
+           "capacity binds: the flexors are at full activation at every mapped speed, J "
+           "doubles from 0.5 to 0.6 m/s and the planted branch folds at 0.60 m/s (a "
+           "multistart at 0.6 m/s found no gait; skating gaits, --max-slide none, reach "
+           "0.66 m/s)")
+    return (f"speed {options.speed} m/s is {where} the range the speed map walked "
             f"for {'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}. See the "
             f"README's table 'Reference cases and the feasible speed range'.")
