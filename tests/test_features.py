@@ -16,7 +16,7 @@ import pytest
 
 import crutchenv
 from crutchenv import cli
-from crutchenv.features import LOADED_BW, format_table, gait_features
+from crutchenv.features import LOADED_N, format_table, gait_features
 from crutchenv.model import ACTUATORS, load_model_for
 from crutchenv.solution import Solution
 from optimize import model_functions
@@ -107,7 +107,7 @@ def test_force_features_follow_the_contact_law(gait):
     if sol.options.get("max_slip") is not None:
         for site in ("foot", "crutch_tip"):
             fy_site = grf[row[site], :, 1]
-            loaded = np.sum(np.diff(sol.t) * (fy_site[1:] > LOADED_BW * weight))
+            loaded = np.sum(np.diff(sol.t) * (fy_site[1:] > LOADED_N))
             assert f["loaded_slide_m"][site] <= sol.options["max_slip"] * (loaded + 0.05)
 
 
