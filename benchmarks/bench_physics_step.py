@@ -34,6 +34,7 @@ import numpy as np
 from crutchenv import references
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
+from crutchenv.perturb import _env_kwargs
 from crutchenv.replay import replay
 from crutchenv.solution import Solution
 
@@ -64,7 +65,8 @@ def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window
 
 def closed_loop(solution: Solution, controller: GaitController, physics: dict):
     """One cycle under the controller: (qpos (K, 5), forces (K, 4), fell)."""
-    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **physics)
+    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **_env_kwargs(solution),
+                        **physics)     # the body the gait was solved for (sci, ...)
     env.reset(seed=0)
     controller.reset()
     q, f, info = [env.data.qpos.copy()], [], env._get_reset_info()

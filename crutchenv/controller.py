@@ -1,8 +1,8 @@
 r"""A stabilizing feedback controller for a reference gait: periodic time-varying LQR.
 
 The optimized gaits are open-loop unstable (replayed with their own
-excitations, the 0.6 m/s low-SCI gait falls within a cycle; the linearized
-one-cycle map grows errors about 9-13x), so anything that walks a reference
+excitations, the shipped 0.5 m/s low-SCI gait falls at 1.2 cycles; the linearized
+one-cycle map grows errors about 1500x, high SCI 160x), so anything that walks a reference
 gait in the MuJoCo world needs feedback.  :class:`GaitController` is that
 feedback: a discrete periodic linear-quadratic regulator on the model's
 dynamics linearized along the reference::

@@ -16,9 +16,9 @@ An optimized gait (a :class:`crutchenv.solution.Solution`) can be the
 *reference*: the episode then starts at its crutch strike, the observation
 carries the gait phase, and an optional reward term tracks it.  By default
 (``reference=None``) it is the shipped gait of the SCI level named in
-:data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low_noslip.npz``
+:data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low.npz``
 (so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
-gait at 0.6 m/s, its stance contacts held, which the controller stabilizes)
+gait at 0.5 m/s, its stance contacts planted, which the controller stabilizes)
 and ``crutchenv/data/high.npz``.  Where that file is not shipped (a package
 being regenerated), the episode starts from the MJCF keyframe ``stand``
 instead, with no phase in the observation.  :func:`default_reference_path`
