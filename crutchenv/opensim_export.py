@@ -47,6 +47,7 @@ import mujoco
 import numpy as np
 
 from .model import (joint_passive_parameters, actuator_parameters, contact_parameters,
+                    full_controls, n_excitations,
                     load_model_for, plugin_outputs)
 from .solution import Solution
 
@@ -371,7 +372,7 @@ def _forces(root: ET.Element, model: mujoco.MjModel, joints: list[Joint],
     objects = _el(_el(root, "ForceSet", name="forceset"), "objects")
     _passive_forces(objects, model)
     paths = {c.name: coordinate_path(j, c.name) for j in joints for c in j.coordinates}
-    for i in range(model.nu):
+    for i in range(n_excitations(model)):          # not the contact plugin's helpers
         name = _name(model, _OBJ.mjOBJ_ACTUATOR, i)
         par = actuator_parameters(model, name)
         if par["plugin"] == "crutchgait.muscle" and muscles:
@@ -456,7 +457,8 @@ def node_loads(solution: Solution, model: mujoco.MjModel) -> dict[str, dict[str,
     ids = [mujoco.mj_name2id(model, _OBJ.mjOBJ_SITE, s) for s in sites]
     out = {s: {"force": [], "point": []} for s in sites}
     for x, u in zip(solution.x, solution.u):
-        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
+        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
+        data.ctrl[:] = full_controls(model, u)     # the contact plugin's helpers after u
         mujoco.mj_forward(model, data)
         outputs = plugin_outputs(model, data)
         for s, i in zip(sites, ids):
@@ -612,7 +614,8 @@ def mujoco_inverse_dynamics(solution: Solution, model: mujoco.MjModel | None = N
     data = mujoco.MjData(model)
     out = np.empty((solution.n_nodes, model.nv))
     for k, (x, u) in enumerate(zip(solution.x, solution.u)):
-        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = x[:5], x[5:10], x[10:], u
+        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
+        data.ctrl[:] = full_controls(model, u)     # the contact plugin's helpers after u
         data.qacc[:] = qdd[k]
         mujoco.mj_inverse(model, data)
         out[k] = data.qfrc_inverse
