@@ -25,7 +25,10 @@ REFERENCE_SPEED = 0.5   # m/s
 NAMES = ("low", "high", "low_fast")
 SETTINGS = {"low": {"sci": "low", "speed": REFERENCE_SPEED},
             "high": {"sci": "high", "speed": REFERENCE_SPEED},
-            "low_fast": {"sci": "low", "speed": 1.0}}
+            # at 1.0 m/s the foot's long stance slides 11 mm per cycle within the
+            # default 5 mm bound (more than the 1 cm that counts as skating); 3 mm
+            # keeps it to 8 mm (README "Shipped reference gaits")
+            "low_fast": {"sci": "low", "speed": 1.0, "max_slide": 0.003}}
 # The Gymnasium environment's default reference gait per SCI level.
 ENV_REFERENCES = {"low": "low", "high": "high"}
 
