@@ -6,7 +6,7 @@ primal-dual points):
 1. re-solve of each shipped gait at its own settings: ``first`` includes the
    model, the NLP build and the IPOPT solver creation, ``again`` reuses them
    (a built Optimizer, as in every continuation step);
-2. warm step 0.6 -> 0.65 m/s from the shipped low-SCI gait (built Optimizer);
+2. warm 0.05 m/s speed step from the shipped low-SCI gait (built Optimizer);
 3. the default path of low SCI to 1.0 m/s, the whole ``crutchgait optimize
    --speed 1.0`` command in a subprocess (target also: J <= 0.30);
 4. low SCI cold from the key-pose guess (feasibility stage, then effort);
@@ -89,8 +89,10 @@ def main() -> None:
                          f"first call {t_first:.2f} s incl. build; |dJ|/J {rel:.1e}"))
         _print(rows[-1:])
         if name == "low":
-            step, t = _timed(opt.solve, options.replace(speed=0.65), guess=ref)
-            rows.append(_row("warm step 0.6 -> 0.65 m/s (built)", step, t, TARGETS["step"]))
+            v = options.speed
+            step, t = _timed(opt.solve, options.replace(speed=v + 0.05), guess=ref)
+            rows.append(_row(f"warm step {v:g} -> {v + 0.05:g} m/s (built)", step, t,
+                             TARGETS["step"]))
             _print(rows[-1:])
     with tempfile.TemporaryDirectory() as tmp:
         sol, t = _path_command(Path(tmp))
