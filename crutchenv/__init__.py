@@ -45,4 +45,4 @@ except plugins.PluginError as _exc:
 __all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
            "model_parameters", "mjcf_path", "plugin_outputs", "plugin_state_layout", "plugins", "PLUGIN_ERROR"]
 __version__ = "0.1.0"
-from .env import register_envs as _register_envs; _register_envs()  # noqa: E402,E702
+from .registration import register_envs as _register_envs; _register_envs()  # noqa: E402,E702

@@ -200,9 +200,9 @@ from gymnasium.spaces import Box
 from . import model as _model
 from . import references as _references
 from .perturb import Push, ground_height, resolve_push
+from .registration import ENV_ID, MAX_EPISODE_STEPS, register_envs
 from .solution import Solution, SolutionError
 
-ENV_ID = "CrutchGait-v0"
 CONTROL_PERIOD = 0.01        # s, the default control period (100 Hz)
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -212,7 +212,6 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
 DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
-MAX_EPISODE_STEPS = 1000
 DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
 NQ, NV, NA = 5, 5, 6
 
@@ -744,15 +743,6 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
 
 
 CrutchGaitEnv.__doc__ = __doc__
-
-
-def register_envs() -> None:
-    """Register ``CrutchGait-v0`` with Gymnasium (idempotent): entry point
-    ``crutchenv.env:CrutchGaitEnv``, 1000 steps per episode (10 s at 100 Hz)."""
-    if ENV_ID in gymnasium.registry:
-        return
-    gymnasium.register(id=ENV_ID, entry_point="crutchenv.env:CrutchGaitEnv",
-                       max_episode_steps=MAX_EPISODE_STEPS)
 
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
