@@ -29,7 +29,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
+import crutchenv  # noqa: F401  (registers CrutchGait-v0)
 from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS
 
 TARGET = 1.5

@@ -1,10 +1,15 @@
 """crutchenv: the MuJoCo world of crutchgait.
 
-Importing it builds (on first use) and loads the C plugin library, so any
-crutch-gait MJCF can be compiled afterwards.  Main entry points:
+Importing it is light: it imports mujoco (headless by default) and numpy, but
+builds and loads no plugin and imports no gymnasium.  The C plugin library is
+built (first time) and loaded by the first :func:`load_model`; to compile a
+crutch-gait MJCF by hand, call :func:`crutchenv.plugins.load` first.
+``CrutchGait-v0`` is registered with Gymnasium by a string entry point (see
+:mod:`crutchenv.registration`).  Main entry points:
 
 - :func:`load_model` -- the compiled MuJoCo model for an SCI level and body.
 - :func:`model_parameters` -- every parameter of a compiled model.
+- :func:`plugin_error` -- None if the plugins build and load, else why not.
 """
 
 import os
@@ -32,17 +37,26 @@ except (RuntimeError, AttributeError, OSError) as _exc:
 from . import plugins  # noqa: E402
 from .model import (ACTUATORS, JOINTS, MUSCLES, SITES, load_model, load_spec,  # noqa: E402
                     model_parameters, mjcf_path, plugin_outputs, plugin_state_layout)
+from .registration import register_when_imported as _register_when_imported  # noqa: E402
 
-# Build and load the plugin library now, so any crutch-gait MJCF compiles.  If that
-# fails (no compiler...), keep the package importable (`crutchgait doctor` must run);
-# load_model raises the same PluginError, with the fix, when a model is needed.
-PLUGIN_ERROR = None
-try:
-    plugins.load()
-except plugins.PluginError as _exc:
-    PLUGIN_ERROR = str(_exc)
+
+def plugin_error() -> str | None:
+    """Build (if needed) and load the plugin library; None if that works, else
+    the error with its fix (no compiler, ...).  ``crutchgait doctor`` reports
+    it; :func:`load_model` raises the same PluginError."""
+    return plugins.load_error()
+
+
+def __getattr__(name: str):
+    # PLUGIN_ERROR was a module constant set by loading the plugins at import;
+    # the plugins now load on first use, so it is computed when asked for.
+    if name == "PLUGIN_ERROR":
+        return plugin_error()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
-           "model_parameters", "mjcf_path", "plugin_outputs", "plugin_state_layout", "plugins", "PLUGIN_ERROR"]
+           "model_parameters", "mjcf_path", "plugin_error", "plugin_outputs",
+           "plugin_state_layout", "plugins"]
 __version__ = "0.1.0"
-from .registration import register_envs as _register_envs; _register_envs()  # noqa: E402,E702
+_register_when_imported()

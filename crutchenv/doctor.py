@@ -206,13 +206,12 @@ def check_gymnasium() -> Check:
     except ImportError as exc:
         return Check("gymnasium", FAIL, f"not importable: {exc}",
                      "pip install 'gymnasium[mujoco]>=1.0,<2'")
-    env_id = "CrutchGait-v0"
+    from crutchenv.registration import ENV_ID as env_id
     if env_id in gymnasium.registry:
         return Check("gymnasium", OK, f"{gymnasium.__version__}, {env_id} registered")
     return Check("gymnasium", WARN, f"{gymnasium.__version__}, {env_id} not registered "
-                 "through the package entry point",
-                 "reinstall the project (pip install -e .) to register the entry point; "
-                 "crutchenv.env.register_envs() registers it by hand")
+                 "although crutchenv is imported",
+                 "crutchenv.registration.register_envs() registers it by hand")
 
 
 def check_matplotlib() -> Check:

@@ -451,8 +451,9 @@ def test_missing_or_broken_library_raises_plugin_error(tmp_path):
 
 def test_no_compiler_says_install_one(tmp_path):
     """With no C compiler and an empty cache, ``import crutchenv`` still works
-    (so ``crutchgait doctor`` can report), records the problem, and load_model
-    raises PluginError telling the user to install a compiler."""
+    (it builds nothing; ``crutchgait doctor`` must run), ``plugin_error()``
+    reports the problem, and load_model raises PluginError telling the user to
+    install a compiler."""
     empty_bin = tmp_path / "bin"
     empty_bin.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("CC", "PATH")}
@@ -460,7 +461,7 @@ def test_no_compiler_says_install_one(tmp_path):
                CRUTCHGAIT_CACHE=str(tmp_path / "cache"))
     r = _fresh_python("""
         import crutchenv
-        print("RECORDED |", crutchenv.PLUGIN_ERROR)
+        print("RECORDED |", crutchenv.plugin_error())
         try:
             crutchenv.load_model()
         except Exception as e:

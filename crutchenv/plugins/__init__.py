@@ -14,6 +14,11 @@ Environment variables:
 
 Registered plugins: ``crutchgait.muscle`` and ``crutchgait.shoulder`` (actuators),
 ``crutchgait.contact`` and ``crutchgait.joint_passive`` (passive forces).
+
+Importing this module (or ``crutchenv``) builds and loads nothing: the first
+``crutchenv.load_model``/``load_spec`` calls :func:`load`.  :func:`is_loaded`
+says whether this process has loaded the library, :func:`load_error` tries and
+returns the error text instead of raising (for ``crutchgait doctor``).
 """
 
 from __future__ import annotations
@@ -177,8 +182,8 @@ def registered_plugins() -> list[str]:
 def load(path: str | os.PathLike | None = None) -> Path:
     """Build (if needed) and load the plugin library into this process.
 
-    Must run before any model that uses the plugins is compiled; ``import
-    crutchenv`` does it.  Loading twice is harmless.  Raises PluginError if the
+    Must run before any model that uses the plugins is compiled;
+    ``crutchenv.load_model`` and ``load_spec`` call it.  Loading twice is harmless.  Raises PluginError if the
     library cannot be built or loaded, or registers none of the plugins.
     """
     global _loaded_path
@@ -202,3 +207,23 @@ def load(path: str | os.PathLike | None = None) -> Path:
         )
     _loaded_path = lib
     return lib
+
+
+def is_loaded() -> bool:
+    """Whether this process has loaded the plugin library (by :func:`load`)."""
+    return _loaded_path is not None
+
+
+def loaded_path() -> Path | None:
+    """The plugin library this process loaded, None before :func:`load`."""
+    return _loaded_path
+
+
+def load_error() -> str | None:
+    """Build and load the library if needed; None if that works, else the
+    PluginError's message (with its fix).  Never raises PluginError."""
+    try:
+        load()
+    except PluginError as exc:
+        return str(exc)
+    return None
