@@ -4,7 +4,7 @@ For the explicit form ``xdot(x, u)`` and the implicit form
 ``implicit_residual(x, qdd)`` of the reference model: the time to build the
 function and its Jacobian (wrt all inputs), their size (SX instructions), and
 the time to evaluate each at 100 collocation nodes at once (``.map(100)``),
-the reference mesh size of MODEL.md sec. 8.
+the reference mesh size of docs/model.md sec. 9.1.
 
     python benchmarks/bench_dynamics.py [--repeat 200]
 """

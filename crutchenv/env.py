@@ -7,7 +7,7 @@ crutches strike ahead, the body swings through between them, the feet land,
 the crutches swing forward.  Four Hill-type hip muscle groups and two lumped
 shoulder torque generators (all with first-order activation dynamics) drive it;
 the ground forces come from the nonlinear spring-damper contact law at the foot
-and the crutch tip (see ``MODEL.md``).  The model is ``crutchenv.load_model``'s,
+and the crutch tip (see ``docs/model.md``).  The model is ``crutchenv.load_model``'s,
 with its C plugins, so the environment is exactly the model the optimizer
 predicts gaits for.  The goal is to walk forward at a target speed with little
 muscle effort without falling.
@@ -92,7 +92,7 @@ gives the sizes of the parts.
   healthy (see Termination), else 0.
 - *effort_cost* = ``effort_weight * sum_i a_i^p`` with the activations ``a``
   after the step and ``p = effort_exponent`` (2: effort, 3: fatigue): the
-  integrand of the optimizer's objective (``MODEL.md`` sec. 8).
+  integrand of the optimizer's objective (``docs/model.md`` sec. 9.2).
 - *tracking_cost* = ``tracking_weight * sum((q - q_ref(t))^2)`` over
   ``q = [root_z, trunk, hip, shoulder]`` (m, rad) and the reference at the gait
   time ``t``; 0 without a reference or with ``tracking_weight = 0`` (default).
@@ -212,7 +212,7 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
 DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
-DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
+DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 NQ, NV, NA = 5, 5, 6
 
 _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC

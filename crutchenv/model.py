@@ -263,7 +263,7 @@ def load_model(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS
             :data:`MUSCLES` order or a mapping).  Passive muscle forces stay.
         mass, height: body mass (kg) and height (m); segment masses scale with
             mass/75, lengths and centres of mass with height/1.8, inertias with
-            both (MODEL.md sec. 1).  Muscle and contact parameters are not scaled.
+            both (docs/model.md sec. 2.3).  Muscle and contact parameters are not scaled.
         crutch_length: shoulder-to-tip length of the arm+crutch segment (m);
             default 1.42 m x height/1.8.  Only the tip moves; the segment's mass
             properties are kept.

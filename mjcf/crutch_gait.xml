@@ -1,5 +1,5 @@
 <!--
-  crutchgait: the 5-DOF sagittal swing-through crutch-gait model (../shared/MODEL.md).
+  crutchgait: the 5-DOF sagittal swing-through crutch-gait model (docs/model.md).
 
   This file is the single source of truth: the body (segments, masses, inertias,
   lengths) and every force-law parameter (plugin config) live here.  The CasADi
@@ -15,7 +15,7 @@
   right and z up.  Reference body: 75 kg, 1.80 m (Winter's tables), 0.6 kg per
   crutch and 2.0 kg per KAFO.
 
-  Actuators (order = MODEL.md sec. 5): iliopsoas, glutei, hamstrings,
+  Actuators (order = docs/model.md sec. 1): iliopsoas, glutei, hamstrings,
   rectus_femoris (crutchgait.muscle; gear = hip moment arm, m, + flexes),
   shoulder_flexors, shoulder_extensors (crutchgait.shoulder).  Each has
   ctrlrange 0..1 (neural excitation) and one activation state: ctrl[:6].
@@ -175,7 +175,7 @@
       <config key="damping" value="0.001"/> <config key="strength" value="1"/>
       <config key="tact" value="0.010"/> <config key="tdeact" value="0.040"/>
     </plugin>
-    <!-- Shoulder torque surfaces fitted to DAS3 (angle deg, velocity deg/s), MODEL.md sec. 4.
+    <!-- Shoulder torque surfaces fitted to DAS3 (angle deg, velocity deg/s), docs/model.md sec. 5.
          coef order: p00 p10 p01 p20 p11 p02 p21 p12 p03. -->
     <plugin name="shoulder_flexors" joint="shoulder" plugin="crutchgait.shoulder" actdim="1"
             gear="1" ctrlrange="0 1">

@@ -1,7 +1,7 @@
 """Symbolic (CasADi SX) dynamics built from the compiled MuJoCo model.
 
 :func:`model_functions` turns a compiled ``mujoco.MjModel`` of the crutch-gait
-family into CasADi functions of the model of MODEL.md, so that the optimizer
+family into CasADi functions of the model of docs/model.md, so that the optimizer
 and the simulator run one model: editing the MJCF, or calling
 ``crutchenv.load_model`` with another body, SCI level, crutch length or
 ground, changes both sides.

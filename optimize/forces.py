@@ -1,4 +1,4 @@
-"""The crutch-gait force laws as CasADi expressions (MODEL.md sections 2-6).
+"""The crutch-gait force laws as CasADi expressions (docs/model.md sections 3-7).
 
 Each function is the same equation as its C plugin in ``crutchenv/plugins/``
 (``contact.c``, ``muscle.c``, ``shoulder.c``, ``joint_passive.c``,
@@ -9,7 +9,7 @@ Parameters are passed in, read from the compiled MuJoCo model by
 
 The graphs contain no Python branching on symbolic values: piecewise laws use
 ``casadi.if_else`` (with both branches kept finite) and ``fmax``/``fmin``, so
-they are safe in collocation.  Smoothness is that of MODEL.md: the contact
+they are safe in collocation.  Smoothness is that of docs/model.md: the contact
 law, the muscle force-velocity curve and the passive stops are C1 or better;
 the only kinks are the ground profile's breakpoints and the clamp of the
 excitation to [0, 1] (identity inside the bounds the optimizer enforces).
@@ -122,7 +122,7 @@ def shoulder_force(q, qd, a, p: Mapping):
 # ----------------------------------------------------------------------------- passive
 
 def joint_passive_moment(q, qd, k1, b, k2, qmin_deg, qmax_deg):
-    """Passive joint moment, N m (joint_passive.c, MODEL.md sec. 6):
+    """Passive joint moment, N m (joint_passive.c, docs/model.md sec. 7):
     -K1 q - B qd + K2 max(0, qmin - q)^2 - K2 max(0, q - qmax)^2,
     q in rad (raw qpos), range in degrees."""
     qmin = qmin_deg / DEG

@@ -1,6 +1,6 @@
 """Initial guesses for the gait optimization.
 
-The default guess (MODEL.md sec. 9) passes through seven key poses of one
+The default guess (docs/model.md sec. 9.8) passes through seven key poses of one
 cycle, given as *absolute* segment angles (rad from the vertical, counter-
 clockwise positive: + leans the trunk backward, swings legs/arms forward):
 

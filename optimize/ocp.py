@@ -1,4 +1,4 @@
-"""The predictive optimal control problem of the swing-through gait (MODEL.md sec. 8).
+"""The predictive optimal control problem of the swing-through gait (docs/model.md sec. 9).
 
 One periodic gait cycle, starting at crutch strike, is transcribed by direct
 collocation (trapezoidal, the reference method, or Hermite-Simpson) on a mesh
@@ -6,7 +6,7 @@ shared among the phases of :mod:`optimize.phases`, with free phase durations.
 
 Decision variables (all scaled, see ``SCALES``): states x = [q, qd, a] and
 excitations u at the nodes, accelerations qdd at the nodes (implicit dynamics:
-``M(q) qdd + c(q, qd) = tau(x)`` is a constraint, MODEL.md sec. 9), the same
+``M(q) qdd + c(q, qd) = tau(x)`` is a constraint, docs/model.md sec. 9.1), the same
 at interval midpoints for Hermite-Simpson, and the phase durations.
 
 Constraints: collocation defects; the dynamics residual (force rows divided by
@@ -32,7 +32,7 @@ import numpy as np
 
 from .phases import Phase, boundary_rule
 
-# Variable scales (MODEL.md sec. 9): x_unscaled = scale * x_scaled.
+# Variable scales (docs/model.md sec. 9.7): x_unscaled = scale * x_scaled.
 SCALE_Q = np.array([1.0, 1.0, 0.5, 0.5, 0.5])
 SCALE_QD = np.array([1.0, 1.0, 2.0, 4.0, 4.0])
 SCALE_QDD = np.array([20.0, 20.0, 50.0, 100.0, 100.0])

@@ -306,7 +306,7 @@ def range_note(options: SolveOptions, strength: float | None) -> str:
            "without hip muscles the shoulders are the only active actuators and their torque "
            "capacity binds: flexors and extensors reach full activation at every speed of "
            "the range, and faster gaits leave them less time (IPOPT finds no gait above "
-           "0.66 m/s; MODEL.md sec. 9 reports 0.65); below 0.25 m/s is not mapped")
+           "0.66 m/s; the specification's prototype reached 0.65, docs/model.md sec. 10); below 0.25 m/s is not mapped")
     return (f"speed {options.speed} m/s is {where} the range where the default path converged "
             f"for {'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}. See the "
             f"README's table 'Reference cases and the feasible speed range'.")

@@ -1,4 +1,4 @@
-"""Phase sequences of the swing-through crutch gait (MODEL.md sec. 8).
+"""Phase sequences of the swing-through crutch gait (docs/model.md sec. 9.4).
 
 A phase says which contact points are on the ground: "on" means height <= 0
 (in contact), "off" means height >= 0.  At the node between two phases only a

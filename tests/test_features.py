@@ -2,7 +2,7 @@
 shipped reference gait (globbed, as in test_references.py).
 
 Each feature is recomputed here from the solution's arrays and from physics
-(the CasADi contact law of optimize.dynamics for the forces, MODEL.md sec. 8
+(the CasADi contact law of optimize.dynamics for the forces, docs/model.md sec. 9.2
 for the effort), never from the code under test.
 """
 
@@ -67,7 +67,7 @@ def test_kinematic_and_activation_features(gait):
     if sol.options["sci"] == "high":
         # no hip muscle control: the hip activations stay at (near) zero
         assert max(f["peak_activation"][a] for a in ACTUATORS[:4]) < 0.05
-    # the effort is MODEL.md's J = (1/T) integral sum a^2 dt (trapezoid over the
+    # the effort is docs/model.md's J = (1/T) integral sum a^2 dt (trapezoid over the
     # nodes, as the NLP; measured: the stored J equals it to 1e-15 relative)
     effort = np.sum(0.5 * ((act[1:] ** 2).sum(1) + (act[:-1] ** 2).sum(1)) * np.diff(sol.t)) / T
     assert f["effort_J"] == sol.objective
@@ -78,7 +78,7 @@ def test_force_features_follow_the_contact_law(gait):
     """Peak vertical forces from the CasADi contact law at the nodes (the
     optimizer's), in N and in body weights.  The weight is what the ground
     carries on average over a periodic cycle: the person (options' mass) with
-    2 KAFOs (2.0 kg each) and 2 crutches (0.6 kg each, MODEL.md sec. 1)."""
+    2 KAFOs (2.0 kg each) and 2 crutches (0.6 kg each, docs/model.md sec. 2.1)."""
     sol, f = gait
     model = load_model_for(sol)
     fn = model_functions(model)

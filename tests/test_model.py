@@ -1,8 +1,8 @@
-"""The compiled crutch-gait model: MODEL.md's parameter table, body scaling,
+"""The compiled crutch-gait model: docs/model.md's parameter tables, body scaling,
 statics of quiet standing, free fall, argument checks, and the MuJoCo
 machinery (copy, rollout, reset) with the plugins.
 
-``test_plugins.py`` binds the force laws to MODEL.md at random states; this
+``test_plugins.py`` binds the force laws to docs/model.md at random states; this
 module checks the *numbers* in the compiled model and whole-body behaviour.
 """
 
@@ -21,7 +21,7 @@ from crutchenv.model import ACTUATORS, JOINTS
 G = 9.81
 HINGES = ("trunk", "hip", "shoulder")
 
-# MODEL.md sec. 1, 3, 4: the tables, typed in again on purpose (this is the check).
+# docs/model.md sec. 2, 4, 5: the tables, typed in again on purpose (this is the check).
 SEGMENTS = {  # mass kg, COM distance from the proximal joint m, inertia kg m^2
     "trunk": (43.35, 0.333, 2.786), "legs": (28.15, 0.404, 2.403),
     "arms": (8.70, 0.407, 0.901)}
@@ -41,7 +41,7 @@ SHOULDER_P = {
 # ------------------------------------------------------------------ parameter table
 
 def test_compiled_parameters_equal_model_md_tables(model):
-    """Key numbers of the compiled model equal MODEL.md's tables."""
+    """Key numbers of the compiled model equal docs/model.md's tables."""
     p = crutchenv.model_parameters(model)
     assert p["gravity"] == [0.0, 0.0, -G]
     for seg, (mass, com, inertia) in SEGMENTS.items():
@@ -90,7 +90,7 @@ def test_compiled_parameters_equal_model_md_tables(model):
 
 
 def test_static_penetration_estimates_of_model_md(model):
-    """MODEL.md: at full body weight about 15 mm (foot) and 20 mm (tip)."""
+    """docs/model.md sec. 3.2: at full body weight about 15 mm (foot) and 20 mm (tip)."""
     weight = sum(b["mass"] for b in crutchenv.model_parameters(model)["bodies"].values()) * G
     assert weight == pytest.approx(80.2 * G)
     assert 0.015 < (weight / 2.0e8) ** (1 / 3) < 0.016

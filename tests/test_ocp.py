@@ -30,9 +30,9 @@ from optimize import model_functions
 from optimize.solve import Optimizer, SolveOptions
 
 
-# Scales of the states (MODEL.md sec. 9): q, qd, activations.
+# Scales of the states (docs/model.md sec. 9.7): q, qd, activations.
 SCALE_X = np.concatenate([[1.0, 1.0, 0.5, 0.5, 0.5], [1.0, 1.0, 2.0, 4.0, 4.0], np.ones(6)])
-DURATION_BOUNDS = (0.02, 2.0)   # s, MODEL.md sec. 9
+DURATION_BOUNDS = (0.02, 2.0)   # s, docs/model.md sec. 9.6
 HEIGHT_TOL = 1e-8               # m
 PERIOD_TOL = 1e-6               # scaled state units
 DEFECT_TOL = 1e-5               # scaled state units
@@ -300,7 +300,7 @@ def test_hermite_simpson_agrees_with_trapezoidal(trap_and_hs_80):
 
     Measured: durations within 0.021 s (foot stance 0.765 vs 0.785 s), cycle
     time 0.7 %, J 1.5 %, joint angles within ~2 deg.  Tolerances: 0.05 s per
-    phase (MODEL.md: at 100 nodes durations are only good to +-0.07 s), 2 %
+    phase (docs/model.md sec. 10: the prototype's durations were good to +-0.07 s), 2 %
     cycle time, 5 % J, 5 deg.
     """
     trap, hs = trap_and_hs_80

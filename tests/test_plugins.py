@@ -1,10 +1,10 @@
-"""The C plugins against an independent numpy implementation of MODEL.md.
+"""The C plugins against an independent numpy implementation of docs/model.md.
 
 For random states (z, zdot, a) and controls u, with the foot and the crutch tip
 above and below the ground, the generalized forces MuJoCo gets from the plugins
-(``qfrc_actuator``, ``qfrc_passive``) and ``act_dot`` must equal MODEL.md's
-formulas (sections 2-6) to 1e-10 relative.  The reference below is written from
-MODEL.md, not from the C sources; it takes its parameter *values* from
+(``qfrc_actuator``, ``qfrc_passive``) and ``act_dot`` must equal docs/model.md's
+formulas (sections 3-7) to 1e-10 relative.  The reference below is written from
+docs/model.md, not from the C sources; it takes its parameter *values* from
 ``crutchenv.model_parameters(m)`` (so the test binds the equations) and the site
 positions, velocities and Jacobians from its own planar forward kinematics (so
 MuJoCo's kinematics are checked too).  ``test_model.py`` checks the values.
@@ -94,7 +94,7 @@ def site_kinematics(params: dict, q, qd) -> dict:
     return out
 
 
-# ------------------------------------------------------------------ MODEL.md laws
+# ------------------------------------------------------------- docs/model.md laws
 
 def ground_height(contact: dict, x: float) -> tuple[float, float]:
     """Ground height (m) and slope dz/dx at x: piecewise linear through the
@@ -108,7 +108,7 @@ def ground_height(contact: dict, x: float) -> tuple[float, float]:
 
 
 def contact_force(contact: dict, s: int, y: float, xd: float, yd: float):
-    """MODEL.md sec. 2 at site index s: (Fx, Fy) in N, up and forward +.
+    """docs/model.md sec. 3 at site index s: (Fx, Fy) in N, up and forward +.
     ``y`` m (negative = penetration), ``yd`` its rate, ``xd`` sliding speed."""
     k, b = contact["stiffness"][s], contact["damping"][s]
     mu, v0 = contact["friction"][s], contact["v0"][s]
@@ -120,7 +120,7 @@ def contact_force(contact: dict, s: int, y: float, xd: float, yd: float):
 
 
 def muscle_force(p: dict, q_hip: float, qd_hip: float, a: float) -> float:
-    """MODEL.md sec. 3 Hill muscle with rigid tendon: force (N, tension +)."""
+    """docs/model.md sec. 4 Hill muscle with rigid tendon: force (N, tension +)."""
     d = p["gear"]
     lce = (p["l0"] - d * q_hip - p["seeslack"]) / p["lceopt"]
     vce = -d * qd_hip / p["lceopt"]
@@ -145,7 +145,7 @@ def _softclamp(x, lo, hi, eps):
 
 
 def shoulder_polynomial(coef, q_deg, w_deg):
-    """MODEL.md sec. 4 torque surface (N m), q in deg, w in deg/s, unclamped."""
+    """docs/model.md sec. 5 torque surface (N m), q in deg, w in deg/s, unclamped."""
     p00, p10, p01, p20, p11, p02, p21, p12, p03 = coef
     q, w = q_deg, w_deg
     return (p00 + p10 * q + p01 * w + p20 * q**2 + p11 * q * w + p02 * w**2
@@ -165,20 +165,20 @@ def shoulder_max_torque(p: dict, q: float, qd: float) -> float:
 
 
 def activation_rate(p: dict, u: float, a: float) -> float:
-    """MODEL.md sec. 5: adot (1/s), u clamped to [0, 1]."""
+    """docs/model.md sec. 6: adot (1/s), u clamped to [0, 1]."""
     u = min(max(u, 0.0), 1.0)
     return (u - a) * (u / p["tact"] + (1.0 - u) / p["tdeact"])
 
 
 def passive_moment(jp: dict, j: int, q: float, qd: float) -> float:
-    """MODEL.md sec. 6 passive moment (N m) of joint index j of the plugin."""
+    """docs/model.md sec. 7 passive moment (N m) of joint index j of the plugin."""
     qmin, qmax = np.deg2rad(jp["qmin_deg"][j]), np.deg2rad(jp["qmax_deg"][j])
     return (-jp["k1"][j] * q - jp["b"][j] * qd
             + jp["k2"][j] * max(0.0, qmin - q) ** 2 - jp["k2"][j] * max(0.0, q - qmax) ** 2)
 
 
 def reference(params: dict, q, qd, act, ctrl) -> dict:
-    """Generalized forces of MODEL.md at one state, with per-dof scales.
+    """Generalized forces of docs/model.md at one state, with per-dof scales.
 
     Returns qfrc_actuator, qfrc_passive (N or N m per dof), act_dot (1/s),
     grf {site: (Fx, Fy)}, height {site: y}, passive {joint: M}, and for each
@@ -267,13 +267,13 @@ def assert_close(actual, expected, scale, what):
     actual, expected = np.asarray(actual), np.asarray(expected)
     tol = RTOL * (np.asarray(scale) + 1e-3)
     bad = np.abs(actual - expected) > tol
-    assert not bad.any(), f"{what}: MuJoCo {actual} vs MODEL.md {expected}"
+    assert not bad.any(), f"{what}: MuJoCo {actual} vs docs/model.md {expected}"
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_plugin_forces_equal_model_md(variant, rng):
     """qfrc_actuator, qfrc_passive, act_dot and the plugin outputs equal the
-    numpy MODEL.md reference at random states, for every model variant."""
+    numpy docs/model.md reference at random states, for every model variant."""
     m = crutchenv.load_model(**VARIANTS[variant])
     d = mujoco.MjData(m)
     params = crutchenv.model_parameters(m)
@@ -323,7 +323,7 @@ def test_site_kinematics_match_mujoco(model, rng):
 
 def test_contact_forces_sign_and_magnitude(model):
     """At rest 15 mm deep the lumped foot point carries k_foot d^3 (about body
-    weight, MODEL.md sec. 2); off the ground it feels the 1 N/m pull only."""
+    weight, docs/model.md sec. 3.2); off the ground it feels the 1 N/m pull only."""
     d = mujoco.MjData(model)
     q = np.array([0.0, 0.954 - 0.015, 0.0, 0.0, 0.0])
     out = evaluate(model, d, q, np.zeros(5), np.zeros(6), np.zeros(6))
@@ -339,7 +339,7 @@ def test_shoulder_sign_safe_outside_the_box(model, rng):
     """Flexor torque >= 0 and extensor <= 0 at any state, also far outside the
     fit's box (z5 in [-60, 120] deg, |z5dot| <= 500 deg/s), and equal to the
     reference there; inside the box, away from its edges, the torque is the
-    plain MODEL.md polynomial up to the smoothing (< 0.1 N m)."""
+    plain docs/model.md polynomial up to the smoothing (< 0.1 N m)."""
     d = mujoco.MjData(model)
     params = crutchenv.model_parameters(model)
     i_flex = ACTUATORS.index("shoulder_flexors")

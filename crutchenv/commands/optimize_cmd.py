@@ -73,7 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "paper's 2 phases")
     g.add_argument("--max-slip", type=_slip, default=None, metavar="V",
                    help="bound the horizontal speed of a contact point in stance to V m/s "
-                        "(not in MODEL.md; default none: the friction law alone resists "
+                        "(not in the published problem; default none: the friction law alone resists "
                         "sliding)")
     g.add_argument("--max-slide", type=_slip, default=SLIDE_DEFAULT, metavar="D",
                    help="planted contacts: through each stance a contact point stays within "

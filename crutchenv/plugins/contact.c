@@ -1,5 +1,5 @@
 // crutchgait.contact: the nonlinear spring-damper ground contact of
-// van den Bogert et al. (2011) (MODEL.md sec. 2) at named sites, as a MuJoCo
+// van den Bogert et al. (2011) (docs/model.md sec. 3) at named sites, as a MuJoCo
 // passive plugin.  For a site at height y above the ground (m, negative =
 // penetration) moving at (xd, yd):
 //   d  = 0.5*(|y| - y)

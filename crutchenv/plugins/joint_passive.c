@@ -1,4 +1,4 @@
-// crutchgait.joint_passive: passive joint moments (MODEL.md sec. 6) on named
+// crutchgait.joint_passive: passive joint moments (docs/model.md sec. 7) on named
 // hinge joints, as a MuJoCo passive plugin:
 //   M = -K1*q - B*qdot + K2*max(0, qmin - q)^2 - K2*max(0, q - qmax)^2   (N m)
 // q in rad; the range is configured in degrees (qmin_deg, qmax_deg).

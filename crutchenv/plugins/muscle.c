@@ -1,5 +1,5 @@
-// crutchgait.muscle: a Hill-type hip muscle with a rigid tendon (MODEL.md sec. 3)
-// and He et al. activation dynamics (sec. 5), as a MuJoCo actuator plugin.
+// crutchgait.muscle: a Hill-type hip muscle with a rigid tendon (docs/model.md sec. 4)
+// and He et al. activation dynamics (sec. 6), as a MuJoCo actuator plugin.
 //
 // Transmission: a joint transmission whose `gear` is the moment arm d (m,
 // d > 0 flexes the joint).  MuJoCo then gives actuator_length = d*q and

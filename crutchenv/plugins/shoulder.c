@@ -1,5 +1,5 @@
-// crutchgait.shoulder: a lumped shoulder torque actuator (MODEL.md sec. 4) with
-// He et al. activation dynamics (sec. 5), as a MuJoCo actuator plugin.
+// crutchgait.shoulder: a lumped shoulder torque actuator (docs/model.md sec. 5) with
+// He et al. activation dynamics (sec. 6), as a MuJoCo actuator plugin.
 //
 // The maximal torque surface T(q, qdot) is a cubic polynomial in the joint
 // angle q and velocity qdot, both in degrees (deg, deg/s), fitted to DAS3:
