@@ -3,7 +3,9 @@
 Importing it is light: it imports mujoco (headless by default) and numpy, but
 builds and loads no plugin and imports no gymnasium.  The C plugin library is
 built (first time) and loaded by the first :func:`load_model`; to compile a
-crutch-gait MJCF by hand, call :func:`crutchenv.plugins.load` first.
+crutch-gait MJCF by hand, or to step a model unpickled or read from an MJB file
+in a fresh process (MuJoCo crashes on a model whose plugins are not loaded),
+call :func:`crutchenv.plugins.load` first.
 ``CrutchGait-v0`` is registered with Gymnasium by a string entry point (see
 :mod:`crutchenv.registration`).  Main entry points:
 

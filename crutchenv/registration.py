@@ -12,7 +12,7 @@ import of gymnasium itself, and ``import crutchenv`` imports no gymnasium at all
 - otherwise :func:`register_when_imported` leaves a hook in ``sys.meta_path``
   that calls :func:`register_envs` right after gymnasium's own import finishes,
   so ``import crutchenv`` then ``import gymnasium; gymnasium.make("CrutchGait-v0")``
-  works too.  The hook removes itself then; it looks at no other import.
+  works too.  The hook removes itself then; it answers for no other module.
 
 Gymnasium 1.x has no plugin mechanism (0.26-0.29 called the functions of the
 ``gymnasium.envs`` entry-point group when gymnasium was imported; 1.0 removed
@@ -52,10 +52,13 @@ class _RegisterAfterGymnasium:
     def find_spec(self, fullname, path=None, target=None):
         if fullname != "gymnasium":
             return None
-        _remove_hook()
+        # The hook stays until gymnasium has executed: a find_spec("gymnasium")
+        # that only asks whether it is installed must not use it up.
         for finder in sys.meta_path:
             find = getattr(finder, "find_spec", None)
-            spec = find(fullname, path, target) if find is not None else None
+            if finder is self or find is None:
+                continue
+            spec = find(fullname, path, target)
             if spec is not None:
                 break
         else:
@@ -67,6 +70,7 @@ class _RegisterAfterGymnasium:
 
         def exec_then_register(module):
             exec_module(module)
+            _remove_hook()
             try:
                 register_envs()
             except Exception as exc:  # never break gymnasium's own import

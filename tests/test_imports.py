@@ -133,9 +133,12 @@ def test_register_envs_is_idempotent_and_the_hook_leaves():
         import crutchenv
         from crutchenv import registration
         hooked = registration._HOOK in sys.meta_path
+        import importlib.util
+        assert importlib.util.find_spec("gymnasium") is not None   # only asks
+        hooked_after_find_spec = registration._HOOK in sys.meta_path
         import gymnasium
         registration.register_envs(); registration.register_envs()
-        report(hooked=hooked, hook_left=registration._HOOK is None,
+        report(hooked=hooked and hooked_after_find_spec, hook_left=registration._HOOK is None,
                in_meta_path=any(isinstance(f, registration._RegisterAfterGymnasium)
                                 for f in sys.meta_path),
                registered=registration.ENV_ID in gymnasium.registry)
