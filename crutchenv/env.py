@@ -7,7 +7,7 @@ crutches strike ahead, the body swings through between them, the feet land,
 the crutches swing forward.  Four Hill-type hip muscle groups and two lumped
 shoulder torque generators (all with first-order activation dynamics) drive it;
 the ground forces come from the nonlinear spring-damper contact law at the foot
-and the crutch tip (see ``MODEL.md``).  The model is ``crutchenv.load_model``'s,
+and the crutch tip (see ``docs/model.md``).  The model is ``crutchenv.load_model``'s,
 with its C plugins, so the environment is exactly the model the optimizer
 predicts gaits for.  The goal is to walk forward at a target speed with little
 muscle effort without falling.
@@ -92,7 +92,7 @@ gives the sizes of the parts.
   healthy (see Termination), else 0.
 - *effort_cost* = ``effort_weight * sum_i a_i^p`` with the activations ``a``
   after the step and ``p = effort_exponent`` (2: effort, 3: fatigue): the
-  integrand of the optimizer's objective (``MODEL.md`` sec. 8).
+  integrand of the optimizer's objective (``docs/model.md`` sec. 9.2).
 - *tracking_cost* = ``tracking_weight * sum((q - q_ref(t))^2)`` over
   ``q = [root_z, trunk, hip, shoulder]`` (m, rad) and the reference at the gait
   time ``t``; 0 without a reference or with ``tracking_weight = 0`` (default).
@@ -200,9 +200,9 @@ from gymnasium.spaces import Box
 from . import model as _model
 from . import references as _references
 from .perturb import Push, ground_height, resolve_push
+from .registration import ENV_ID, MAX_EPISODE_STEPS, register_envs
 from .solution import Solution, SolutionError
 
-ENV_ID = "CrutchGait-v0"
 CONTROL_PERIOD = 0.01        # s, the default control period (100 Hz)
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -212,8 +212,7 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
 DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
-MAX_EPISODE_STEPS = 1000
-DEFAULT_SPEED = 0.6          # m/s, MODEL.md sec. 8
+DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 NQ, NV, NA = 5, 5, 6
 
 _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
@@ -744,15 +743,6 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
 
 
 CrutchGaitEnv.__doc__ = __doc__
-
-
-def register_envs() -> None:
-    """Register ``CrutchGait-v0`` with Gymnasium (idempotent): entry point
-    ``crutchenv.env:CrutchGaitEnv``, 1000 steps per episode (10 s at 100 Hz)."""
-    if ENV_ID in gymnasium.registry:
-        return
-    gymnasium.register(id=ENV_ID, entry_point="crutchenv.env:CrutchGaitEnv",
-                       max_episode_steps=MAX_EPISODE_STEPS)
 
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",

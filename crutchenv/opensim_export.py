@@ -312,7 +312,7 @@ def _joints(root: ET.Element, joints: list[Joint]) -> None:
 
 
 def passive_expression(k1: float, b: float, k2: float, qmin: float, qmax: float) -> str:
-    """MODEL.md sec. 6 as an OpenSim (Lepton) expression in q (rad), qdot (rad/s):
+    """docs/model.md sec. 7 (passive joint moments) as an OpenSim (Lepton) expression in q (rad), qdot (rad/s):
     ``-K1 q - B qdot + K2 max(0, qmin - q)^2 - K2 max(0, q - qmax)^2`` (N m)."""
     return (f"-{_num(k1)}*q-{_num(b)}*qdot+{_num(k2)}*max(0,{_num(qmin)}-q)^2"
             f"-{_num(k2)}*max(0,q-{_num(qmax)})^2")
