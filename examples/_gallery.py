@@ -53,8 +53,8 @@ def base_options(reference: str, nodes: int):
 def walk(optimizer, start, make, values, label: str) -> dict:
     """Solutions along ``values`` (a sorted list containing ``start``'s own value
     ``values[i0]``): warm-started outward from ``start`` in both directions, each
-    step from its converged neighbour (a failed step halved twice, as the
-    default continuation paths do).  Returns {value: Solution or None}; a
+    step from its converged neighbour by branch-following continuation
+    (:class:`optimize.paths.Continuation`, a failed step halved at most twice).  Returns {value: Solution or None}; a
     direction stops at its first failure (the rest stay None)."""
     from optimize.paths import Continuation
     path = Continuation(optimizer, lambda s: None)
@@ -66,7 +66,8 @@ def walk(optimizer, start, make, values, label: str) -> dict:
         current, value = start[1], own
         for target in side:
             t0 = time.perf_counter()
-            trial = path.walk(current, make, [value, target], label)
+            size = abs(target - value)   # one step, halved at most twice on failure
+            trial = path.walk(current, make, value, target, label, (size, size, size / 4))
             ok = trial.success
             print(f"  {label} {target:g}: {trial.status} ({time.perf_counter() - t0:.1f} s"
                   f"{'' if ok else ', stop'})", flush=True)

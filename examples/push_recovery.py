@@ -2,9 +2,9 @@
 the trunk, by push size, direction and gait phase?
 
 Question: where in the swing-through cycle is the stabilized gait most and least
-robust?  Method: the shipped ``low_noslip`` gait (0.6 m/s, the one the periodic
-LQR controller of ``crutchenv.controller`` stabilizes) in ``CrutchGait-v0`` at the
-faithful physics; one unperturbed cycle, then a push of the given impulse
+robust?  Method: the shipped ``low`` gait (0.5 m/s, planted contacts, the one the
+periodic LQR controller of ``crutchenv.controller`` walks for 20 cycles) in
+``CrutchGait-v0`` at the default physics; one unperturbed cycle, then a push of the given impulse
 (N s, forward +, backward -, over 0.1 s on the trunk) starting at the given gait
 phase, then more cycles.  Survived: the body did not fall and still walked half
 a stride in the last cycle (``crutchenv.perturb.run_trial``).  The trials run in
@@ -40,7 +40,7 @@ else:
     impulses = [-40.0, -30.0, -20.0, -10.0, -5.0, 5.0, 10.0, 20.0, 30.0, 40.0]
     cycles, workers = 2, args.workers or os.cpu_count() or 1
 
-gait = Solution.load(reference_path("low_noslip"))
+gait = Solution.load(reference_path("low"))
 controller = GaitController(gait)
 bounds = gait.t[gait.phase_start_nodes] / gait.cycle_time
 names = dict(zip(range(gait.n_phases), gait.phase_names))
@@ -86,7 +86,7 @@ top.set_xticks([m for _, m in mids], [SHORT.get(n, n) for n, _ in mids], fontsiz
 ax.set_xlim(0, 1)
 ax.set_xlabel("gait phase at the push (0 = crutch strike)")
 ax.set_ylabel("impulse on the trunk (N s, + forward)")
-ax.set_title(f"Push recovery of low_noslip with the LQR controller: green survived, red fell "
+ax.set_title(f"Push recovery of low.npz with the LQR controller: green survived, red fell "
              f"({cycles} cycle(s) after)", fontsize=9)
 path = args.out / "push_recovery.png"
 fig.savefig(path, dpi=110)

@@ -12,6 +12,8 @@ import sys
 import numpy as np
 import pytest
 
+from crutchenv.references import REFERENCE_SPEED
+
 from crutchenv.features import format_table, gait_features
 from crutchenv.solution import Solution
 from test_ocp import check_solution
@@ -39,9 +41,9 @@ def test_demo_solves_validates_and_renders(first_run):
     cwd, res = first_run
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     sol = Solution.load(cwd / "solutions" / "low.npz")
-    # a genuine 40-node low-SCI solve at 0.6 m/s, independently re-checked
+    # a genuine 40-node low-SCI solve at the reference speed, independently re-checked
     assert sol.n_nodes == 41 and sol.options["sci"] == "low" and sol.options["nodes"] == 40
-    assert sol.options["speed"] == 0.6
+    assert sol.options["speed"] == REFERENCE_SPEED
     check_solution(sol)
     # the validation report of that solution
     report = json.loads((cwd / "solutions" / "low.validation.json").read_text())

@@ -15,9 +15,10 @@ import pytest
 
 import crutchenv
 from crutchenv.references import reference_path
+from crutchenv.solution import Solution
 from crutchenv.render import find_ffmpeg
 
-SMALL = dict(cycles=0.1, fps=20, width=160, height=120)   # 0.1 of the 1.08 s cycle
+SMALL = dict(cycles=0.1, fps=20, width=160, height=120)   # 0.1 of the gait's cycle
 
 
 def decode_video(html: str, tmp_path) -> np.ndarray:
@@ -37,7 +38,8 @@ def test_show_returns_the_video_html(tmp_path):
     frames = decode_video(html, tmp_path)
     expected = crutchenv.gait_frames(sol, **SMALL)
     assert frames.shape == expected.shape == (len(expected), 120, 160, 3)
-    assert len(expected) == round(0.1 * 1.0798 * 20)
+    cycle = Solution.load(sol).cycle_time
+    assert len(expected) == round(SMALL["cycles"] * cycle * SMALL["fps"])
     # lossy h264: the decoded frames are close to the rendered ones, not equal
     assert np.abs(frames.astype(float) - expected).mean() < 8
 

@@ -332,7 +332,8 @@ def test_round_trip_of_solved_solutions(low_solution_40, trap_and_hs_80, tmp_pat
             assert np.array_equal(back.extra[key], sol.extra[key])
         assert back.diagnostics == sol.diagnostics
         assert back.options == sol.options
-    assert set(trap_and_hs_80[1].extra) == {"qdd", "x_mid", "u_mid", "qdd_mid"}
+    assert set(trap_and_hs_80[1].extra) == {"qdd", "x_mid", "u_mid", "qdd_mid", "nlp_w",
+                                            "nlp_lam_x", "nlp_lam_g"}
 
 
 def test_model_params_match_rebuilt_model(low_solution_40, half_hip):

@@ -103,7 +103,8 @@ def test_failed_steps_are_shrunk_and_logged(optimizer, monkeypatch):
     actions = [e["action"] for e in walk.events]
     assert actions[:2] == ["shrunk", "shrunk"] and actions[-1].startswith("stopped")
     assert all("failed" in e["why"] for e in walk.events)
-    assert [round(e["value"], 3) for e in walk.events] == [1.0, 0.8, 0.7]
+    v = options.speed
+    assert [round(e["value"], 3) for e in walk.events] == [round(v + d, 3) for d in (0.4, 0.2, 0.1)]
 
 
 class _Point:

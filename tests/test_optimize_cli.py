@@ -25,9 +25,9 @@ def crutchgait(*args, cwd) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def cli_solve(tmp_path_factory):
     """One cold CLI solve at 40 nodes with CSV and STO output (~6 s), the problem
-    of the shared fixture ``low_solution_40`` (stance contacts held)."""
+    of the shared fixture ``low_solution_40`` (default options)."""
     cwd = tmp_path_factory.mktemp("cli")
-    proc = crutchgait("optimize", "--nodes", 40, "--cold", "--max-slip", 0.05,
+    proc = crutchgait("optimize", "--nodes", 40, "--cold",
                       "-o", "tmp/low.npz", "--csv", "tmp/low.csv", "--sto", "tmp/low.sto",
                       cwd=cwd)
     return proc, cwd

@@ -96,7 +96,8 @@ def test_partial_strength_walks_down_from_the_low_reference(optimizer):
     assert "shipped reference low" in steps[0]
     walked = [float(s.split("hip strength ")[1].split(":")[0]) for s in steps
               if "hip strength" in s and "Solve_Succeeded" in s]
-    assert walked[-1] == 0.5 and all(a > b for a, b in zip(walked, walked[1:])), steps
+    # every corrector between the start (1) and the target, none past it, ending there
+    assert walked[-1] == 0.5 and all(0.5 <= w < 1.0 for w in walked), steps
     assert solution.options["hip_strength"] == 0.5
 
 
@@ -119,7 +120,9 @@ def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
     _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
     assert "shipped reference low" in steps[0]
-    assert any("hip strength 0.010" in s for s in steps), steps
+    walked = [float(s.split("hip strength ")[1].split(":")[0]) for s in steps
+              if "hip strength" in s and "Solve_Succeeded" in s]
+    assert walked[-1] == 0.0 and min(walked[:-1]) > 0.0 and len(walked) >= 3, steps
 
 
 def test_speed_outside_the_range_is_refused():

@@ -39,7 +39,9 @@ SHIPPED = sorted(DATA.glob("*.npz"))
 def test_the_data_folder_holds_exactly_the_known_references():
     assert SHIPPED, f"no reference gait in {DATA}"
     assert sorted(p.stem for p in SHIPPED) == sorted(references.NAMES)
-    assert sorted(p.name for p in DATA.iterdir()) == sorted(p.name for p in SHIPPED)
+    # beside each gait only the table of its multistart (<name>.starts.csv, .json)
+    tables = [f"{p.stem}.starts.{ext}" for p in SHIPPED for ext in ("csv", "json")]
+    assert sorted(p.name for p in DATA.iterdir()) == sorted([p.name for p in SHIPPED] + tables)
     for name in references.NAMES:
         assert references.reference_path(name) == DATA / f"{name}.npz"
 

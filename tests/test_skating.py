@@ -15,7 +15,7 @@ import pytest
 from crutchenv.features import LOADED_N, SKATING_M, solution_sliding
 from crutchenv.references import data_dir, load_reference
 from crutchenv.solution import Solution
-from optimize.solve import Optimizer, SolveOptions
+from optimize.solve import Optimizer, SolveOptions, contact_law
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 SHIPPED = sorted(data_dir().glob("*.npz"))
@@ -30,7 +30,7 @@ def test_shipped_gaits_do_not_skate(path):
     for site, slide in sliding["loaded_slide_m"].items():
         assert slide <= SKATING_M, (site, slide)
     assert sliding["skating"] == []
-    assert "planted" in solution.diagnostics["contact_law"]
+    assert contact_law(SolveOptions.from_dict(solution.options)).startswith("planted")
 
 
 def test_planted_is_the_default_and_free_slip_still_converges():

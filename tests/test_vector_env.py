@@ -83,6 +83,7 @@ def test_symmetric_action_space():
         # the activations moved toward the commanded excitations 0, 1, 0, 1, 0.5, 0.5
         act = info["activations"][0]
         assert act[1] > act[0] and act[3] > act[2]
-        assert envs.envs[0].unwrapped.data.ctrl.tolist() == [0, 1, 0, 1, 0.5, 0.5]
+        # the six excitations (ctrl[6:] are the friction helpers the contact plugin sets)
+        assert envs.envs[0].unwrapped.data.ctrl[:6].tolist() == [0, 1, 0, 1, 0.5, 0.5]
     finally:
         envs.close()
