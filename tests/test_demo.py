@@ -49,9 +49,12 @@ def test_demo_solves_validates_and_renders(first_run):
     report = json.loads((cwd / "solutions" / "low.validation.json").read_text())
     assert report["solution"]["nodes"] == 41
     assert report["dynamics_residual"] <= 1e-8
-    assert report["passed"] == all(c["passed"] for c in report["checks"].values())
-    verdict = "passed" if report["passed"] else "FAILED"
-    assert f"[demo] low: validation {verdict}" in res.stdout
+    assert report["open_loop_passed"] == all(c["passed"] for c in report["checks"].values())
+    assert report["passed"] == (report["open_loop_passed"]
+                                and report["closed_loop_passed"] is not False)
+    assert report["verdict"].startswith("PASSED: " if report["passed"] else "FAILED: ")
+    assert "closed loop:" in report["verdict"]            # the demo walks it too
+    assert f"[demo] low: {report['verdict']} -> " in res.stdout
     # figures and a 2-cycle video at 30 fps, 640x480
     for name in ("low_strobe.png", "low_plots.png"):
         with Image.open(cwd / "figures" / name) as im:
