@@ -65,14 +65,14 @@ def _map_pool(fn, items, workers, on_result) -> list:
             if on_result is not None:
                 on_result(i, results[i])
     except BaseException:
-        _terminate(pool)
+        terminate_pool(pool)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return results
 
 
-def _terminate(pool) -> None:
+def terminate_pool(pool) -> None:
     """Stop a pool's worker processes at once (they ignore SIGINT)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
     for proc in procs:

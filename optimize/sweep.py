@@ -61,6 +61,7 @@ from typing import Any, Callable
 from crutchenv.model import ACTUATORS
 from crutchenv.solution import Solution, SolutionError
 
+from .executor import terminate_pool
 from .solve import Optimizer, SolveOptions
 
 INDEX_NAME = "index.csv"
@@ -867,7 +868,7 @@ def _run_pool(tasks: list[ChainTask], workers: int, collector: _Collector) -> No
                     collector.handle(r)
         _drain(results, collector)
     except BaseException:
-        _stop_pool(pool)
+        terminate_pool(pool)
         raise
     finally:
         if old_term is not None:
@@ -914,17 +915,6 @@ def _catch_sigint():
     finally:
         signal.signal(signal.SIGINT, old)
         _SIGINT["seen"] = False
-
-
-def _stop_pool(pool) -> None:
-    """Terminate the pool's worker processes (they ignore SIGINT)."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in procs:
-        proc.join(timeout=2.0)
-    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _run_dask(tasks: list[ChainTask], address: str, collector: _Collector) -> None:
