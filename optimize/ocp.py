@@ -55,6 +55,9 @@ class Bounds:
         [5.0, 3.0, 15.0, 20.0, 500 * _DEG]))
     qdd_max: float = 2000.0
     activation_margin: float = 0.0     # activations in [-margin, 1 + margin]
+    # Control reserve: excitations and activations at most this (None: 1), so that
+    # a feedback controller tracking the gait has authority left everywhere.
+    activation_ceiling: float | None = None
     duration: tuple[float, float] = (0.02, 2.0)
     # Longest mesh interval, s (None: no limit).  A phase of n intervals lasts at
     # most n * max_step: the stance contacts ring at a period of about 0.15 s,
@@ -329,12 +332,13 @@ class GaitProblem:
         # margin of 0.005 avoided that, but changed which local optima the
         # continuation paths reach: see the README).
         x_lo = np.concatenate([b.q_lo, -b.qd_max, np.full(6, -b.activation_margin)])
-        x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, 1 + b.activation_margin)])
+        top = 1.0 if b.activation_ceiling is None else b.activation_ceiling
+        x_hi = np.concatenate([b.q_hi, b.qd_max, np.full(6, top + b.activation_margin)])
         lo, hi = {}, {}
         N, P = self.N, len(self.phases)
         for name, cols, l, u in (("x", N + 1, x_lo, x_hi), ("x_mid", N, x_lo, x_hi),
-                                 ("u", N + 1, np.zeros(6), np.ones(6)),
-                                 ("u_mid", N, np.zeros(6), np.ones(6)),
+                                 ("u", N + 1, np.zeros(6), np.full(6, top)),
+                                 ("u_mid", N, np.zeros(6), np.full(6, top)),
                                  ("qdd", N + 1, np.full(5, -b.qdd_max), np.full(5, b.qdd_max)),
                                  ("qdd_mid", N, np.full(5, -b.qdd_max), np.full(5, b.qdd_max))):
             lo[name] = np.repeat(l[:, None], cols, axis=1)

@@ -50,7 +50,9 @@ class SolveOptions:
     friction law alone resist sliding, which lets a loaded point skate),
     ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
     None, the default, sets no such bound),
-    ``max_step`` (s, the longest mesh interval; None for no limit).
+    ``max_step`` (s, the longest mesh interval; None for no limit),
+    ``activation_ceiling`` (a control reserve: every excitation and activation
+    at most this, in (0, 1]; None: 1).
     Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``max_wall_time``
     (s per stage, None = unlimited), ``rate_weight``
     (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
@@ -69,6 +71,7 @@ class SolveOptions:
     max_slip: float | None = None
     max_slide: float | None = 0.005
     max_step: float | None = 0.1
+    activation_ceiling: float | None = None
     tol: float = 1e-6
     max_iter: int = 3000
     max_wall_time: float | None = None
@@ -91,6 +94,9 @@ class SolveOptions:
             raise ValueError(f"max_slide must be > 0 (m) or None, got {self.max_slide!r}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError(f"max_step must be > 0 (s) or None, got {self.max_step!r}")
+        if self.activation_ceiling is not None and not 0 < self.activation_ceiling <= 1:
+            raise ValueError(f"activation_ceiling must be in (0, 1] or None, got "
+                             f"{self.activation_ceiling!r}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 (s) or None, got {self.max_wall_time!r}")
         sequence(self.phases)
@@ -210,14 +216,16 @@ class Optimizer:
         model = model if model is not None else load_model(**options.model_kwargs())
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
-               options.max_slip, options.max_slide, options.max_step)
+               options.max_slip, options.max_slide, options.max_step,
+               options.activation_ceiling)
         if key != self._cache_key:
             t0 = time.perf_counter()
             phases = sequence(options.phases)
             problem = GaitProblem(model_functions(model), phases,
                                   intervals_per_phase(phases, options.nodes),
                                   method=options.method, p=options.p,
-                                  bounds=Bounds(max_step=options.max_step),
+                                  bounds=Bounds(max_step=options.max_step,
+                                                activation_ceiling=options.activation_ceiling),
                                   max_slip=options.max_slip,
                                   max_slide=options.max_slide)
             problem.build_time = time.perf_counter() - t0

@@ -179,3 +179,19 @@ def test_cli_multistart_refuses_cold_or_guess(tmp_path):
                              "--cold", "-o", str(tmp_path / "x.npz")],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and "--starts" in result.stderr
+
+
+def test_activation_ceiling_leaves_a_control_reserve(optimizer):
+    """A continuation of the shipped high gait to a ceiling of 0.95 holds every
+    excitation and activation below it, at a higher effort; a bad ceiling is refused."""
+    ref = load_reference("high")
+    options = SolveOptions.from_dict(ref.options)
+    walk = Continuation(optimizer, lambda s: None)
+    reserved = walk.walk(ref, lambda c: options.replace(activation_ceiling=c), 1.0, 0.95,
+                         "activation ceiling", (0.05, 0.05, 0.01))
+    assert reserved.success and reserved.options["activation_ceiling"] == 0.95
+    assert ref.act.max() > 0.99 and ref.u.max() > 0.99          # the shoulders saturate
+    assert reserved.act.max() <= 0.95 + 1e-6 and reserved.u.max() <= 0.95 + 1e-6
+    assert reserved.objective > ref.objective
+    with pytest.raises(ValueError, match="activation_ceiling"):
+        SolveOptions(activation_ceiling=1.5)

@@ -82,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--max-step", type=_slip, default=0.1, metavar="S",
                    help="longest mesh interval, s, or 'none' (default 0.1: keeps the stance "
                         "contact dynamics resolved on coarse meshes)")
+    g.add_argument("--activation-ceiling", type=float, default=None, metavar="C",
+                   help="control reserve: every excitation and activation at most C in "
+                        "(0, 1] (default none), so a tracking controller keeps authority")
     s = parser.add_argument_group("solver")
     s.add_argument("--guess", type=Path, default=None, metavar="NPZ",
                    help="warm-start from a saved solution (any speed, mesh or method)")
@@ -127,7 +130,8 @@ def options_from_args(args):
                         height=args.height, crutch_length=args.crutch_length,
                         **speed, p=args.p, nodes=args.nodes, method=args.method,
                         phases=args.phases, max_slip=args.max_slip,
-                        max_slide=args.max_slide, max_step=args.max_step, tol=args.tol,
+                        max_slide=args.max_slide, max_step=args.max_step,
+                        activation_ceiling=args.activation_ceiling, tol=args.tol,
                         max_iter=args.max_iter)
 
 
