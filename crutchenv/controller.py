@@ -116,6 +116,7 @@ import mujoco
 import numpy as np
 
 from . import model as _model
+from .atomic import replacing
 from .solution import Solution
 
 __all__ = ["GaitController", "Gains", "compute_gains", "clear_cache", "jacobians",
@@ -473,13 +474,11 @@ class Gains:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the gains as an ``.npz`` (atomically: a temporary file, renamed)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
         meta = {k: getattr(self, k) for k in self._SCALARS}
         meta.update(key=self.key, info=self.info)
-        np.savez(tmp, meta=np.array(json.dumps(meta)),
-                 **{k: getattr(self, k) for k in self._ARRAYS})
-        os.replace(tmp, path)
+        with replacing(path) as tmp:
+            np.savez(tmp, meta=np.array(json.dumps(meta)),
+                     **{k: getattr(self, k) for k in self._ARRAYS})
         return path
 
     @classmethod

@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import replacing
 from .solution import ANGLE_COORDS, CONTROL_NAMES, COORD_NAMES, Solution
 
 PHASE_COLOURS = {"crutch stance": "#1f5fbf", "foot stance": "#d9731a",
@@ -89,15 +89,9 @@ def save_figure(fig, path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"{path}: figures are written as PNG; give a name ending in .png")
-    path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp.png")
-    try:
+    with replacing(path) as tmp:
         fig.savefig(tmp, format="png", dpi=fig.dpi)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 import shutil
 import subprocess
 import sys
@@ -42,6 +41,7 @@ import mujoco
 import numpy as np
 
 from . import model as _model
+from .atomic import replacing
 from .solution import Solution
 
 BACKENDS = ("egl", "osmesa")
@@ -630,11 +630,6 @@ def find_ffmpeg() -> str:
     return exe
 
 
-def _temp_path(path: Path) -> Path:
-    """A hidden temporary file beside ``path`` with the same extension."""
-    return path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp{path.suffix}")
-
-
 def _peek(frames) -> tuple[np.ndarray, Iterator[np.ndarray]]:
     it = iter(frames)
     try:
@@ -690,15 +685,9 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
         raise ValueError(f"frame size {w}x{h} has an odd side: h264 with yuv420p needs even "
                          f"sizes; render at {w2}x{h2} instead")
     mediapy.set_ffmpeg(find_ffmpeg())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_path(path)
-    try:
-        extra = ["-preset", preset] if preset and codec in ("h264", "libx264") else []
+    extra = ["-preset", preset] if preset and codec in ("h264", "libx264") else []
+    with replacing(path) as tmp:
         _encode(mediapy, tmp, frames, (h, w), fps, codec, crf, extra)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

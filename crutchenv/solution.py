@@ -81,14 +81,15 @@ import math
 import os
 import platform
 import re
-import secrets
 import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+
+from .atomic import write_file
 
 FORMAT_VERSION = 1
 FORMAT_KIND = "crutchgait.solution"
@@ -227,45 +228,6 @@ def _check_unit_interval(name: str, arr: np.ndarray, cols: Sequence[str],
         raise SolutionError(
             f"{name}[{i}, {j}] = {arr[i, j]!r} ({cols[j]}, node {i}) is outside [0, 1]"
         )
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None]) -> None:
-    """Write a file atomically: temp file in the same directory, fsync, rename.
-
-    ``write`` receives a binary file object. On any failure the temporary file
-    is removed and an existing file at ``path`` is left untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Best-effort fsync of a directory so the rename is durable."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def package_versions(
@@ -750,7 +712,7 @@ class Solution:
         arrays = {k: getattr(self, k) for k in _ARRAY_KEYS}
         arrays.update({_EXTRA_PREFIX + k: v for k, v in self.extra.items()})
         arrays["meta"] = np.array(_json_dumps(self._meta()))
-        _atomic_write(path, lambda f: np.savez(f, **arrays))
+        write_file(path, lambda f: np.savez(f, **arrays))
         return path
 
     @classmethod
@@ -869,7 +831,7 @@ def _write_table(path: Path, header: list[str], table: np.ndarray, sep: str) -> 
     buf.write("\n".join(header) + "\n")
     np.savetxt(buf, table, fmt="%.17g", delimiter=sep)
     data = buf.getvalue().encode("utf-8")
-    _atomic_write(path, lambda f: f.write(data))
+    write_file(path, lambda f: f.write(data))
     return path
 
 

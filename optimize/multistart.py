@@ -42,7 +42,8 @@ from typing import Callable
 import numpy as np
 
 from crutchenv.references import NAMES, reference_path
-from crutchenv.solution import Solution, SolutionError, _atomic_write
+from crutchenv.atomic import write_json, write_text
+from crutchenv.solution import Solution, SolutionError
 
 from .executor import map_tasks
 from .guess import GuessVariant
@@ -290,8 +291,7 @@ def _write_table(path: Path, rows, best, options, seed) -> Path:
                             lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic_write(path, lambda f: f.write(buf.getvalue().encode()))
+    write_text(path, buf.getvalue())
     doc = {"options": options.to_dict(), "seed": seed, "starts": rows}
-    _atomic_write(path.with_suffix(".json"),
-                  lambda f: f.write(json.dumps(_plain(doc), indent=1).encode()))
+    write_json(path.with_suffix(".json"), _plain(doc), indent=1)
     return path

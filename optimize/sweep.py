@@ -47,7 +47,6 @@ import os
 import pickle
 import queue as queue_mod
 import re
-import secrets
 import signal
 import sys
 import threading
@@ -58,6 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from crutchenv.atomic import write_text
 from crutchenv.model import ACTUATORS
 from crutchenv.solution import Solution, SolutionError
 
@@ -560,16 +560,7 @@ def write_index(path: Path, axes: list[str], rows: list[dict]) -> None:
     writer.writerow(cols)
     for row in rows:
         writer.writerow([_cell(row.get(c)) for c in cols])
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_text(path, buf.getvalue())
 
 
 def read_index(path: str | os.PathLike) -> tuple[list[str], list[dict]]:

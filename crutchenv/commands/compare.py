@@ -21,10 +21,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import json
-    import os
-    import tempfile
-
+    from crutchenv.atomic import write_json
     from crutchenv.features import format_table, gait_features
     from crutchenv.solution import Solution
 
@@ -35,10 +32,6 @@ def run(args) -> int:
     features = [gait_features(s) for s in solutions]
     print(format_table(features, labels))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=args.json.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(dict(zip(labels, features)), f, indent=2)
-        os.replace(tmp, args.json)
+        write_json(args.json, dict(zip(labels, features)), indent=2)
         print(f"wrote {args.json}")
     return 0

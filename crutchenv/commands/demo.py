@@ -111,9 +111,8 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
 
 def _validate(case, solution, path: Path, force: bool) -> dict:
     import json
-    import os
-    import tempfile
 
+    from crutchenv.atomic import write_json
     from optimize.validate import format_report, validate, verdict
     out = path.with_suffix(".validation.json")
     if out.exists() and not force and out.stat().st_mtime >= path.stat().st_mtime:
@@ -124,10 +123,7 @@ def _validate(case, solution, path: Path, force: bool) -> dict:
             return report
     report = validate(solution, closed_loop_cycles=CLOSED_LOOP_CYCLES)
     print(format_report(report))
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(report, f, indent=2, default=float)
-    os.replace(tmp, out)
+    write_json(out, report, indent=2, default=float)
     _say(f"{case}: {report['verdict']} -> {out}")
     return report
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import secrets
 from pathlib import Path
 
 # (key, axis label, file stem)
@@ -120,14 +119,10 @@ def _plot(ax, rows, key, x_axis, line_axis, xpos, numeric, label_y) -> None:
 
 
 def _save(fig, path: Path) -> Path:
-    """Write a figure as PNG atomically (temp file in the same folder, rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp.png")
-    try:
+    """Write a figure as PNG atomically (crutchenv.atomic)."""
+    from crutchenv.atomic import replacing
+    with replacing(path) as tmp:
         fig.savefig(tmp, format="png", dpi=fig.dpi)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -27,10 +27,11 @@ import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import mujoco
+
+from ..atomic import replacing
 
 SOURCE_DIR = Path(__file__).resolve().parent
 SOURCES = ("common.h", "muscle.c", "shoulder.c", "contact.c", "joint_passive.c", "register.c")
@@ -139,31 +140,29 @@ def build(force: bool = False, verbose: bool = False) -> Path:
             "(pip install --force-reinstall 'mujoco>=4.0.1,<4.1')"
         )
     libmujoco = mujoco_library()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
+    with replacing(target) as tmp:
+        _compile(compiler, include, libmujoco, tmp, verbose)
+    return target
+
+
+def _compile(compiler: str, include: Path, libmujoco: Path, out: Path, verbose: bool) -> None:
+    """One compiler call building the plugin library into `out`."""
     cmd = [
         compiler, "-shared", "-fPIC", "-O2", "-std=c11", "-Wall",
         f"-I{include}",
         *[str(SOURCE_DIR / s) for s in SOURCES if s.endswith(".c")],
         f"-L{libmujoco.parent}", f"-l:{libmujoco.name}", f"-Wl,-rpath,{libmujoco.parent}",
-        "-lm", "-o", tmp,
+        "-lm", "-o", str(out),
     ]
     if verbose:
         print(" ".join(cmd))
-    try:
-        result = subprocess.run(cmd, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise PluginError(
-                f"compiling the crutchgait plugins failed ({compiler}, exit "
-                f"{result.returncode}):\n{result.stderr.strip()}\n"
-                "Check that the compiler works and that the mujoco wheel is complete."
-            )
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return target
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise PluginError(
+            f"compiling the crutchgait plugins failed ({compiler}, exit "
+            f"{result.returncode}):\n{result.stderr.strip()}\n"
+            "Check that the compiler works and that the mujoco wheel is complete."
+        )
 
 
 def registered_plugins() -> list[str]:
