@@ -26,8 +26,8 @@ from pathlib import Path
 
 import mujoco
 
-from crutchenv import perturb as pt
-from crutchenv.commands.perturb import per_phase, run_battery
+from crutchenv import battery as pt
+from crutchenv.battery import per_phase, run_battery
 from crutchenv.controller import GaitController, clear_cache, compute_gains
 from crutchenv.env import DEFAULT_PHYSICS
 from crutchenv.references import data_dir

@@ -34,7 +34,7 @@ import numpy as np
 from crutchenv import references
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
-from crutchenv.perturb import _env_kwargs
+from crutchenv.battery import _env_kwargs
 from crutchenv.replay import replay
 from crutchenv.solution import Solution
 

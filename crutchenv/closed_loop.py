@@ -98,7 +98,7 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
             differs from the environment's control step.
     """
     from .env import CrutchGaitEnv
-    from .perturb import _env_kwargs
+    from .battery import _env_kwargs
 
     if not isinstance(solution, Solution):
         solution = Solution.load(solution)

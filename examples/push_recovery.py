@@ -7,7 +7,7 @@ periodic LQR controller of ``crutchenv.controller`` walks for 20 cycles) in
 ``CrutchGait-v0`` at the default physics; one unperturbed cycle, then a push of the given impulse
 (N s, forward +, backward -, over 0.1 s on the trunk) starting at the given gait
 phase, then more cycles.  Survived: the body did not fall and still walked half
-a stride in the last cycle (``crutchenv.perturb.run_trial``).  The trials run in
+a stride in the last cycle (``crutchenv.battery.run_trial``).  The trials run in
 parallel, one process per core.
 
     python examples/push_recovery.py           # 10 phases x 10 impulses, 2 cycles after
@@ -24,10 +24,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _gallery import arguments  # noqa: E402
 
-from crutchenv.commands.perturb import run_battery  # noqa: E402
+from crutchenv.battery import run_battery  # noqa: E402
 from crutchenv.controller import GaitController  # noqa: E402
 from crutchenv.env import ACCURATE_PHYSICS  # noqa: E402
-from crutchenv.perturb import Trial, phase_midpoints  # noqa: E402
+from crutchenv.battery import Trial, phase_midpoints  # noqa: E402
 from crutchenv.references import reference_path  # noqa: E402
 from crutchenv.solution import Solution  # noqa: E402
 

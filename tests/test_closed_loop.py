@@ -138,7 +138,7 @@ def test_validate_closed_loop_bad_input(first_gait):
 # ----------------------------------------------------------------------------- battery
 
 def test_battery_survival_per_phase():
-    from crutchenv.commands.perturb import per_phase, summarize
+    from crutchenv.battery import per_phase, summarize
     res = [{"kind": "push", "direction": d, "phase_name": p, "impulse_Ns": j, "survived": ok,
             "name": f"{d}{p}{j}"}
            for p, rows in (("a", ((5, True, True), (10, True, False))),

@@ -22,9 +22,10 @@ from crutchenv.controller import (NS, GaitController, Gains, box_qp, clear_cache
                                   compute_gains, expm, model_for_reference)
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
 from crutchenv.env import default_reference_path
-from crutchenv.perturb import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
-                              BATTERY_STEPS, SETTLE_CYCLES, Push, battery_trials,
-                              largest_push_survived, run_trial)
+from crutchenv.battery import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
+                               BATTERY_STEPS, SETTLE_CYCLES, battery_trials,
+                               largest_push_survived, run_trial)
+from crutchenv.perturb import Push
 from crutchenv.references import load_reference
 from crutchenv.solution import Solution
 

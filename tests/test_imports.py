@@ -145,3 +145,18 @@ def test_register_envs_is_idempotent_and_the_hook_leaves():
         """)
     assert report["hooked"] and report["hook_left"] and not report["in_meta_path"]
     assert report["registered"] and not report["env"] and not report["plugins_loaded"]
+
+
+def test_perturbations_sit_below_the_environment():
+    """crutchenv.perturb (pushes, grounds, wrappers) imports no environment and no
+    battery; the battery sits above the environment (issue 15: no import circle)."""
+    report = _run("""
+        import crutchenv.perturb
+        report(battery="crutchenv.battery" in sys.modules)
+        """)
+    assert not report["env"] and not report["battery"], report
+    report = _run("""
+        import crutchenv.battery
+        report(battery=True)
+        """)
+    assert report["env"], report

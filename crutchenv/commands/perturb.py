@@ -72,101 +72,10 @@ def add_arguments(parser) -> None:
 
 # ----------------------------------------------------------------------------- workers
 
-_WORKER: dict = {}
-
-
-def _init_worker(solutions: dict, controllers: dict, physics: dict, cycles: int) -> None:
-    """Give a worker process the solutions and their controllers (once)."""
-    _WORKER.update(solutions=solutions, controllers=controllers, physics=physics,
-                   cycles=cycles)
-
-
-def _run_one(task):
-    """Run trial ``task = (label, index, trial)`` in a worker; (label, index, result)."""
-    from crutchenv.perturb import run_trial
-    label, index, trial = task
-    result = run_trial(_WORKER["solutions"][label], trial, _WORKER["controllers"][label],
-                       _WORKER["physics"], cycles=_WORKER["cycles"])
-    return label, index, result
-
-
-def run_battery(solutions: dict, trials: dict, controllers: dict, physics: dict,
-                cycles: int, workers: int, progress=None) -> dict:
-    """Run every trial of every solution; {label: [result, ...]} in trial order.
-
-    ``solutions``, ``trials`` (lists of Trial) and ``controllers`` are keyed by
-    label; ``workers`` > 1 uses a process pool (each worker gets the solutions
-    and controllers once); ``progress(done, total, label, result)`` is called
-    after each trial."""
-    tasks = [(label, i, trial) for label in solutions for i, trial in enumerate(trials[label])]
-    results = {label: [None] * len(trials[label]) for label in solutions}
-    done = 0
-
-    def record(label, i, result):
-        nonlocal done
-        results[label][i] = result
-        done += 1
-        if progress is not None:
-            progress(done, len(tasks), label, result)
-
-    if workers <= 1:
-        _init_worker(solutions, controllers, physics, cycles)
-        for task in tasks:
-            record(*_run_one(task))
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        ctx = multiprocessing.get_context("spawn" if sys.platform == "darwin" else "fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                 initializer=_init_worker,
-                                 initargs=(solutions, controllers, physics, cycles)) as pool:
-            futures = [pool.submit(_run_one, task) for task in tasks]
-            for fut in as_completed(futures):
-                record(*fut.result())
-    return results
-
-
-# ----------------------------------------------------------------------------- tables
-
 def _labels(paths: list[Path]) -> list[str]:
     """Short unique labels for the solution files (their stems, else the paths)."""
     stems = [p.stem for p in paths]
     return stems if len(set(stems)) == len(stems) else [str(p) for p in paths]
-
-
-def per_phase(results: list[dict]) -> dict:
-    """{phase name: {"trials", "survived", "largest_forward_Ns",
-    "largest_backward_Ns"}} over the push trials, phases in gait order."""
-    from crutchenv.perturb import largest_push_survived
-    largest = largest_push_survived(results)
-    out: dict = {}
-    for r in results:
-        if r["kind"] != "push":
-            continue
-        row = out.setdefault(r["phase_name"], {"trials": 0, "survived": 0})
-        row["trials"] += 1
-        row["survived"] += bool(r["survived"])
-    for name, row in out.items():
-        row["largest_forward_Ns"] = largest.get(("forward", name), 0.0)
-        row["largest_backward_Ns"] = largest.get(("backward", name), 0.0)
-    return out
-
-
-def summarize(results: list[dict]) -> dict:
-    """Counts, the largest pushes survived, survival per phase and the
-    step/weakness outcomes."""
-    from crutchenv.perturb import largest_push_survived
-    largest = largest_push_survived(results)
-    return {
-        "per_phase": per_phase(results),
-        "trials": len(results),
-        "survived": sum(r["survived"] for r in results),
-        "baseline_survived": next((r["survived"] for r in results if r["kind"] == "baseline"),
-                                  None),
-        "largest_push_survived_Ns": {f"{d} @ {p}": v for (d, p), v in sorted(largest.items())},
-        "steps": {r["name"]: r["survived"] for r in results if r["kind"] == "step"},
-        "weakness": {r["name"]: r["survived"] for r in results if r["kind"] == "weakness"},
-    }
 
 
 def _mark(r: dict | None) -> str:
@@ -196,7 +105,7 @@ def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> No
                                    for label in labels), file=out)
     print(file=out)
     print("largest push survived (N s; every smaller one survived too)", file=out)
-    from crutchenv.perturb import largest_push_survived
+    from crutchenv.battery import largest_push_survived, per_phase
     largest = {label: largest_push_survived(results[label]) for label in labels}
     keys: list = []
     for label in labels:
@@ -256,7 +165,8 @@ def _impulses(text: str | None):
 
 
 def run(args) -> int:
-    from crutchenv import perturb as pt
+    from crutchenv import battery as pt
+    from crutchenv.battery import run_battery, summarize
     from crutchenv.controller import GaitController
     from crutchenv.env import CONTROL_PERIOD, DEFAULT_PHYSICS, FAST_PHYSICS
     from crutchenv.solution import Solution
