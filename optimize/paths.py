@@ -33,7 +33,7 @@ import numpy as np
 from crutchenv.references import NAMES, SETTINGS, reference_path
 from crutchenv.solution import Solution
 
-from .solve import Optimizer, SolveOptions, Start, same_layout
+from .solve import Optimizer, SolveOptions, Start
 
 # Continuation steps (see Continuation): the first step, the largest, the smallest.
 SPEED_STEPS = (0.05, 0.1, 0.05 / 8)          # m/s
@@ -83,7 +83,7 @@ def target_strength(options: SolveOptions) -> float | None:
     return float(arr[0]) if np.all(arr == arr[0]) else None
 
 
-def _with_strength(options: SolveOptions, strength: float | None) -> SolveOptions:
+def with_strength(options: SolveOptions, strength: float | None) -> SolveOptions:
     """`options` with one hip strength for all muscles (0 is high SCI, 1 low SCI);
     None keeps the options' own strengths."""
     if strength is None:
@@ -142,19 +142,23 @@ class Continuation:
         """
         first, largest, smallest = steps
         points = [(start, solution)]
+
+        def accept(value, trial):
+            points.append((value, trial))
+            if visit is not None:
+                visit(value, trial)
+
         size = min(first, abs(target - start))
         while not math.isclose(points[-1][0], target, abs_tol=1e-12):
             current = points[-1][0]
             value = current + math.copysign(min(size, abs(target - current)), target - current)
             options = make(value)
             trial = self.step(options, points[-1][1], f"{label} {value:.4f}",
-                              start=self._predict(points, value, options))
+                              start=self._predict(points, value))
             why = (f"failed ({trial.status})" if not trial.success
                    else self._jump(points, value, trial.objective, label))
             if why is None:
-                points.append((value, trial))
-                if visit is not None:
-                    visit(value, trial)
+                accept(value, trial)
                 if trial.iterations <= EASY_ITERATIONS:
                     size = min(size * GROW, largest)
                 continue
@@ -167,9 +171,7 @@ class Continuation:
                 return trial
             self._event(label, value, why, "accepted at the smallest step: the branch "
                         "may fold or end here; J is an upper bound past this point")
-            points.append((value, trial))
-            if visit is not None:
-                visit(value, trial)
+            accept(value, trial)
         return points[-1][1]
 
     def _event(self, label: str, value: float, why: str, action: str) -> None:
@@ -177,14 +179,17 @@ class Continuation:
                             "action": action})
         self.say(f"path: {label} {value:.4f}: {why}; step {action}")
 
-    def _predict(self, points, value: float, options: SolveOptions) -> Start | None:
-        """Secant extrapolation of the last two converged primal-dual points."""
+    @staticmethod
+    def _predict(points, value: float) -> Start | None:
+        """Secant extrapolation of the last two converged primal-dual points (a
+        walk changes one parameter, never the mesh: the next problem has the
+        layout the last point was solved on; Optimizer.solve checks the size)."""
         if len(points) < 2:
             return None
         (s0, a), (s1, b) = points[-2], points[-1]
         keys = ("nlp_w", "nlp_lam_x", "nlp_lam_g")
-        problem = self.optimizer.problem(options)
-        if not all(same_layout(problem, p) for p in (a, b)):
+        layouts = [p.diagnostics.get("nlp_layout") for p in (a, b)]
+        if not all(k in p.extra for p in (a, b) for k in keys) or layouts[0] != layouts[1]:
             return None
         r = (value - s1) / (s1 - s0)
         w, lx, lg = (b.extra[k] + r * (b.extra[k] - a.extra[k]) for k in keys)
@@ -246,12 +251,12 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     strength = target_strength(options)
     solution = _start(options, strength, references, start, optimizer, path)
     start_strength = target_strength(SolveOptions.from_dict(solution.options))
-    base = _with_strength(options.replace(speed=solution.options["speed"]), start_strength)
+    base = with_strength(options.replace(speed=solution.options["speed"]), start_strength)
     if solution.success and solution.options != base.to_dict():
         solution = path.step(base, solution, "re-solve with the requested settings")
     if solution.success and None not in (strength, start_strength) and strength != start_strength:
         v = solution.options["speed"]
-        solution = path.walk(solution, lambda s: _with_strength(options.replace(speed=v), s),
+        solution = path.walk(solution, lambda s: with_strength(options.replace(speed=v), s),
                              start_strength, strength, "hip strength", STRENGTH_STEPS)
     if solution.success:
         solution = path.walk(solution, lambda v: options.replace(speed=v),
@@ -293,7 +298,7 @@ def _start(options: SolveOptions, strength: float | None, references, start,
                      f"({first.options['speed']} m/s)")
             return first
     ref = SolveOptions(**SETTINGS[nearest])
-    cold = _with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
+    cold = with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
     path.say(f"path: cold solve of {nearest} SCI at {ref.speed} m/s from the key-pose guess")
     solution = optimizer.solve(cold)
     path.say(f"path: cold solve: {solution.status} ({solution.iterations} it, "

@@ -146,7 +146,8 @@ class Start:
     """A primal-dual starting point in a problem's (scaled) variable layout.
 
     ``w``: the decision vector; ``lam_x``/``lam_g``: bound and constraint
-    multipliers (None: IPOPT estimates them); ``how``: a few words for the log.
+    multipliers (None: none, they start at 0 and the bound multipliers at the
+    warm-start push); ``how``: a few words for the log.
     """
     w: np.ndarray
     lam_x: np.ndarray | None = None
@@ -278,6 +279,9 @@ class Optimizer:
             stages = [("feasibility", 0.0, options.rate_weight),
                       ("effort", 1.0, options.final_rate_weight)]
         else:
+            if np.shape(start.w) != (problem.nw,):
+                raise ValueError(f"the start has {np.size(start.w)} variables, the problem "
+                                 f"{problem.nw}: a start belongs to one mesh and method")
             w = np.clip(start.w, lbw, ubw)
             lam = None if start.lam_x is None else (start.lam_x, start.lam_g)
             warm = True
@@ -379,10 +383,9 @@ def warm_start(problem: GaitProblem, guess: Solution, speed: float) -> Start:
 
     A solution of the same NLP layout (mesh, method, phases, constraint groups)
     that kept its primal-dual point (``extra["nlp_w"]``, ``nlp_lam_x``,
-    ``nlp_lam_g``) gives it back exactly (at another speed, the forward position
-    and velocity scaled by the speed ratio); any other solution is interpolated
-    in phase-normalized time (:func:`warm_values`), its multipliers too where the
-    layouts are compatible (:func:`interpolated_multipliers`).
+    ``nlp_lam_g``) gives it back exactly, also at another speed; any other
+    solution is interpolated in phase-normalized time (:func:`warm_values`) and
+    starts without multipliers.
     """
     if same_layout(problem, guess):
         # As it is, also at another speed: scaling the forward motion to the new

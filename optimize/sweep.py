@@ -381,7 +381,7 @@ def continue_from(neighbour: Solution, options: SolveOptions, optimizer: Optimiz
     """`options` reached from a converged neighbour case: by branch-following
     continuation (:class:`optimize.paths.Continuation`) when the two differ in the
     speed or in one hip strength alone, else by one warm start."""
-    from .paths import (SPEED_STEPS, STRENGTH_STEPS, Continuation, _with_strength,
+    from .paths import (SPEED_STEPS, STRENGTH_STEPS, Continuation, with_strength,
                         target_strength)
     base = SolveOptions.from_dict(neighbour.options)
     walk = Continuation(optimizer, lambda s: None)
@@ -394,7 +394,7 @@ def continue_from(neighbour: Solution, options: SolveOptions, optimizer: Optimiz
         solution = walk.walk(neighbour, lambda v: options.replace(speed=v), base.speed,
                              options.speed, "speed", SPEED_STEPS)
     elif base.speed == options.speed and None not in (s0, s1) and s0 != s1:
-        solution = walk.walk(neighbour, lambda v: _with_strength(options, v), s0, s1,
+        solution = walk.walk(neighbour, lambda v: with_strength(options, v), s0, s1,
                              "hip strength", STRENGTH_STEPS)
     else:
         return optimizer.solve(options, guess=neighbour)

@@ -86,16 +86,17 @@ def _mark(r: dict | None) -> str:
     return f"fell {r['cycles_walked']:.1f}" if r["fell"] else "stalled"
 
 
+def _union(groups) -> list:
+    """The items of several iterables, each once, in order of first appearance."""
+    return list(dict.fromkeys(item for group in groups for item in group))
+
+
 def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> None:
     """Every trial (rows) by solution (columns), then the largest pushes and
     the survival per phase; to ``out`` (default: the current ``sys.stdout``)."""
     if out is None:
         out = sys.stdout       # looked up now: a default bound at import goes stale
-    names: list[str] = []
-    for label in labels:
-        for t in trials[label]:
-            if t.name not in names:
-                names.append(t.name)
+    names = _union([t.name for t in trials[label]] for label in labels)
     by_name = {label: {r["name"]: r for r in results[label]} for label in labels}
     w = max(len(n) for n in names) + 2
     cw = max(12, *(len(label) + 2 for label in labels))
@@ -107,11 +108,7 @@ def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> No
     print("largest push survived (N s; every smaller one survived too)", file=out)
     from crutchenv.battery import largest_push_survived, per_phase
     largest = {label: largest_push_survived(results[label]) for label in labels}
-    keys: list = []
-    for label in labels:
-        for k in largest[label]:
-            if k not in keys:
-                keys.append(k)
+    keys = _union(largest[label] for label in labels)
     kw = max([len(f"{d} @ {p}") for d, p in keys] + [10]) + 2
     print("push".ljust(kw) + "".join(label.rjust(cw) for label in labels), file=out)
     for d, p in sorted(keys, key=lambda k: (k[0] != "forward", keys.index(k))):
@@ -121,11 +118,7 @@ def print_tables(labels: list[str], trials: dict, results: dict, out=None) -> No
     print(file=out)
     print("pushes survived per phase (largest forward / backward, N s)", file=out)
     phases = {label: per_phase(results[label]) for label in labels}
-    order: list = []
-    for label in labels:
-        for name in phases[label]:
-            if name not in order:
-                order.append(name)
+    order = _union(phases[label] for label in labels)
     pw = max([len(n) for n in order] + [10]) + 2
     cw2 = max(cw, 18)
     print("phase".ljust(pw) + "".join(label.rjust(cw2) for label in labels), file=out)
