@@ -135,6 +135,11 @@ def test_pool_runs_the_grid(pool_run):
     # continuation: first case of a chain from the default path, then down the strengths
     assert rows["hip_strength=1_speed=0.7"]["warm_start"] == "default-path"
     assert rows["hip_strength=0.5_speed=0.7"]["warm_start"] == "hip_strength=0.75_speed=0.7"
+    # ... by branch-following continuation in the strength, as the sweep's path log says
+    walked = Solution.load(spec.output / rows["hip_strength=0.5_speed=0.7"]["file"])
+    steps = walked.diagnostics["path"]
+    assert steps and all("hip strength" in s for s in steps), steps
+    assert walked.options["hip_strength"] == 0.5
     # weaker hips cost more effort
     assert rows["hip_strength=0.5_speed=0.6"]["objective"] > \
         rows["hip_strength=1_speed=0.6"]["objective"]
