@@ -74,7 +74,7 @@ def test_ctrl_c_while_rendering_exits_130_and_writes_nothing(tmp_path):
     exit 130, no video and no temporary file left."""
     out = tmp_path / "v.mp4"
     proc = subprocess.Popen(CLI + ["video", str(DATA / "low.npz"), "-o", str(out),
-                                   "--cycles", "50", "--width", "320", "--height", "240"],
+                                   "--cycles", "50", "--size", "320x240"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
     # wait until the encoder's temporary file exists: rendering is under way

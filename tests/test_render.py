@@ -274,8 +274,8 @@ def test_figure_and_video_commands(tmp_path, solution_file):
     assert (tmp_path / "fig" / "strobe.png").exists()
     assert (tmp_path / "fig" / "plots.png").exists()
     res = subprocess.run(cmd + ["video", str(solution_file), "-o", str(tmp_path / "v.mp4"),
-                                "--cycles", "0.25", "--fps", "12", "--width", "96",
-                                "--height", "64", "--no-grf"],
+                                "--cycles", "0.25", "--fps", "12", "--size", "96x64",
+                                "--no-grf"],
                          capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
     import mediapy

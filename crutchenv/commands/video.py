@@ -13,7 +13,20 @@ Examples:
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    """``WxH`` (pixels) as (width, height)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT in pixels, e.g. "
+                                         f"640x480; got {text!r}") from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"size must be at least 16x16 pixels, got {text!r}")
+    return w, h
 
 
 def add_arguments(parser) -> None:
@@ -23,8 +36,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--cycles", type=float, default=2.0,
                         help="gait cycles to show (default 2; fractions allowed)")
     parser.add_argument("--fps", type=float, default=30.0, help="frames per second (30)")
-    parser.add_argument("--width", type=int, default=640, help="frame width, px (640)")
-    parser.add_argument("--height", type=int, default=480, help="frame height, px (480)")
+    parser.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                        help="frame size, pixels (default 640x480)")
     parser.add_argument("--slowmo", type=float, default=1.0,
                         help="slow-motion factor, e.g. 2 = half speed (default 1)")
     parser.add_argument("--no-grf", action="store_true",
@@ -49,7 +62,7 @@ def run(args) -> int:
     out = args.output or Path("videos") / f"{args.solution.stem}.mp4"
     render.check_backend()
     render.find_ffmpeg()
-    width, height, note = render.even_size(args.width, args.height)
+    width, height, note = render.even_size(*args.size)
     if note:
         print(f"note: {note}")
     start = time.perf_counter()
