@@ -26,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from crutchenv.body import Body
 from crutchenv.references import NAMES, load_reference
 from crutchenv.solution import Solution
 from optimize.solve import Optimizer, SolveOptions
@@ -100,19 +101,19 @@ def main() -> None:
         rows.append(_row("crutchgait optimize --speed 1.0 (command)", sol, t, TARGETS["path"],
                          f"{met_J} (<= {PATH_J_TARGET}); cycle {sol.cycle_time:.2f} s"))
         _print(rows[-1:])
-    cold, t = _timed(make().solve, SolveOptions(sci="low"))
+    cold, t = _timed(make().solve, SolveOptions(Body(sci="low")))
     stages = "+".join(str(s["iterations"]) for s in cold.diagnostics["stages"])
     rows.append(_row("low SCI cold from the key-pose guess", cold, t, TARGETS["cold"],
                      f"stages {stages} iterations"))
     _print(rows[-1:])
-    hs, t = _timed(make().solve, SolveOptions(sci="low", method="hermite-simpson"),
+    hs, t = _timed(make().solve, SolveOptions(Body(sci="low"), method="hermite-simpson"),
                    guess=load_reference("low"))
     rows.append(_row("hermite-simpson, warm from low.npz", hs, t))
     _print(rows[-1:])
     if args.multistart:
         from optimize.multistart import multistart
         with tempfile.TemporaryDirectory() as tmp:
-            res, t = _timed(multistart, SolveOptions(sci="low"), starts=16, seed=0,
+            res, t = _timed(multistart, SolveOptions(Body(sci="low")), starts=16, seed=0,
                             folder=tmp, workers=2, printer=lambda s: None)
         ms = res.best.diagnostics["multistart"]
         rows.append(_row("multistart, 16 starts + shipped, 2 workers", res.best, t,

@@ -34,7 +34,6 @@ import numpy as np
 from crutchenv import references
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
-from crutchenv.battery import _env_kwargs
 from crutchenv.replay import replay
 from crutchenv.solution import Solution
 
@@ -65,7 +64,7 @@ def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window
 
 def closed_loop(solution: Solution, controller: GaitController, physics: dict):
     """One cycle under the controller: (qpos (K, 5), forces (K, 4), fell)."""
-    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **_env_kwargs(solution),
+    env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
                         **physics)     # the body the gait was solved for (sci, ...)
     env.reset(seed=0)
     controller.reset()

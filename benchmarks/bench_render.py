@@ -79,7 +79,7 @@ def main() -> None:
     args = ap.parse_args()
 
     sol = Solution.load(args.solution) if args.solution else synthetic_solution()
-    model = crutchenv.model.load_model_for(sol)
+    model = crutchenv.model.load_model(sol.body)
     fps = 30.0
     cycles = args.frames / (fps * sol.cycle_time)
     w, h = args.width, args.height

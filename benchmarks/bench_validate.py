@@ -51,7 +51,7 @@ def main() -> None:
         solution = Optimizer(print_every=0).solve(SolveOptions(nodes=100))
         print(f"solved the reference case (cold, 100 nodes): {time.perf_counter() - t0:.1f} s, "
               f"{solution.status}")
-    model = load_model(**solution.model_kwargs())
+    model = load_model(solution.body)
     print(f"solution: {solution.n_nodes} nodes, {solution.options.get('method')}, cycle "
           f"{solution.cycle_time:.3f} s")
     print(f"{'what':<28}{'wall s':>9}{'cpu s':>9}")

@@ -9,7 +9,9 @@ call :func:`crutchenv.plugins.load` first.
 ``CrutchGait-v0`` is registered with Gymnasium by a string entry point (see
 :mod:`crutchenv.registration`).  Main entry points:
 
-- :func:`load_model` -- the compiled MuJoCo model for an SCI level and body.
+- :class:`Body` -- who walks on what: SCI level or hip strengths, mass, height,
+  crutch length, ground, contact (the one spelling of a model's body).
+- :func:`load_model` -- the compiled MuJoCo model of a Body.
 - :func:`model_parameters` -- every parameter of a compiled model.
 - :func:`show` -- a solution's gait as a video inline in Jupyter (``crutchenv.notebook``).
 - :func:`plugin_error` -- None if the plugins build and load, else why not.
@@ -38,6 +40,7 @@ except (RuntimeError, AttributeError, OSError) as _exc:
         os.environ["MUJOCO_GL"] = _requested
 
 from . import plugins  # noqa: E402
+from .body import Body  # noqa: E402
 from .model import (ACTUATORS, JOINTS, MUSCLES, SITES, load_model, load_spec,  # noqa: E402
                     model_parameters, mjcf_path, plugin_outputs, plugin_state_layout)
 from .registration import register_when_imported as _register_when_imported  # noqa: E402
@@ -62,7 +65,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ACTUATORS", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
+__all__ = ["ACTUATORS", "Body", "JOINTS", "MUSCLES", "SITES", "load_model", "load_spec",
            "model_parameters", "mjcf_path", "plugin_error", "plugin_outputs",
            "plugin_state_layout", "plugins"]
 __version__ = "0.1.0"

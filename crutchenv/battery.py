@@ -23,10 +23,9 @@ import math
 import sys
 from dataclasses import dataclass
 
-import numpy as np
-
 from .env import CrutchGaitEnv
 from .perturb import Push, ground_step
+from .state import set_state
 
 BATTERY_IMPULSES = (5.0, 10.0, 20.0, 40.0, 80.0)   # N s, on the trunk, over PUSH_DURATION
 BATTERY_STEPS = (0.02, -0.02, 0.05, -0.05)         # m, step up (+) / down (-)
@@ -75,9 +74,8 @@ def phase_midpoints(solution) -> list[tuple[str, float]]:
 
 
 def _is_full_strength_low(solution) -> bool:
-    opts = solution.options or {}
-    hs = opts.get("hip_strength")
-    return opts.get("sci", "low") == "low" and (hs is None or np.all(np.asarray(hs) == 1.0))
+    body = solution.body
+    return body.sci == "low" and all(s == 1.0 for s in body.strengths.values())
 
 
 def battery_trials(solution, impulses=BATTERY_IMPULSES, step_heights=BATTERY_STEPS,
@@ -107,26 +105,13 @@ def battery_trials(solution, impulses=BATTERY_IMPULSES, step_heights=BATTERY_STE
     return out
 
 
-def _env_kwargs(solution) -> dict:
-    """CrutchGaitEnv arguments for the body a gait was solved for."""
-    opts = solution.options or {}
-    kw = {"sci": opts.get("sci", "low"), "hip_strength": opts.get("hip_strength")}
-    for key, arg in (("mass", "mass"), ("height", "body_height"),
-                     ("crutch_length", "crutch_length")):
-        if opts.get(key) is not None:
-            kw[arg] = opts[key]
-    return kw
-
-
 def _tip_x_at_start(solution) -> float:
     """The crutch tips' x (m) at the gait's first node (its crutch strike)."""
     import mujoco
     from . import model as _model
-    m = _model.load_model(**{k if k != "body_height" else "height": v
-                             for k, v in _env_kwargs(solution).items()})
+    m = _model.load_model(solution.body)
     d = mujoco.MjData(m)
-    x = solution.x[0]
-    d.qpos[:], d.qvel[:], d.act[:] = x[:5], x[5:10], x[10:]
+    set_state(d, solution.x[0])
     mujoco.mj_forward(m, d)
     return float(d.site("crutch_tip").xpos[0])
 
@@ -148,20 +133,20 @@ def run_trial(solution, trial: Trial, controller, physics: dict | None = None,
     t0 = _time.perf_counter()
     physics = dict(physics or {})
     T, stride = float(solution.cycle_time), float(solution.stride_length)
-    kw = _env_kwargs(solution)
+    body = solution.body
     pushes = []
     if trial.kind == "push":
         pushes = [Push(impulse=(trial.impulse, 0.0), phase=trial.phase, cycle=settle,
                        duration=PUSH_DURATION)]
     elif trial.kind == "step":
         edge = _tip_x_at_start(solution) + (settle + 0.5) * stride
-        kw["ground"] = ground_step(edge, trial.step_height)
+        body = body.replace(ground=ground_step(edge, trial.step_height))
     elif trial.kind == "weakness":
-        kw["hip_strength"] = trial.hip_strength
+        body = body.replace(hip_strength=trial.hip_strength)
     elif trial.kind != "baseline":
         raise ValueError(f"unknown trial kind {trial.kind!r}")
-    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, pushes=pushes,
-                        **kw, **physics)
+    env = CrutchGaitEnv(body, reference=solution, reset_noise_scale=0.0, pushes=pushes,
+                        **physics)
     controller.reset()
     env.reset(seed=0)
     total = settle + 1 + cycles

@@ -98,7 +98,6 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
             differs from the environment's control step.
     """
     from .env import CrutchGaitEnv
-    from .battery import _env_kwargs
 
     if not isinstance(solution, Solution):
         solution = Solution.load(solution)
@@ -107,7 +106,7 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
     cycles = int(cycles)
     t_start = time.perf_counter()
     physics = dict(physics or {})
-    env = CrutchGaitEnv(reference=solution, reset_noise_scale=0.0, **_env_kwargs(solution),
+    env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
                         **physics)
     ctrl = _controller_for(solution, env.dt, gain_scale, controller, cache_dir)
     T, stride = float(solution.cycle_time), float(solution.stride_length)

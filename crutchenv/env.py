@@ -23,8 +23,8 @@ and ``crutchenv/data/high.npz``.  Where that file is not shipped (a package
 being regenerated), the episode starts from the MJCF keyframe ``stand``
 instead, with no phase in the observation.  :func:`default_reference_path`
 tells which.
-The reference is used as it is, whatever the other model arguments
-(``hip_strength``, ``mass``...): a different body walks the same
+The reference is used as it is, whatever the ``body`` (another
+``hip_strength``, ``mass``...): a different body walks the same
 planned gait (``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
@@ -91,8 +91,8 @@ gives the sizes of the parts.
 - *healthy_reward* = ``healthy_reward`` on every step on which the body is
   healthy (see Termination), else 0.
 - *effort_cost* = ``effort_weight * sum_i a_i^p`` with the activations ``a``
-  after the step and ``p = effort_exponent`` (2: effort, 3: fatigue): the
-  integrand of the optimizer's objective (``docs/model.md`` sec. 9.2).
+  after the step and the exponent ``p`` (2: effort, 3: fatigue): the
+  integrand of the optimizer's objective (``SolveOptions.p``, ``docs/model.md`` sec. 9.2).
 - *tracking_cost* = ``tracking_weight * sum((q - q_ref(t))^2)`` over
   ``q = [root_z, trunk, hip, shoulder]`` (m, rad) and the reference at the gait
   time ``t``; 0 without a reference or with ``tracking_weight = 0`` (default).
@@ -120,7 +120,7 @@ The episode terminates when the body is unhealthy (if
 1. the trunk angle (qpos[2], rad) leaves ``healthy_trunk_range``
    (default (-1.2, 0.7): about 69 deg forward to 40 deg backward), or
 2. the hip height above the ground under the hip leaves
-   ``healthy_hip_height_range`` (default (0.6, 1.3) m x body_height / 1.8);
+   ``healthy_hip_height_range`` (default (0.6, 1.3) m x height / 1.8, the body's height);
 
 and always when the state diverged: a qpos, qvel or act entry NaN, infinite or
 beyond 1e10, or MuJoCo flagged a diverging acceleration (MuJoCo's automatic
@@ -133,20 +133,14 @@ restarted; the observation and info are then made finite with ``nan_to_num``,
 default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 
 ## Arguments
-``gymnasium.make("CrutchGait-v0", sci="high", reference="gait.npz", ...)`` after
+``gymnasium.make("CrutchGait-v0", body=Body(sci="high"), reference="gait.npz", ...)`` after
 ``import crutchenv`` (which registers the environment), or
 ``gymnasium.make("crutchenv:CrutchGait-v0", ...)`` without it.
 
 | Parameter                  | Type          | Default      | Description |
 |----------------------------|---------------|--------------|-------------|
-| `sci`                      | str           | `"low"`      | SCI level: `"low"` (all hip muscles) or `"high"` (no active hip muscle force) |
-| `hip_strength`             | float/seq/map | `None`       | partial hip muscle strength 0..1 (group, per muscle); see `load_model` |
-| `mass`                     | float         | `75`         | body mass, kg (segments scale) |
-| `body_height`              | float         | `1.8`        | body height, m (`load_model`'s `height`; not the image height) |
-| `crutch_length`            | float         | `None`       | shoulder-to-tip length, m (default 1.42 x body_height / 1.8) |
-| `ground`                   | float/profile | `None`       | ground height (m) or `(x_breakpoints, heights)`; see `crutchenv.perturb` |
-| `contact`                  | str           | `"plugin"`   | `"plugin"`, `"native"` (MuJoCo contacts) or `"none"` |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `sci`: `crutchenv/data/low.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
+| `body`                     | Body/mapping  | `None`       | the `crutchenv.Body` (SCI level or hip strengths, mass kg, height m, crutch length m, ground, contact), a mapping of its fields (`{"sci": "high"}`), or `None`: `Body()`, low SCI, 75 kg, 1.80 m, flat ground, plugin contact |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
@@ -154,12 +148,12 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
-| `effort_exponent`          | float         | `2`          | exponent p of the effort term |
+| `p`                        | float         | `2`          | exponent of the effort term (the optimizer's `SolveOptions.p`) |
 | `healthy_reward`           | float         | `1`          | reward per healthy step |
 | `tracking_weight`          | float         | `0`          | weight of the reference-tracking term (1/m^2, 1/rad^2) |
 | `terminate_when_unhealthy` | bool          | `True`       | terminate when unhealthy |
 | `healthy_trunk_range`      | (float, float)| `(-1.2, 0.7)`| healthy trunk angles, rad |
-| `healthy_hip_height_range` | (float, float)| `None`       | healthy hip heights above ground, m; default (0.6, 1.3) x body_height / 1.8 |
+| `healthy_hip_height_range` | (float, float)| `None`       | healthy hip heights above ground, m; default (0.6, 1.3) x body.height / 1.8 |
 | `reset_noise_scale`        | float         | `5e-3`       | half-width of the uniform reset noise (m, rad, m/s, rad/s) |
 | `pushes`                   | seq of Push   | `()`         | pushes applied in every episode (`crutchenv.perturb.Push`) |
 | `render_mode`              | str           | `None`       | `"rgb_array"` (headless via EGL), `"depth_array"`, `"rgbd_tuple"`, `"human"` (needs a display) |
@@ -201,7 +195,9 @@ from . import model as _model
 from . import references as _references
 from .perturb import Push, ground_height, resolve_push
 from .registration import ENV_ID, MAX_EPISODE_STEPS, register_envs
+from .body import Body
 from .solution import Solution, SolutionError
+from .state import ACT, NA, NQ, NV, NX, QPOS, QVEL, get_state, set_state
 
 CONTROL_PERIOD = 0.01        # s, the default control period (100 Hz)
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
@@ -213,7 +209,6 @@ DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
 DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
-NQ, NV, NA = 5, 5, 6
 
 _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
@@ -271,20 +266,14 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
 
     def __init__(
         self,
-        sci: str = "low",
-        hip_strength=None,
-        mass: float = _model.REFERENCE_MASS,
-        body_height: float = _model.REFERENCE_HEIGHT,
-        crutch_length: float | None = None,
-        ground=None,
-        contact: str = "plugin",
+        body: Body | dict | None = None,
         reference=None,
         check_reference_model: bool = False,
         frame_skip: int | None = None,
         target_speed: float | None = None,
         forward_reward_weight: float = 1.0,
         effort_weight: float = 1.0,
-        effort_exponent: float = 2.0,
+        p: float = 2.0,
         healthy_reward: float = 1.0,
         tracking_weight: float = 0.0,
         terminate_when_unhealthy: bool = True,
@@ -300,9 +289,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         integrator: str | None = None,
     ):
         utils.EzPickle.__init__(
-            self, sci, hip_strength, mass, body_height, crutch_length, ground, contact,
-            reference, check_reference_model, frame_skip, target_speed,
-            forward_reward_weight, effort_weight, effort_exponent, healthy_reward,
+            self, body, reference, check_reference_model, frame_skip, target_speed,
+            forward_reward_weight, effort_weight, p, healthy_reward,
             tracking_weight, terminate_when_unhealthy, healthy_trunk_range,
             healthy_hip_height_range, reset_noise_scale, pushes, render_mode,
             render_width, render_height, camera_name, timestep, integrator)
@@ -319,20 +307,18 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} "
                              f"or None, got {render_mode!r}")
-        self._model_kwargs = dict(sci=sci, hip_strength=hip_strength, mass=mass,
-                                  height=body_height, crutch_length=crutch_length,
-                                  contact=contact, ground=ground)
-        self._reference = load_reference(reference, sci)
+        self.body = Body.of(body)
+        self._reference = load_reference(reference, self.body.sci)
         self._forward_reward_weight = _finite("forward_reward_weight", forward_reward_weight)
         self._effort_weight = _finite("effort_weight", effort_weight)
-        self._effort_exponent = _finite("effort_exponent", effort_exponent)
-        if self._effort_exponent <= 0:
-            raise ValueError(f"effort_exponent must be > 0, got {effort_exponent!r}")
+        self._p = _finite("p", p)
+        if self._p <= 0:
+            raise ValueError(f"p must be > 0, got {p!r}")
         self._healthy_reward = _finite("healthy_reward", healthy_reward)
         self._tracking_weight = _finite("tracking_weight", tracking_weight)
         self._terminate_when_unhealthy = bool(terminate_when_unhealthy)
         self._healthy_trunk_range = _range("healthy_trunk_range", healthy_trunk_range)
-        s_len = _model._positive("body_height", body_height) / _model.REFERENCE_HEIGHT
+        s_len = self.body.scale
         self._healthy_hip_height_range = (
             (0.6 * s_len, 1.3 * s_len) if healthy_hip_height_range is None
             else _range("healthy_hip_height_range", healthy_hip_height_range))
@@ -344,7 +330,6 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self._target_speed = _finite("target_speed", target_speed)
         if self._target_speed <= 0:
             raise ValueError(f"target_speed must be > 0 m/s, got {target_speed!r}")
-        self.body_height, self.mass = float(body_height), float(mass)
 
         self._built = self._build_model(int(render_width), int(render_height))
         if frame_skip is None:     # 100 Hz control
@@ -375,7 +360,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         """The model from :func:`crutchenv.load_model` (plugins, MjSpec edits),
         with the ``timestep`` and ``integrator`` arguments applied and MuJoCo's
         automatic reset on divergence disabled."""
-        model = _model.load_model(**self._model_kwargs)
+        model = _model.load_model(self.body)
         timestep, integrator = self._physics
         if timestep is not None:
             model.opt.timestep = timestep
@@ -414,15 +399,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self.total_mass = float(np.sum(m.body_mass))
         key = m.key("stand")
         self._stand_state = np.concatenate([key.qpos, np.zeros(NV), np.zeros(NA)])
-        if self._reference is not None:
-            ref = self._reference
-            self._ref_t = ref.t
-            self._ref_x = ref.x
-            self._ref_u = ref.u
-            self._cycle_time = ref.cycle_time
-            self._stride = ref.stride_length
-        else:
-            self._cycle_time = None
+        self._cycle_time = self._reference.cycle_time if self._reference is not None else None
 
     # ------------------------------------------------------------------ reference
 
@@ -454,33 +431,19 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
             return None
         return (self.gait_time / self._cycle_time) % 1.0
 
-    def _ref_index(self, t: float) -> tuple[int, int, float, float]:
-        """(cycle number, left node, weight, in-cycle time) for gait time t."""
-        T = self._cycle_time
-        n_cycle = math.floor(t / T)
-        tc = t - n_cycle * T
-        j = int(np.clip(np.searchsorted(self._ref_t, tc, side="right") - 1,
-                        0, len(self._ref_t) - 2))
-        t0, t1 = self._ref_t[j], self._ref_t[j + 1]
-        return n_cycle, j, min(1.0, max(0.0, (tc - t0) / (t1 - t0))), tc
-
     def reference_state(self, t: float) -> np.ndarray | None:
         """Reference state [qpos, qvel, act] (16,) at gait time ``t`` (s), linear
         between nodes; root_x continues over cycles (+ one stride per cycle).
         None without a reference."""
         if self._reference is None:
             return None
-        n_cycle, j, w, _ = self._ref_index(float(t))
-        x = (1.0 - w) * self._ref_x[j] + w * self._ref_x[j + 1]
-        x[0] += n_cycle * self._stride
-        return x
+        return self._reference.state_at(float(t))
 
     def reference_control(self, t: float) -> np.ndarray | None:
         """Reference excitations (6,) at gait time ``t`` (s), or None."""
         if self._reference is None:
             return None
-        _, j, w, _ = self._ref_index(float(t))
-        return (1.0 - w) * self._ref_u[j] + w * self._ref_u[j + 1]
+        return self._reference.control_at(float(t))
 
     # ------------------------------------------------------------------ pushes
 
@@ -593,9 +556,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         return lo < trunk < hi and zlo < z < zhi
 
     def full_state(self) -> np.ndarray:
-        """The state [qpos, qvel, act] (16,), a copy (the Solution layout)."""
-        d = self.data
-        return np.concatenate([d.qpos, d.qvel, d.act])
+        """The state [qpos, qvel, act] (16,), a copy (:mod:`crutchenv.state`)."""
+        return get_state(self.data)
 
     def com_velocity(self) -> np.ndarray:
         """Whole-body centre-of-mass velocity [vx, vz] (m/s)."""
@@ -636,7 +598,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         forward = self._forward_reward_weight * (1.0 - ((x_velocity - v) / v) ** 2)
         survive = self._healthy_reward if healthy else 0.0
         act = self.data.act
-        p = self._effort_exponent
+        p = self._p
         effort = self._effort_weight * float(
             np.dot(act, act) if p == 2.0 else np.sum(np.abs(act) ** p))
         tracking = 0.0
@@ -692,7 +654,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self._t0 = phase * self._cycle_time if self._reference is not None else 0.0
         if options.get("state") is not None:
             x = np.array(options["state"], dtype=float).ravel()
-            if x.shape != (NQ + NV + NA,) or not np.isfinite(x).all():
+            if x.shape != (NX,) or not np.isfinite(x).all():
                 raise ValueError("reset(options={'state': x}) needs a finite 16-vector "
                                  "[qpos, qvel, act]")
             return x
@@ -700,17 +662,16 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
              else self._stand_state.copy())
         x[1] += self.ground_height(float(x[0]))
         s = self._reset_noise_scale
-        x[:NQ] += self.np_random.uniform(low=-s, high=s, size=NQ)
-        x[NQ:NQ + NV] += self.np_random.uniform(low=-s, high=s, size=NV)
+        x[QPOS] += self.np_random.uniform(low=-s, high=s, size=NQ)
+        x[QVEL] += self.np_random.uniform(low=-s, high=s, size=NV)
         return x
 
     def _set_full_state(self, x: np.ndarray) -> None:
         """Set qpos, qvel and act (clipped to 0..1) and recompute (mj_forward)."""
-        d = self.data
-        d.qpos[:] = x[:NQ]
-        d.qvel[:] = x[NQ:NQ + NV]
-        d.act[:] = np.clip(x[NQ + NV:], 0.0, 1.0)
-        mujoco.mj_forward(self.model, d)
+        x = np.array(x, dtype=float)
+        x[ACT] = np.clip(x[ACT], 0.0, 1.0)
+        set_state(self.data, x)
+        mujoco.mj_forward(self.model, self.data)
 
     def reset_model(self) -> np.ndarray:
         """Reset to the start state with noise (see Starting State); the

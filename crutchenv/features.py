@@ -10,11 +10,12 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .model import ACTUATORS, load_model_for
+from .model import ACTUATORS, SITES, load_model
+from .contacts import contact_outputs, site_velocities
 from .solution import Solution
 
 
-CONTACT_SITES = ("foot", "crutch_tip")
+CONTACT_SITES = SITES
 LOADED_N = 50.0    # N: a contact point carrying more than this is loaded
 SKATING_M = 0.01   # m per cycle: a point sliding more than this while loaded skates
 
@@ -26,25 +27,10 @@ def node_forces(solution: Solution, model: mujoco.MjModel,
     With ``velocities``, also ``foot_velocity`` and ``crutch_tip_velocity``:
     the points' horizontal velocity (m/s, forward +), (N,).
     """
-    from .model import plugin_outputs
-    data = mujoco.MjData(model)
-    out = {k: [] for k in CONTACT_SITES}
-    vel = {k: [] for k in CONTACT_SITES}
-    jac = np.zeros((3, model.nv))
-    site_ids = {k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, k) for k in CONTACT_SITES}
-    for x, u in zip(solution.x, solution.u):
-        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
-        data.ctrl[:len(u)] = u          # the excitations; the friction helpers follow
-        mujoco.mj_forward(model, data)
-        outputs = plugin_outputs(model, data)
-        for site in CONTACT_SITES:
-            out[site].append(outputs[f"grf_{site}"])
-            if velocities:
-                mujoco.mj_jacSite(model, data, jac, None, site_ids[site])
-                vel[site].append(float(jac[0] @ data.qvel))
-    result = {k: np.array(v) for k, v in out.items()}
+    forces = contact_outputs(model, solution.x, solution.u)
+    result = {site: forces[f"grf_{site}"] for site in CONTACT_SITES}
     if velocities:
-        result.update({f"{k}_velocity": np.array(v) for k, v in vel.items()})
+        result.update({f"{k}_velocity": v for k, v in site_velocities(model, solution.x).items()})
     return result
 
 
@@ -70,7 +56,7 @@ def sliding(solution: Solution, forces: dict[str, np.ndarray]) -> dict:
 
 def solution_sliding(solution: Solution, model: mujoco.MjModel | None = None) -> dict:
     """:func:`sliding` of a solution, forces evaluated at its nodes in MuJoCo."""
-    model = model if model is not None else load_model_for(solution)
+    model = model if model is not None else load_model(solution.body)
     return sliding(solution, node_forces(solution, model, velocities=True))
 
 
@@ -80,7 +66,7 @@ def _range_deg(values: np.ndarray) -> list[float]:
 
 def gait_features(solution: Solution, model: mujoco.MjModel | None = None) -> dict:
     """Scalar features of one gait cycle (JSON-serializable)."""
-    model = model if model is not None else load_model_for(solution)
+    model = model if model is not None else load_model(solution.body)
     weight = float(np.sum(model.body_mass) * np.linalg.norm(model.opt.gravity))
     forces = node_forces(solution, model, velocities=True)
     durations = dict(zip(solution.phase_names, solution.phase_durations.tolist()))

@@ -209,17 +209,19 @@ def _spec_plugin(spec: mujoco.MjSpec, name: str):
     raise ValueError(f"the MJCF has no plugin instance named {name!r}")
 
 
-def load_spec(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS,
-              height: float = REFERENCE_HEIGHT, crutch_length: float | None = None,
-              contact: str = "plugin", ground=None,
-              xml_path: str | Path | None = None) -> mujoco.MjSpec:
+def _body_of(body, fields: dict):
+    """The :class:`crutchenv.Body` of ``body`` with ``fields`` on top."""
+    from .body import Body
+    body = Body.of(body)
+    return body.replace(**fields) if fields else body
+
+
+def load_spec(body=None, *, xml_path: str | Path | None = None, **fields) -> mujoco.MjSpec:
     """The edited (uncompiled) MjSpec of the model; arguments as :func:`load_model`."""
-    strengths = hip_strengths(sci, hip_strength)
-    mass = _positive("mass", mass)
-    height = _positive("height", height)
-    if crutch_length is not None:
-        crutch_length = _positive("crutch_length", crutch_length)
-    ground_x, ground_z = _ground_config(ground)
+    body = _body_of(body, fields)
+    strengths = body.strengths
+    height, mass, crutch_length = body.height, body.mass, body.crutch_length
+    ground_x, ground_z = _ground_config(body.ground)
     plugins.load()
     path = Path(xml_path) if xml_path is not None else mjcf_path()
     if not path.exists():
@@ -245,33 +247,25 @@ def load_spec(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS,
         cfg = dict(contact_plugin.config)
         cfg["ground_x"], cfg["ground_z"] = ground_x, ground_z
         contact_plugin.config = cfg
-    _set_contact_mode(spec, contact)
+    _set_contact_mode(spec, body.contact)
     return spec
 
 
-def load_model(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS,
-               height: float = REFERENCE_HEIGHT, crutch_length: float | None = None,
-               contact: str = "plugin", ground=None,
-               xml_path: str | Path | None = None) -> mujoco.MjModel:
+def load_model(body=None, *, xml_path: str | Path | None = None, **fields) -> mujoco.MjModel:
     """Compile the crutch-gait model.
 
     Args:
-        sci: ``"low"`` (below L3: all hip muscles) or ``"high"`` (above L1: no
-            active hip muscle force).
-        hip_strength: partial impairment for ``sci="low"``: a fraction 0..1 of the
-            active hip muscle force, for the group or per muscle (sequence in
-            :data:`MUSCLES` order or a mapping).  Passive muscle forces stay.
-        mass, height: body mass (kg) and height (m); segment masses scale with
-            mass/75, lengths and centres of mass with height/1.8, inertias with
-            both (docs/model.md sec. 2.3).  Muscle and contact parameters are not scaled.
-        crutch_length: shoulder-to-tip length of the arm+crutch segment (m);
-            default 1.42 m x height/1.8.  Only the tip moves; the segment's mass
-            properties are kept.
-        contact: ``"plugin"`` (the spring-damper law, default), ``"native"``
-            (MuJoCo's own contacts at the foot and tip spheres, for robustness
-            checks) or ``"none"`` (no ground forces at all).
-        ground: ground height (m), or ``(x_breakpoints, heights)`` of a piecewise
-            linear profile (steps, slopes) for the contact plugin.
+        body: a :class:`crutchenv.Body` (SCI level or hip strengths, mass, height,
+            crutch length, ground, contact; its docstring has the table), a
+            mapping of its fields, or None for the default body.
+        **fields: Body fields that override ``body``'s, e.g.
+            ``load_model(sci="high")`` or ``load_model(solution.body, contact="native")``.
+            Segment masses scale with mass/75, lengths and centres of mass with
+            height/1.8, inertias with both (docs/model.md sec. 2.3); muscle and
+            contact parameters are not scaled.  ``crutch_length`` moves only the
+            tip (the segment's mass properties are kept); ``contact="native"``
+            uses MuJoCo's own contacts at the foot and tip spheres (robustness
+            checks), ``"none"`` no ground forces at all.
         xml_path: another MJCF file to start from (default: the packaged one).
 
     Returns:
@@ -281,15 +275,12 @@ def load_model(sci: str = "low", hip_strength=None, mass: float = REFERENCE_MASS
         ValueError: an argument is invalid (the message names it).
         crutchenv.plugins.PluginError: the plugin library cannot be built/loaded.
     """
-    spec = load_spec(sci, hip_strength, mass, height, crutch_length, contact, ground,
-                     xml_path)
-    return spec.compile()
+    return load_spec(body, xml_path=xml_path, **fields).compile()
 
 
 def load_model_for(solution, **overrides) -> mujoco.MjModel:
-    """The model a :class:`crutchenv.solution.Solution` was solved with (its
-    recorded options), with ``overrides`` (arguments of :func:`load_model`) on top."""
-    return load_model(**{**solution.model_kwargs(), **overrides})
+    """TEMPORARY (until the controller split lands): ``load_model(solution.body, **overrides)``."""
+    return load_model(solution.body, **overrides)
 
 
 # ----------------------------------------------------------------------------- reading

@@ -48,8 +48,10 @@ import numpy as np
 
 from .model import (joint_passive_parameters, actuator_parameters, contact_parameters,
                     full_controls, n_excitations,
-                    load_model_for, plugin_outputs)
+                    load_model)
+from .contacts import contact_outputs
 from .solution import Solution
+from .state import set_state
 
 OPENSIM_DOCUMENT_VERSION = "40000"    # OpenSim 4.0 format (4.x reads it)
 MJ_TO_OSIM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -452,17 +454,16 @@ def node_loads(solution: Solution, model: mujoco.MjModel) -> dict[str, dict[str,
     """Ground reaction force on the body (N) and its point (m, the contact site),
     both in OpenSim's ground axes, at every node: ``{site: {"force": (N, 3),
     "point": (N, 3)}}``.  The contact plugin's own output at each node's state."""
+    forces = contact_outputs(model, solution.x, solution.u)
     data = mujoco.MjData(model)
     sites = contact_parameters(model)["sites"]
     ids = [mujoco.mj_name2id(model, _OBJ.mjOBJ_SITE, s) for s in sites]
     out = {s: {"force": [], "point": []} for s in sites}
-    for x, u in zip(solution.x, solution.u):
-        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
-        data.ctrl[:] = full_controls(model, u)     # the contact plugin's helpers after u
-        mujoco.mj_forward(model, data)
-        outputs = plugin_outputs(model, data)
+    for k, x in enumerate(solution.x):
+        set_state(data, x)
+        mujoco.mj_kinematics(model, data)
         for s, i in zip(sites, ids):
-            fx, fz = outputs[f"grf_{s}"]
+            fx, fz = forces[f"grf_{s}"][k]
             out[s]["force"].append(to_opensim([fx, 0.0, fz]))
             out[s]["point"].append(to_opensim(data.site_xpos[i]))
     return {s: {k: np.array(v) for k, v in d.items()} for s, d in out.items()}
@@ -577,7 +578,7 @@ def export_opensim(solution: Solution | str | Path, directory, name: str | None 
     """
     if not isinstance(solution, Solution):
         solution = Solution.load(solution)
-    model = model if model is not None else load_model_for(solution)
+    model = model if model is not None else load_model(solution.body)
     name = name or (Path(solution.source).stem if solution.source else "crutch_gait")
     out = Path(directory)
     files = {k: out / f"{name}{s}" for k, s in (
@@ -607,14 +608,14 @@ def mujoco_inverse_dynamics(solution: Solution, model: mujoco.MjModel | None = N
     (MuJoCo's qfrc_passive holds the plugins' forces), the same quantity as
     OpenSim's ID with the external loads and passive forces on, actuators off.
     """
-    model = model if model is not None else load_model_for(solution)
+    model = model if model is not None else load_model(solution.body)
     qdd = solution.extra.get("qdd")
     if qdd is None:
         qdd = np.gradient(solution.qvel, solution.t, axis=0)
     data = mujoco.MjData(model)
     out = np.empty((solution.n_nodes, model.nv))
     for k, (x, u) in enumerate(zip(solution.x, solution.u)):
-        data.qpos[:], data.qvel[:], data.act[:] = x[:5], x[5:10], x[10:]
+        set_state(data, x)
         data.ctrl[:] = full_controls(model, u)     # the contact plugin's helpers after u
         data.qacc[:] = qdd[k]
         mujoco.mj_inverse(model, data)

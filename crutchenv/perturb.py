@@ -11,24 +11,26 @@ push                 ``CrutchGaitEnv(pushes=[Push(...)])``, or per episode
                      ``env.reset(options={"pushes": [...]})``, or
                      ``env.unwrapped.set_pushes([...])`` right after a reset;
                      random pushes drawn from the seed: :class:`RandomPushes`
-ground step / slope  ``CrutchGaitEnv(ground=ground_step(...))`` /
+ground step / slope  ``CrutchGaitEnv(Body(ground=ground_step(...)))`` /
                      ``ground=ground_slope(...)`` (any piecewise-linear profile
                      ``(x_breakpoints, heights)``; :func:`ground_profile` joins
                      several)
-muscle weakness      ``CrutchGaitEnv(hip_strength=0.5)`` (group fraction 0..1,
-                     or per muscle; ``sci="high"``: no active hip muscle force)
-crutch length        ``CrutchGaitEnv(crutch_length=1.38)`` (m, shoulder to tip)
-body mass / height   ``CrutchGaitEnv(mass=90, body_height=1.7)`` (kg, m)
+muscle weakness      ``CrutchGaitEnv(Body(hip_strength=0.5))`` (group fraction
+                     0..1, or per muscle; ``sci="high"``: no active hip force)
+crutch length        ``CrutchGaitEnv(Body(crutch_length=1.38))`` (m, shoulder to tip)
+body mass / height   ``CrutchGaitEnv(Body(mass=90, height=1.7))`` (kg, m)
 observation noise    :class:`ObservationNoise` (Gaussian, seeded by ``reset``)
 action delay         :class:`ActionDelay` (a whole number of control steps)
 ===================  ==========================================================
 
 Example::
 
-    import gymnasium as gym, crutchenv
+    import gymnasium as gym
+    from crutchenv import Body
     from crutchenv.perturb import Push, ActionDelay, ObservationNoise, ground_step
-    env = gym.make("CrutchGait-v0", ground=ground_step(x=0.6, height=0.02),
-                   hip_strength=0.5, pushes=[Push(impulse=(15.0, 0.0), time=1.0)])
+    env = gym.make("crutchenv:CrutchGait-v0",
+                   body=Body(hip_strength=0.5, ground=ground_step(x=0.6, height=0.02)),
+                   pushes=[Push(impulse=(15.0, 0.0), time=1.0)])
     env = ActionDelay(ObservationNoise(env, std=0.01), steps=3)
     obs, info = env.reset(seed=1)
 

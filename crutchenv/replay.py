@@ -50,9 +50,10 @@ import mujoco
 import numpy as np
 from mujoco import rollout as _rollout
 
-from .model import (CONTACT_INSTANCE, CONTACT_MODES, contact_parameters, full_controls,
-                    load_model, model_parameters)
-from .solution import NQ, NV, NX, Solution, SolutionError, compare_params
+from .model import CONTACT_MODES, full_controls, load_model, model_parameters
+from .solution import Solution, SolutionError, compare_params
+from .contacts import contact_outputs
+from .state import NX, QPOS, QVEL, set_state, split
 
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "Euler": mujoco.mjtIntegrator.mjINT_EULER,
@@ -274,92 +275,8 @@ def _fall_index(qpos: np.ndarray, qvel: np.ndarray, criteria: FallCriteria):
     return first, reason
 
 
-def _plugin_offset(m: mujoco.MjModel) -> int:
-    """Index of plugin_state[0] in a FULLPHYSICS state vector (time, qpos, qvel,
-    act, ... come first, in the order of their mjtState bits)."""
-    below = int(_SPEC) & (int(mujoco.mjtState.mjSTATE_PLUGIN) - 1)
-    return int(mujoco.mj_stateSize(m, below))
-
-
 def _warnings_count(d: mujoco.MjData) -> int:
     return sum(int(d.warning[int(w)].number) for w in _BAD_WARNINGS)
-
-
-def _contact_geoms(m: mujoco.MjModel) -> list[int]:
-    """Geom ids of the native contact spheres of the contact sites (foot, tip)."""
-    out = []
-    for site in contact_parameters(m)["sites"]:
-        body = int(m.site_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site)])
-        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body
-                 and (m.geom_contype[g] or m.geom_conaffinity[g])]
-        out.append(geoms)
-    return out
-
-
-class ContactReader:
-    """Ground reaction forces and heights at a state (after mj_forward)."""
-
-    def __init__(self, m: mujoco.MjModel):
-        inst = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_PLUGIN, CONTACT_INSTANCE)
-        if inst < 0:
-            raise ValueError(f"the model has no {CONTACT_INSTANCE!r} plugin instance")
-        self.adr = int(m.plugin_stateadr[inst])
-        self.nsite = len(contact_parameters(m)["sites"])
-        self.native = bool(m.geom_contype.any() or m.geom_conaffinity.any())
-        self.geoms = _contact_geoms(m) if self.native else None
-        self._f6 = np.zeros(6)
-
-    def read(self, m, d, grf: np.ndarray, heights: np.ndarray) -> None:
-        """Fill ``grf`` (nsite, 2) and ``heights`` (nsite,) from ``d``."""
-        state = d.plugin_state[self.adr:self.adr + 3 * self.nsite].reshape(self.nsite, 3)
-        heights[:] = state[:, 2]
-        grf[:] = state[:, :2]
-        if self.native:
-            for i in range(d.ncon):
-                c = d.contact[i]
-                for s, geoms in enumerate(self.geoms):
-                    if c.geom1 in geoms or c.geom2 in geoms:
-                        mujoco.mj_contactForce(m, d, i, self._f6)
-                        world = c.frame.reshape(3, 3).T @ self._f6[:3]   # on geom2
-                        if c.geom1 in geoms:
-                            world = -world
-                        grf[s, 0] += world[0]
-                        grf[s, 1] += world[2]
-
-
-def contact_outputs(model: mujoco.MjModel, qpos, qvel, act, ctrl) -> tuple[np.ndarray, ...]:
-    """(grf_foot (M, 2), grf_tip (M, 2), heights (M, 2)) at given states.
-
-    Plugin contact: the contact plugin's own outputs, exactly at each state:
-    one batched ``mujoco.rollout`` of a single explicit-Euler step per state
-    (``mj_step`` with Euler evaluates ``mj_forward`` at the state and then only
-    advances it, so the plugin state it returns holds the outputs *at* the
-    state).  Native contact: one ``mj_forward`` per state and MuJoCo's contact
-    forces on the foot and tip spheres (world frame, on the body).
-    """
-    M = qpos.shape[0]
-    reader = ContactReader(model)
-    grf = np.zeros((M, reader.nsite, 2))
-    heights = np.zeros((M, reader.nsite))
-    if M == 0:
-        return grf[:, 0], grf[:, 1], heights
-    if not reader.native:
-        m = copy.deepcopy(model)
-        m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-        d = mujoco.MjData(m)
-        init = np.zeros((M, mujoco.mj_stateSize(m, _SPEC)))
-        init[:, 1:1 + NX] = np.hstack([qpos, qvel, act])
-        out, _ = _rollout.rollout(m, d, init, full_controls(m, ctrl)[:, None, :], nstep=1)
-        adr = _plugin_offset(m) + reader.adr
-        ps = out[:, 0, adr:adr + 3 * reader.nsite].reshape(M, reader.nsite, 3)
-        return ps[:, 0, :2].copy(), ps[:, 1, :2].copy(), ps[:, :, 2].copy()
-    m, d = model, mujoco.MjData(model)
-    for i in range(M):
-        d.qpos[:], d.qvel[:], d.act[:] = qpos[i], qvel[i], act[i]
-        d.ctrl[:len(ctrl[i])] = ctrl[i]
-        mujoco.mj_forward(m, d)
-        reader.read(m, d, grf[i], heights[i])
-    return grf[:, 0], grf[:, 1], heights
 
 
 def _prepare_model(solution, model, contact, integrator, allow_mismatch):
@@ -369,7 +286,7 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
         raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got "
                          f"{integrator!r}")
     if model is None:
-        model = load_model(**solution.model_kwargs(), contact=contact)
+        model = load_model(solution.body, contact=contact)
     diffs = check_replay_model(solution, model, contact, allow_mismatch)
     m = copy.deepcopy(model)     # the caller's model keeps its timestep and integrator
     m.opt.integrator = INTEGRATORS[integrator]
@@ -378,7 +295,7 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
 
 def _initial_state(m, d, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
     mujoco.mj_resetData(m, d)
-    d.qpos[:], d.qvel[:], d.act[:] = x0[:NQ], x0[NQ:NQ + NV], x0[NQ + NV:]
+    set_state(d, x0)
     d.ctrl[:len(u0)] = u0          # the excitations; the friction helpers' ctrl follow
     mujoco.mj_forward(m, d)
     state = np.empty(mujoco.mj_stateSize(m, _SPEC))
@@ -398,7 +315,7 @@ def _simulate(m, x0, sched: ControlSchedule, cycles: int, fall: FallCriteria,
     d = mujoco.MjData(m)
     state = _initial_state(m, d, x0, sched.ctrl[0])
     states, ctrls, done = [state[None, 1:1 + NX]], [], 0
-    fall_i, reason = _fall_index(states[0][:, :NQ], states[0][:, NQ:NQ + NV], fall)
+    fall_i, reason = _fall_index(states[0][:, QPOS], states[0][:, QVEL], fall)
     for c in range(cycles):
         for a, b, step in sched.chunks:
             if fall_i is not None and stop_on_fall:
@@ -410,7 +327,8 @@ def _simulate(m, x0, sched: ControlSchedule, cycles: int, fall: FallCriteria,
             ctrls.append(sched.ctrl[a:b])
             state = out[-1].copy()
             if fall_i is None:
-                fall_i, reason = _fall_index(out[:, 1:1 + NQ], out[:, 1 + NQ:1 + NQ + NV], fall)
+                x = out[:, 1:1 + NX]
+                fall_i, reason = _fall_index(x[:, QPOS], x[:, QVEL], fall)
                 if fall_i is None and _warnings_count(d):    # MuJoCo reset the state
                     fall_i, reason = 0, "MuJoCo bad-state warning"
                 fall_i = None if fall_i is None else first + fall_i
@@ -463,8 +381,10 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
     T, n_steps = solution.cycle_time, sched.n_steps
     t = np.concatenate([c * T + sched.t[:-1] for c in range(cycles)] + [[cycles * T]])
     t = t[:X.shape[0]]
-    qpos, qvel, act = X[:, :NQ], X[:, NQ:NQ + NV], X[:, NQ + NV:]
-    grf_foot, grf_tip, heights = contact_outputs(m, qpos, qvel, act, U)
+    qpos, qvel, act = split(X)
+    forces = contact_outputs(m, X, U)
+    grf_foot, grf_tip = forces["grf_foot"], forces["grf_crutch_tip"]
+    heights = np.column_stack([forces["height_foot"], forces["height_crutch_tip"]])
     node_sample = np.array([c * n_steps + sched.node_sample for c in range(done)],
                            dtype=int).reshape(done, solution.n_nodes)
     return Replay(t=t, qpos=qpos, qvel=qvel, act=act, ctrl=U, grf_foot=grf_foot,

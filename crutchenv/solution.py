@@ -89,7 +89,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from . import state as _state
 from .atomic import write_file
+from .state import ACT, NU, NX, QPOS, QVEL
 
 FORMAT_VERSION = 1
 FORMAT_KIND = "crutchgait.solution"
@@ -109,11 +111,6 @@ STATE_NAMES = (
     + [f"{c}_vel" for c in COORD_NAMES]
     + [f"act_{m}" for m in CONTROL_NAMES]
 )
-NQ, NV, NA, NU = 5, 5, 6, 6
-NX = NQ + NV + NA
-
-# solve options that are arguments of crutchenv.load_model
-MODEL_OPTION_KEYS = ("sci", "hip_strength", "mass", "height", "crutch_length")
 U_TOL = 1e-6  # tolerance on the [0, 1] bounds of the excitations
 # Activations of a discrete solution may leave [0, 1] slightly: the trapezoidal
 # rule lets a fast deactivation undershoot 0 where an interval is longer than
@@ -403,7 +400,7 @@ class Solution:
         self._validate_time()
         self._validate_phases()
         _check_unit_interval("u", self.u, CONTROL_NAMES)
-        _check_unit_interval("x[:, act]", self.x[:, NQ + NV:], STATE_NAMES[NQ + NV:], ACT_TOL)
+        _check_unit_interval("x[:, act]", self.x[:, ACT], STATE_NAMES[ACT], ACT_TOL)
         self._validate_scalars()
         self._validate_extra()
 
@@ -503,17 +500,17 @@ class Solution:
     @property
     def qpos(self) -> np.ndarray:
         """(N, 5) view of x: root_x, root_z (m), trunk, hip, shoulder (rad)."""
-        return self.x[:, :NQ]
+        return self.x[:, QPOS]
 
     @property
     def qvel(self) -> np.ndarray:
         """(N, 5) view of x: generalized velocities (m/s, rad/s)."""
-        return self.x[:, NQ:NQ + NV]
+        return self.x[:, QVEL]
 
     @property
     def act(self) -> np.ndarray:
         """(N, 6) view of x: muscle activations (dimensionless)."""
-        return self.x[:, NQ + NV:]
+        return self.x[:, ACT]
 
     @property
     def cycle_time(self) -> float:
@@ -625,16 +622,34 @@ class Solution:
         """Left node index and weight for fractions ``frac`` of phase ``k``."""
         n0, n1 = int(self.phase_start_nodes[k]), int(self.phase_start_nodes[k + 1])
         tp = self.t[n0:n1 + 1]
-        s = (tp - tp[0]) / (tp[-1] - tp[0])  # 0 ... 1 exactly at the ends
-        i = np.clip(np.searchsorted(s, frac, side="right") - 1, 0, n1 - n0 - 1)
-        w = (frac - s[i]) / (s[i + 1] - s[i])
-        return n0 + i, w
+        j, w = _state.locate((tp - tp[0]) / (tp[-1] - tp[0]), frac)  # 0 ... 1 at the ends
+        return n0 + j, w
+
+    def state_at(self, time) -> np.ndarray:
+        """The gait's state (16,) at ``time`` (s), or states (M, 16) at an array of
+        times: linear in time between the nodes, periodic with the cycle, root_x
+        advanced by one stride per cycle (so a time of 2.5 cycles lies half a
+        cycle into the third stride).  Negative times run the gait backwards."""
+        n, tc = _state.cycles(time, self.cycle_time)
+        x = _state.interp(self.t, self.x, tc)
+        x[:, 0] += n * self.stride_length
+        return x[0] if np.ndim(time) == 0 else x
+
+    def control_at(self, time) -> np.ndarray:
+        """The excitations (6,) at ``time`` (s) (or (M, 6)), linear between the
+        nodes and periodic with the cycle, as :meth:`state_at`."""
+        _, tc = _state.cycles(time, self.cycle_time)
+        u = _state.interp(self.t, self.u, tc)
+        return u[0] if np.ndim(time) == 0 else u
 
     # ---- model compatibility -------------------------------------------
 
-    def model_kwargs(self) -> dict:
-        """The ``crutchenv.load_model`` arguments recorded in ``options``."""
-        return {k: self.options[k] for k in MODEL_OPTION_KEYS if k in self.options}
+    @property
+    def body(self):
+        """The :class:`crutchenv.Body` the gait was solved for (recorded in
+        ``options``): ``load_model(solution.body)`` is its model."""
+        from .body import Body
+        return Body.from_recorded(self.options)
 
     def check_model(self, params: dict, rtol: float = 1e-9, max_listed: int = 10) -> None:
         """Raise :class:`SolutionError` if ``params`` differ from ``model_params``.

@@ -21,12 +21,13 @@ nodes, size = (40, (320, 240)) if args.quick else (100, (640, 480))
 video = REPO / "videos" / "tour.mp4" if args.out == DOCS else args.out / "tour.mp4"
 
 # ---- the tour: ten lines -----------------------------------------------------
+import crutchenv                                                  # noqa: E402
 import optimize                                                   # noqa: E402
 from crutchenv.figures import strobe                              # noqa: E402
 from crutchenv.render import render_solution_video                # noqa: E402
 from optimize.validate import format_report, validate             # noqa: E402
 
-gait = optimize.solve_default(optimize.SolveOptions(sci="low", speed=0.6, nodes=nodes))
+gait = optimize.solve_default(optimize.SolveOptions(crutchenv.Body(), speed=0.6, nodes=nodes))
 print(gait, f"crutch-stance fraction {gait.crutch_stance_fraction:.2f}")
 report = validate(gait, cycles=2)                                 # replay in MuJoCo
 print(format_report(report))

@@ -1,6 +1,6 @@
 """Multistart: the best gait of many diverse starts, with the table of all of them.
 
-    result = multistart(SolveOptions(sci="low"), starts=16, seed=0, folder="ms")
+    result = multistart(SolveOptions(Body(sci="low")), starts=16, seed=0, folder="ms")
     result.best            # the Solution with the lowest J that converged
     result.rows            # one dict per start (J, status, iterations, ...)
 

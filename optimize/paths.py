@@ -30,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from crutchenv.body import Body
 from crutchenv.references import NAMES, SETTINGS, reference_path
 from crutchenv.solution import Solution
 
@@ -62,7 +63,7 @@ def check_range(options: SolveOptions) -> None:
     reason.
     """
     strength = target_strength(options)
-    default_body = (options.mass, options.height, options.crutch_length) == (75.0, 1.8, None)
+    default_body = options.body.replace(sci="low", hip_strength=None) == Body()
     default_contacts = (options.max_slide, options.max_slip) == (SolveOptions.max_slide, None)
     if strength not in (0.0, 1.0) or not default_body or not default_contacts:
         return
@@ -74,9 +75,9 @@ def check_range(options: SolveOptions) -> None:
 
 def target_strength(options: SolveOptions) -> float | None:
     """The single hip strength of a case (None if it differs per muscle)."""
-    if options.sci == "high":
+    if options.body.sci == "high":
         return 0.0
-    s = options.hip_strength
+    s = options.body.hip_strength
     if s is None:
         return 1.0
     arr = np.atleast_1d(np.asarray(s, dtype=float))
@@ -277,8 +278,8 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
 def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, float, bool]:
     """Sort key of the shipped references for a start: the nearest case first,
     then the nearest in speed, then the one with the requested contact bounds."""
-    ref = SolveOptions(**SETTINGS[name])
-    case = "high" if ref.sci == "high" else "low"
+    ref = SolveOptions.from_dict(SETTINGS[name], strict=True)
+    case = "high" if ref.body.sci == "high" else "low"
     return (case != nearest, round(abs(ref.speed - options.speed), 6),
             (ref.max_slip, ref.max_slide) != (options.max_slip, options.max_slide))
 
@@ -297,7 +298,7 @@ def _start(options: SolveOptions, strength: float | None, references, start,
             path.say(f"path: start from the shipped reference {name} "
                      f"({first.options['speed']} m/s)")
             return first
-    ref = SolveOptions(**SETTINGS[nearest])
+    ref = SolveOptions.from_dict(SETTINGS[nearest], strict=True)
     cold = with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
     path.say(f"path: cold solve of {nearest} SCI at {ref.speed} m/s from the key-pose guess")
     solution = optimizer.solve(cold)

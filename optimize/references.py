@@ -32,7 +32,7 @@ def regenerate(names=NAMES, starts: int = 16, seed: int = 0, work: str | Path =
     """Solve and write the reference cases; returns {name: Solution}."""
     out = {}
     for name in names:
-        options = SolveOptions(**SETTINGS[name])
+        options = SolveOptions.from_dict(SETTINGS[name], strict=True)
         path = reference_path(name)
         printer(f"{name}: multistart of {starts} starts at {options.speed} m/s")
         result = multistart(options, starts=starts, seed=seed, folder=Path(work) / name,

@@ -25,7 +25,8 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from crutchenv.model import hip_strengths, load_model, model_parameters
+from crutchenv.body import RECORDED_FIELDS, Body
+from crutchenv.model import load_model, model_parameters
 from crutchenv.references import REFERENCE_SPEED
 from crutchenv.solution import Solution, package_versions
 
@@ -39,8 +40,12 @@ from .phases import intervals_per_phase, sequence
 class SolveOptions:
     """Everything that defines a predictive gait solve (all JSON-serializable).
 
-    Model: ``sci`` ("low"/"high"), ``hip_strength`` (fraction or 4 fractions),
-    ``mass`` (kg), ``height`` (m), ``crutch_length`` (m, None = 1.42 x height/1.8).
+    Model: ``body``, a :class:`crutchenv.Body` (SCI level or hip strengths, mass,
+    height, crutch length; flat ground and the contact plugin, the only ground
+    and contact the optimizer solves on).  Recorded flat: :meth:`to_dict` and
+    :meth:`from_dict` use the Body's field names (``sci``, ``hip_strength``,
+    ``mass``, ``height``, ``crutch_length``) beside the others, which is the
+    solution file's ``options`` and a sweep spec's keys (:data:`OPTION_NAMES`).
     Problem: ``speed`` (m/s, mean forward speed; default the reference speed
     of the shipped gaits, ``crutchenv.references.REFERENCE_SPEED``), ``p`` (cost exponent: 2 effort,
     3 fatigue), ``nodes`` (mesh intervals over the cycle), ``method``
@@ -58,11 +63,7 @@ class SolveOptions:
     (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
     full-cost stage; 0 gives the pure effort cost).
     """
-    sci: str = "low"
-    hip_strength: float | list | None = None
-    mass: float = 75.0
-    height: float = 1.80
-    crutch_length: float | None = None
+    body: Body = Body()
     speed: float = REFERENCE_SPEED
     p: int = 2
     nodes: int = 100
@@ -79,6 +80,12 @@ class SolveOptions:
     final_rate_weight: float = 1e-6
 
     def __post_init__(self):
+        if not isinstance(self.body, Body):
+            raise ValueError(f"body must be a crutchenv.Body, got {type(self.body).__name__} "
+                             f"(SolveOptions.from_dict takes the flat names)")
+        if self.body.ground is not None or self.body.contact != "plugin":
+            raise ValueError("the optimizer solves on flat ground with the contact plugin: "
+                             "give a Body with ground=None and contact='plugin'")
         if not (isinstance(self.speed, (int, float)) and math.isfinite(self.speed)
                 and self.speed > 0):
             raise ValueError(f"speed must be a positive number (m/s), got {self.speed!r}")
@@ -100,23 +107,34 @@ class SolveOptions:
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 (s) or None, got {self.max_wall_time!r}")
         sequence(self.phases)
-        hip_strengths(self.sci, self.hip_strength)     # ValueError naming the argument
-
-    def model_kwargs(self) -> dict:
-        """The arguments of ``crutchenv.load_model`` for this solve."""
-        return {"sci": self.sci, "hip_strength": self.hip_strength, "mass": self.mass,
-                "height": self.height, "crutch_length": self.crutch_length}
 
     def replace(self, **changes) -> "SolveOptions":
+        """A copy with ``changes``: fields, or the Body's recorded fields
+        (``replace(sci="high", speed=0.4)`` changes the body and the speed)."""
+        body_changes = {k: changes.pop(k) for k in RECORDED_FIELDS if k in changes}
+        if body_changes:
+            changes["body"] = changes.get("body", self.body).replace(**body_changes)
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The options flat (:data:`OPTION_NAMES`), plain JSON values."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "body"}
+        return {**self.body.recorded(), **d}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SolveOptions":
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+    def from_dict(cls, d: dict, strict: bool = False) -> "SolveOptions":
+        """Options from their flat form (:meth:`to_dict`, a solution's ``options``);
+        other keys are ignored, or with ``strict`` a ValueError names them."""
+        unknown = set(d) - set(OPTION_NAMES)
+        if strict and unknown:
+            raise ValueError(f"unknown options {sorted(unknown)}; known: {OPTION_NAMES}")
+        fields = {k: v for k, v in d.items() if k in OPTION_NAMES and k not in RECORDED_FIELDS}
+        return cls(Body.from_recorded(d), **fields)
+
+
+#: The flat names of the options (the body's recorded fields first).
+OPTION_NAMES = RECORDED_FIELDS + tuple(f.name for f in dataclasses.fields(SolveOptions)
+                                       if f.name != "body")
 
 
 # IPOPT options of every warm start.  CasADi passes lam_x0 as bound multipliers
@@ -214,7 +232,7 @@ class Optimizer:
 
     # ---------------------------------------------------------------- problem
     def problem(self, options: SolveOptions, model=None) -> GaitProblem:
-        model = model if model is not None else load_model(**options.model_kwargs())
+        model = model if model is not None else load_model(options.body)
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
                options.max_slip, options.max_slide, options.max_step,
@@ -267,7 +285,7 @@ class Optimizer:
         the cold key-pose guess (multistart).
         """
         t_start = time.perf_counter()
-        model = model if model is not None else load_model(**options.model_kwargs())
+        model = model if model is not None else load_model(options.body)
         problem = self.problem(options, model)
         lbw, ubw = problem.variable_bounds()
         if start is None and guess is not None:

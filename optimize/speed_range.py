@@ -21,6 +21,8 @@ import json
 import sys
 import time
 
+from crutchenv.body import Body
+
 from .paths import SPEED_STEPS, Continuation, solve_default, target_strength
 from .solve import Optimizer, SolveOptions
 
@@ -58,7 +60,7 @@ def map_speed_range(options: SolveOptions, lo: float = 0.1, hi: float = 1.5,
                          steps, visit=lambda v, s: rows.__setitem__(round(v, 4), _row(s)))
         limits[direction] = None if last.success else round(last.options["speed"], 4)
         events += [dict(e, direction=direction) for e in walk.events]
-    return {"case": {"sci": base.sci, "hip_strength": base.hip_strength,
+    return {"case": {"sci": base.body.sci, "hip_strength": base.body.hip_strength,
                      "max_slide": base.max_slide, "nodes": base.nodes,
                      "method": base.method},
             "converged": [rows[k] for k in sorted(rows)], "limits": limits,
@@ -131,7 +133,7 @@ def main(argv=None) -> int:
         start = Solution.load(args.start)
         options = SolveOptions.from_dict(start.options)
     else:
-        options = SolveOptions(sci=args.sci, hip_strength=args.hip_strength,
+        options = SolveOptions(Body(sci=args.sci, hip_strength=args.hip_strength),
                                speed=args.speed or SolveOptions.speed, nodes=args.nodes,
                                max_slide=None if args.free_slip else SolveOptions.max_slide)
     t0 = time.perf_counter()

@@ -62,12 +62,12 @@ from crutchenv.model import ACTUATORS
 from crutchenv.solution import Solution, SolutionError
 
 from .executor import terminate_pool
-from .solve import Optimizer, SolveOptions
+from .solve import OPTION_NAMES, Optimizer, SolveOptions
 
 INDEX_NAME = "index.csv"
 LOCK_NAME = ".sweep.lock"
 START_METHODS = ("default", "cold")
-OPTION_FIELDS = tuple(f.name for f in dataclasses.fields(SolveOptions))
+OPTION_FIELDS = OPTION_NAMES
 SPEC_KEYS = ("output", "axes", "chain", "start", "validate") + OPTION_FIELDS
 _INT_FIELDS = {"p", "nodes", "max_iter"}
 _STR_FIELDS = {"sci", "method", "phases"}
@@ -270,7 +270,7 @@ def _build_cases(spec: SweepSpec) -> list[Case]:
     for i, combo in enumerate(itertools.product(*(spec.axes[n] for n in names))):
         params = dict(zip(names, combo))
         try:
-            options = SolveOptions(**{**spec.fixed, **params})
+            options = SolveOptions.from_dict({**spec.fixed, **params}, strict=True)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{_where(spec.source)}case {case_name(params)}: {exc}") from None
         key = tuple(_value_text(params[n]) for n in others)
@@ -390,7 +390,7 @@ def continue_from(neighbour: Solution, options: SolveOptions, optimizer: Optimiz
     if any(base.to_dict().get(k) != v for k, v in same.items()):
         return optimizer.solve(options, guess=neighbour)
     s0, s1 = target_strength(base), target_strength(options)
-    if base.speed != options.speed and (s0, base.sci) == (s1, options.sci):
+    if base.speed != options.speed and (s0, base.body.sci) == (s1, options.body.sci):
         solution = walk.walk(neighbour, lambda v: options.replace(speed=v), base.speed,
                              options.speed, "speed", SPEED_STEPS)
     elif base.speed == options.speed and None not in (s0, s1) and s0 != s1:

@@ -62,8 +62,9 @@ import numpy as np
 from crutchenv.closed_loop import closed_loop, closed_loop_verdict
 from crutchenv.features import SKATING_M, solution_sliding
 from crutchenv.model import load_model
-from crutchenv.replay import (ContactReader, FallCriteria, Replay, control_schedule,
-                              replay, replay_intervals)
+from crutchenv.contacts import ContactReader
+from crutchenv.replay import FallCriteria, Replay, control_schedule, replay, replay_intervals
+from crutchenv.state import set_state
 from crutchenv.solution import ANGLE_COORDS, COORD_NAMES, CONTROL_NAMES, STATE_NAMES, Solution
 
 from .dynamics import model_functions
@@ -120,7 +121,7 @@ def dynamics_residual(solution: Solution, model, functions=None) -> dict:
     reader = ContactReader(model)
     mj, grf_mj, h = np.empty_like(ref), np.empty((n, 2, 2)), np.empty(2)
     for k in range(n):
-        d.qpos[:], d.qvel[:], d.act[:] = X[k, :5], X[k, 5:10], X[k, 10:]
+        set_state(d, X[k])
         d.ctrl[:U.shape[1]] = U[k]          # the excitations; the friction helpers follow
         mujoco.mj_forward(model, d)
         mj[k] = np.concatenate([d.qvel, d.qacc, d.act_dot])
@@ -403,7 +404,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     if not integrate:
         tol["model_integration_mm"] = tol["model_integration_deg"] = None
     wall0 = time.perf_counter()
-    model = model if model is not None else load_model(**solution.model_kwargs())
+    model = model if model is not None else load_model(solution.body)
     rep = replay(solution, model, cycles=cycles, dt=dt, allow_mismatch=allow_mismatch,
                  fall=fall)
     functions = model_functions(model)
@@ -461,7 +462,7 @@ def _model_integration(solution, rep, functions, dt) -> dict:
 def _native(solution, rep_plugin, grf_ref, cycles, dt, fall) -> dict:
     """The replay with MuJoCo's native contacts, and its difference from the
     plugin replay over the first cycle."""
-    native_model = load_model(**solution.model_kwargs(), contact="native")
+    native_model = load_model(solution.body, contact="native")
     rep = replay(solution, native_model, cycles=cycles, dt=dt, contact="native", fall=fall)
     out = replay_report(solution, rep, grf_ref)
     n1, s1 = rep.nodes_reached(0)
@@ -666,7 +667,7 @@ def refine(solution: Solution, nodes=(50, 100, 200),
                    "status": sol.status, "iterations": sol.iterations, "solve_s": solve_s,
                    "objective": sol.objective, "cycle_time_s": sol.cycle_time,
                    "crutch_stance_fraction": sol.crutch_stance_fraction}
-            model = load_model(**sol.model_kwargs())
+            model = load_model(sol.body)
             rep = replay(sol, model, cycles=1, dt=dt)
             nodes_ok, samples = rep.nodes_reached(0)
             dev = _deviation(rep.x[samples], sol.x[nodes_ok])

@@ -33,7 +33,7 @@ def low_solution_40():
     it.  Tests that need it to have converged assert that themselves.
     """
     from optimize.solve import Optimizer, SolveOptions
-    return Optimizer(print_every=0).solve(SolveOptions(sci="low", nodes=40))
+    return Optimizer(print_every=0).solve(SolveOptions(crutchenv.Body(sci="low"), nodes=40))
 
 
 @pytest.fixture(scope="session")

@@ -15,6 +15,7 @@ from gymnasium.envs.mujoco.utils import check_mujoco_reset_state
 from gymnasium.utils.env_checker import check_env
 
 import crutchenv
+from crutchenv.body import Body
 from crutchenv.env import (ACCURATE_PHYSICS, ENV_ID, FAST_PHYSICS, INTEGRATORS, CrutchGaitEnv,
                            default_reference_path, register_envs)
 from crutchenv.perturb import (ActionDelay, ObservationNoise, Push, RandomPushes,
@@ -121,7 +122,7 @@ def test_default_reference_is_the_shipped_low_gait():
 
 def test_default_reference_high_falls_back_to_stand_while_missing(tmp_path, monkeypatch):
     # the shipped gait is used while it is there ...
-    shipped = CrutchGaitEnv(sci="high")
+    shipped = CrutchGaitEnv(Body(sci="high"))
     assert shipped.reference is not None and shipped.reference.options.get("sci") == "high"
     # ... and with the data folder pointed at an empty directory the environment
     # falls back to the keyframe (the branch a fresh checkout without data takes)
@@ -130,7 +131,7 @@ def test_default_reference_high_falls_back_to_stand_while_missing(tmp_path, monk
     monkeypatch.setattr(crutchenv.references, "reference_path",
                         lambda name: empty / f"{name}.npz")
     assert default_reference_path("high") is None and default_reference_path("low") is None
-    env = CrutchGaitEnv(sci="high")
+    env = CrutchGaitEnv(Body(sci="high"))
     obs, info = env.reset(seed=0)
     assert env.reference is None and obs.shape == (15,) and info["phase"] is None
     assert env.observation_space.shape == (15,)
@@ -141,7 +142,7 @@ def test_default_reference_high_falls_back_to_stand_while_missing(tmp_path, monk
         crutchenv.references.load_reference("high")
     assert default_reference_path("bogus") is None    # load_model reports the bad sci
     with pytest.raises(ValueError, match="sci"):
-        CrutchGaitEnv(sci="bogus")
+        CrutchGaitEnv({"sci": "bogus"})
 
 
 def test_physics_arguments_and_default_control_rate():
@@ -238,7 +239,7 @@ def test_sync_vector_env():
 
 
 def test_pickle_roundtrip(reference):
-    env = CrutchGaitEnv(reference=reference, hip_strength=0.5)
+    env = CrutchGaitEnv(Body(hip_strength=0.5), reference=reference)
     clone = pickle.loads(pickle.dumps(env))
     np.testing.assert_array_equal(env.reset(seed=3)[0], clone.reset(seed=3)[0])
 
@@ -324,7 +325,7 @@ def test_reward_terms_add_up(reference):
     the velocity from root_x before and after the step over the control period
     (timestep x frame_skip), the effort from the activations (exponent 3), the
     tracking error against the reference interpolated here with np.interp."""
-    w = dict(forward_reward_weight=2.5, effort_weight=0.7, effort_exponent=3.0,
+    w = dict(forward_reward_weight=2.5, effort_weight=0.7, p=3.0,
              healthy_reward=0.4, tracking_weight=3.0, target_speed=0.8)
     env = CrutchGaitEnv(reference=reference, reset_noise_scale=0.0, **w)
     env.reset(seed=0)
@@ -397,7 +398,7 @@ def test_rgb_array_render_headless():
 
 @pytest.mark.parametrize("mass", [75.0, 90.0])
 def test_push_changes_com_velocity_by_impulse_over_mass(mass):
-    env = stand_env(contact="none", mass=mass, reset_noise_scale=0.0,
+    env = stand_env(body=Body(contact="none", mass=mass), reset_noise_scale=0.0,
                         pushes=[Push(impulse=(20.0, 0.0), time=0.05, duration=0.02)])
     assert env.total_mass == pytest.approx(80.2 * mass / 75.0)
     env.reset(seed=0)
@@ -438,7 +439,7 @@ def test_phase_push_schedule_and_reset_override(reference):
 
 
 def test_ground_flat_offset_starts_on_raised_ground():
-    flat, raised = stand_env(), stand_env(ground=0.05)
+    flat, raised = stand_env(), stand_env(body=Body(ground=0.05))
     _, info_flat = flat.reset(seed=0)
     _, info_raised = raised.reset(seed=0)
     dz = raised.data.site("foot").xpos[2] - flat.data.site("foot").xpos[2]
@@ -449,7 +450,7 @@ def test_ground_flat_offset_starts_on_raised_ground():
 
 def test_ground_step_raises_contact_height():
     # stand: foot at x = 0, crutch tip at x = 0.27; a 3 cm step at x = 0.1 lies under the tip
-    flat, step = stand_env(), stand_env(ground=ground_step(x=0.1, height=0.03))
+    flat, step = stand_env(), stand_env(body=Body(ground=ground_step(x=0.1, height=0.03)))
     _, info_flat = flat.reset(seed=0)
     _, info_step = step.reset(seed=0)
     assert info_step["height_crutch_tip"] == pytest.approx(info_flat["height_crutch_tip"] - 0.03)
@@ -465,7 +466,7 @@ def test_ground_step_raises_contact_height():
 
 def test_ground_slope_and_profile_heights():
     profile = ground_slope(grade=0.1, x_start=-1.0, length=5.0)
-    env = stand_env(ground=profile)
+    env = stand_env(body=Body(ground=profile))
     _, info = env.reset(seed=0)
     assert env.data.qpos[1] == pytest.approx(0.938 + 0.1, abs=0.01)  # started on the slope
     for site in ("foot", "crutch_tip"):
@@ -482,7 +483,7 @@ def test_hip_weakness_removes_active_hip_force():
     flexors = np.array([1.0, 0, 0, 1.0, 0, 0])
     runs = {}
     for strength in (0.0, 1.0):
-        env = stand_env(hip_strength=strength, reset_noise_scale=0.0)
+        env = stand_env(body=Body(hip_strength=strength), reset_noise_scale=0.0)
         runs[strength, "on"] = rollout(env, 0, 10, [flexors] * 10)
         runs[strength, "off"] = rollout(env, 0, 10, [np.zeros(6)] * 10)
     np.testing.assert_array_equal(runs[0.0, "on"][:, :9], runs[0.0, "off"][:, :9])
@@ -491,7 +492,7 @@ def test_hip_weakness_removes_active_hip_force():
 
 
 def test_crutch_length_and_body_size():
-    env = stand_env(crutch_length=1.35, mass=60.0, body_height=1.65)
+    env = stand_env(body=Body(crutch_length=1.35, mass=60.0, height=1.65))
     env.reset(seed=0)
     d = env.data
     assert np.linalg.norm(d.site("crutch_tip").xpos - d.site("shoulder").xpos) == \

@@ -17,7 +17,7 @@ import pytest
 import crutchenv
 from crutchenv import cli
 from crutchenv.features import LOADED_N, format_table, gait_features
-from crutchenv.model import ACTUATORS, load_model_for
+from crutchenv.model import ACTUATORS, load_model
 from crutchenv.solution import Solution
 from optimize import model_functions
 
@@ -80,7 +80,7 @@ def test_force_features_follow_the_contact_law(gait):
     carries on average over a periodic cycle: the person (options' mass) with
     2 KAFOs (2.0 kg each) and 2 crutches (0.6 kg each, docs/model.md sec. 2.1)."""
     sol, f = gait
-    model = load_model_for(sol)
+    model = load_model(sol.body)
     fn = model_functions(model)
     x = sol.x
     grf = np.asarray(fn.ground_reaction_forces.map(len(x))(x[:, :5].T, x[:, 5:10].T))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from crutchenv.body import Body
 from crutchenv.model import load_model, model_parameters
 from crutchenv.solution import ACT_TOL, Solution, compare_params
 from optimize import model_functions
@@ -53,7 +54,7 @@ def quiet_optimizer() -> Optimizer:
 
 def rebuilt_model(solution: Solution):
     """The MuJoCo model rebuilt from the solution's saved options."""
-    return load_model(**SolveOptions.from_dict(solution.options).model_kwargs())
+    return load_model(SolveOptions.from_dict(solution.options).body)
 
 
 def state_derivatives(f, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -225,7 +226,7 @@ def half_hip(low_solution_40):
     steps = []
     guess = low_solution_40
     for strength in (0.75, 0.5):
-        guess = opt.solve(SolveOptions(nodes=40, hip_strength=strength), guess=guess)
+        guess = opt.solve(SolveOptions(Body(hip_strength=strength), nodes=40), guess=guess)
         steps.append(guess)
     return steps
 

@@ -28,7 +28,7 @@ import pytest
 
 import crutchenv
 from crutchenv import opensim_export as ox
-from crutchenv.model import load_model_for
+from crutchenv.model import load_model
 from crutchenv.references import reference_path
 from crutchenv.solution import Solution
 
@@ -45,7 +45,7 @@ def exported(gaits, tmp_path_factory):
     """Each shipped gait exported once: {name: (solution, model, OpenSimExport)}."""
     out = {}
     for name, sol in gaits.items():
-        model = load_model_for(sol)
+        model = load_model(sol.body)
         out[name] = (sol, model, ox.export_opensim(sol, tmp_path_factory.mktemp(name),
                                                    name=name, model=model))
     return out

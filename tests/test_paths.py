@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import crutchenv
+from crutchenv.body import Body
 from crutchenv.references import REFERENCE_SPEED, load_reference
 from optimize import model_functions
 from optimize.paths import KNOWN_RANGES, OutsideRangeError, check_range, solve_default
@@ -46,7 +47,7 @@ def _check_gait(solution, speed):
 
 def test_high_sci_converges_on_the_default_path(optimizer):
     """At the default speed, from the shipped high gait re-solved on the small mesh."""
-    solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer)
+    solution = solve_default(SolveOptions(Body(sci="high"), nodes=NODES), optimizer=optimizer)
     _check_gait(solution, REFERENCE_SPEED)
     assert "shipped reference high" in solution.diagnostics["path"][0]
     # exactly zero active hip force: the compiled model has zero strength
@@ -57,7 +58,7 @@ def test_high_sci_converges_on_the_default_path(optimizer):
 
 def test_high_sci_converges_cold_from_the_key_pose_guess(optimizer):
     """No shipped gait at all: the key-pose guess, a feasibility stage, the effort cost."""
-    solution = solve_default(SolveOptions(sci="high", nodes=NODES), optimizer=optimizer,
+    solution = solve_default(SolveOptions(Body(sci="high"), nodes=NODES), optimizer=optimizer,
                              references=())
     _check_gait(solution, REFERENCE_SPEED)
     assert "cold solve of high SCI" in solution.diagnostics["path"][0]
@@ -90,7 +91,7 @@ def test_shipped_high_reference_has_no_hip_muscle_force():
 
 def test_partial_strength_walks_down_from_the_low_reference(optimizer):
     """Strength 0.5 at the reference speed: from the shipped low gait down in strength."""
-    solution = solve_default(SolveOptions(hip_strength=0.5, nodes=NODES), optimizer=optimizer)
+    solution = solve_default(SolveOptions(Body(hip_strength=0.5), nodes=NODES), optimizer=optimizer)
     _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
     assert "shipped reference low" in steps[0]
@@ -103,7 +104,7 @@ def test_partial_strength_walks_down_from_the_low_reference(optimizer):
 
 def test_weak_strength_walks_up_from_the_high_reference(optimizer):
     """Strength 0.1 at the reference speed: from the shipped high gait up in strength."""
-    solution = solve_default(SolveOptions(hip_strength=0.1, nodes=NODES), optimizer=optimizer)
+    solution = solve_default(SolveOptions(Body(hip_strength=0.1), nodes=NODES), optimizer=optimizer)
     _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
     assert "high" in steps[0] and any("hip strength 0.1000" in s for s in steps), steps
@@ -115,7 +116,7 @@ def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
     0.6 m/s.  At the reference mesh of 100 nodes (about 75 s): at 40 nodes it takes
     about 7 minutes of halved steps, at 60 it stalls at 0.036 (the upward ladder from
     high converges quickly, test above)."""
-    solution = solve_default(SolveOptions(sci="high", nodes=100), optimizer=optimizer,
+    solution = solve_default(SolveOptions(Body(sci="high"), nodes=100), optimizer=optimizer,
                              references=("low",))
     _check_gait(solution, REFERENCE_SPEED)
     steps = solution.diagnostics["path"]
@@ -128,10 +129,10 @@ def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
 def test_speed_outside_the_range_is_refused():
     lo, hi = KNOWN_RANGES["high"]
     with pytest.raises(OutsideRangeError, match=f"{lo}-{hi} m/s"):
-        check_range(SolveOptions(sci="high", speed=hi + 0.1))
-    check_range(SolveOptions(sci="high", speed=REFERENCE_SPEED))   # inside: no error
-    check_range(SolveOptions(sci="low", speed=REFERENCE_SPEED))
-    check_range(SolveOptions(hip_strength=0.5, speed=0.9))         # unmapped: not checked
+        check_range(SolveOptions(Body(sci="high"), speed=hi + 0.1))
+    check_range(SolveOptions(Body(sci="high"), speed=REFERENCE_SPEED))   # inside: no error
+    check_range(SolveOptions(Body(sci="low"), speed=REFERENCE_SPEED))
+    check_range(SolveOptions(Body(hip_strength=0.5), speed=0.9))         # unmapped: not checked
 
 
 def test_cli_outside_range_exits_nonzero(tmp_path):

@@ -88,7 +88,7 @@ def test_helpers_come_after_the_excitations(model):
 def test_shipped_solutions_still_match_the_model(name):
     """model_parameters leaves the helpers out: the shipped files pass check_model."""
     sol = Solution.load(references.reference_path(name))
-    sol.check_model(crutchenv.model_parameters(crutchenv.model.load_model_for(sol)))
+    sol.check_model(crutchenv.model_parameters(crutchenv.model.load_model(sol.body)))
 
 
 def test_a_bad_helper_is_a_clear_error():

@@ -27,6 +27,7 @@ import pytest
 
 import crutchenv
 from crutchenv import references
+from crutchenv.body import Body
 from crutchenv.env import CrutchGaitEnv, default_reference_path
 from crutchenv.solution import Solution
 from optimize.validate import format_report, validate
@@ -75,7 +76,7 @@ def test_shipped_gait_passes_validation(path):
 def test_environment_default_is_a_shipped_gait(sci):
     path = default_reference_path(sci)
     assert path is not None and path in [p.resolve() for p in SHIPPED] + SHIPPED
-    env = CrutchGaitEnv(sci=sci)
+    env = CrutchGaitEnv(Body(sci=sci))
     shipped = Solution.load(path)
     assert env.reference is not None and env.reference.options["sci"] == sci
     np.testing.assert_array_equal(env.reference.x, shipped.x)

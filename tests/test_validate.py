@@ -17,7 +17,8 @@ import pytest
 
 from crutchenv import cli
 from crutchenv.model import load_model
-from crutchenv.replay import FallCriteria, contact_outputs, control_schedule, replay
+from crutchenv.contacts import contact_outputs
+from crutchenv.replay import FallCriteria, control_schedule, replay
 from crutchenv.solution import Solution, SolutionError
 from optimize.solve import Optimizer, SolveOptions
 from optimize.validate import (DEFAULT_TOLERANCES, format_refine, format_report, refine,
@@ -184,9 +185,9 @@ def test_report_keys_and_phase_timing(report, gait):
     # ... and from the physics: at each event node the contact point is at the
     # ground (the transcription's boundary condition), below it (compliant
     # contact) while in stance and never below it in swing (at the nodes)
-    model = load_model(**gait.model_kwargs())
-    _, _, heights = contact_outputs(model, gait.x[:, :5], gait.x[:, 5:10], gait.x[:, 10:],
-                                    gait.u)
+    model = load_model(gait.body)
+    forces = contact_outputs(model, gait.x, gait.u)
+    heights = np.column_stack([forces["height_foot"], forces["height_crutch_tip"]])
     node = dict(zip(want, gait.phase_start_nodes[1:]))
     for name, col in (("foot_lift_off", 0), ("foot_strike", 0), ("crutch_lift_off", 1),
                       ("crutch_strike", 1)):

@@ -79,17 +79,18 @@ def _existing(path: Path, options, params):
 
 def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
            nodes: int | None = None, cold: bool = False):
+    from crutchenv.body import Body
     from crutchenv.model import load_model, model_parameters
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
-    options = SolveOptions(sci=case)
+    options = SolveOptions(Body(sci=case))
     if speed is not None:
         options = options.replace(speed=speed)
     if nodes is not None:
         options = options.replace(nodes=nodes)
     path = folder / f"{case}.npz"
-    params = model_parameters(load_model(**options.model_kwargs()))
+    params = model_parameters(load_model(options.body))
     solution = None if force else _existing(path, options, params)
     if solution is not None:
         _say(f"{case}: reusing {path}")

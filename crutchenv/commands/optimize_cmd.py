@@ -27,38 +27,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .body_args import add_body_arguments, body_from_args
+
 # Defaults of optimize.solve.SolveOptions, repeated so that --help imports nothing
 # heavy (a test checks they agree): the planted-contact bound (m) and the speed (m/s).
 SLIDE_DEFAULT = 0.005
 REFERENCE_SPEED = 0.5
 
 
-def _strength(text: str):
-    parts = [float(p) for p in text.split(",")]
-    return parts[0] if len(parts) == 1 else parts
-
-
 def _slip(text: str):
     return None if text.lower() == "none" else float(text)
 
 
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """Model options shared by the commands that build a model."""
-    g = parser.add_argument_group("model")
-    g.add_argument("--sci", choices=["low", "high"], default="low",
-                   help="low: injury below L3, all hip muscles; high: above L1, no hip "
-                        "muscle control (default: low)")
-    g.add_argument("--hip-strength", type=_strength, default=None, metavar="S[,S,S,S]",
-                   help="active hip-muscle strength fraction 0..1, one for the group or four "
-                        "(iliopsoas,glutei,hamstrings,rectus_femoris); with --sci low")
-    g.add_argument("--mass", type=float, default=75.0, help="body mass, kg (default 75)")
-    g.add_argument("--height", type=float, default=1.80, help="body height, m (default 1.80)")
-    g.add_argument("--crutch-length", type=float, default=None, metavar="M",
-                   help="shoulder-to-tip length, m (default 1.42 x height/1.8)")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_model_arguments(parser)
+    add_body_arguments(parser)
     g = parser.add_argument_group("problem")
     g.add_argument("--speed", type=float, default=None, help="mean forward speed, m/s "
                    f"(default {REFERENCE_SPEED}, the speed of the shipped reference gaits)")
@@ -126,10 +108,8 @@ def options_from_args(args):
     """SolveOptions from parsed arguments."""
     from optimize.solve import SolveOptions
     speed = {} if args.speed is None else {"speed": args.speed}
-    return SolveOptions(sci=args.sci, hip_strength=args.hip_strength, mass=args.mass,
-                        height=args.height, crutch_length=args.crutch_length,
-                        **speed, p=args.p, nodes=args.nodes, method=args.method,
-                        phases=args.phases, max_slip=args.max_slip,
+    return SolveOptions(body_from_args(args), **speed, p=args.p, nodes=args.nodes,
+                        method=args.method, phases=args.phases, max_slip=args.max_slip,
                         max_slide=args.max_slide, max_step=args.max_step,
                         activation_ceiling=args.activation_ceiling, tol=args.tol,
                         max_iter=args.max_iter)
@@ -188,7 +168,7 @@ def run(args) -> int:
     start = (f"warm start from {args.guess}" if guess else "key-pose guess" if cold
              else f"multistart, {args.starts} starts, seed {args.seed}" if args.starts
              else "default continuation path (optimize/paths.py)")
-    print(f"crutchgait optimize: sci={options.sci} speed={options.speed} m/s "
+    print(f"crutchgait optimize: sci={options.body.sci} speed={options.speed} m/s "
           f"nodes={options.nodes} {options.method}, {start}", flush=True)
     if args.starts:
         solution = _multistart(options, output, args)

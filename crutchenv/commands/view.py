@@ -6,14 +6,11 @@ Needs a display (X11/Wayland).  Example:
 
 from __future__ import annotations
 
+from .body_args import add_body_arguments, body_from_args
+
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--sci", choices=["low", "high"], default="low",
-                        help="SCI level (default: low)")
-    parser.add_argument("--mass", type=float, default=75.0, help="body mass, kg")
-    parser.add_argument("--height", type=float, default=1.80, help="body height, m")
-    parser.add_argument("--crutch-length", type=float, default=None,
-                        help="shoulder-to-tip length, m (default 1.42 x height/1.8)")
+    add_body_arguments(parser)
 
 
 def run(args) -> int:
@@ -25,8 +22,7 @@ def run(args) -> int:
     import mujoco.viewer
 
     import crutchenv
-    model = crutchenv.load_model(sci=args.sci, mass=args.mass, height=args.height,
-                                 crutch_length=args.crutch_length)
+    model = crutchenv.load_model(body_from_args(args))
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, 0)
     mujoco.viewer.launch(model, data)
