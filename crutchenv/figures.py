@@ -156,6 +156,8 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle
     from . import render
+    from .render.playback import _interp_columns
+    from .render.scene import _model_scale
     sols = _as_solutions(solutions)
     names = _labels(sols, labels)
     if not (isinstance(n_poses, (int, np.integer)) and n_poses >= 1):
@@ -164,7 +166,7 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     rows = []
     for s, m in zip(sols, models):
         times = np.arange(n_poses) * s.cycle_time / n_poses
-        q = render._interp_columns(s.t, s.qpos, times)
+        q = _interp_columns(s.t, s.qpos, times)
         pts = stick_points(m, q)
         if spread:
             for v in pts.values():
@@ -173,7 +175,7 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
                  for k in np.atleast_1d(s.phase_of_time(times))]
         rows.append((s, m, times, pts, kinds))
     xs = np.concatenate([np.concatenate([v[:, 0] for v in r[3].values()]) for r in rows])
-    height = 2.1 * max(render._model_scale(m) for m in models)
+    height = 2.1 * max(_model_scale(m) for m in models)
     row_in, margin_in = 2.6, 1.3                 # inches per row, side margins
     per_m = row_in / (height + 0.1)              # inches per metre (equal aspect)
     span = max(xs.max() - xs.min() + 0.4, (6.5 - margin_in) / per_m)
