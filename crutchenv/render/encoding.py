@@ -85,9 +85,8 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
         fps: frames per second of the video (> 0).
         codec: ffmpeg encoder name (default h264 = libx264).
         crf: constant rate factor (quality; lower is better, default 20).
-        preset: x264 speed preset (default veryfast: ~2.5x faster than
-            ffmpeg's medium at about the same size for these simple scenes;
-            None for ffmpeg's default; ignored for other codecs).
+        preset: x264 speed preset (default veryfast, chosen for speed; None
+            for ffmpeg's default, medium; ignored for other codecs).
 
     The video is written to a temporary file in the same folder and renamed
     into place only when ffmpeg succeeded: a failure (encoder error, an

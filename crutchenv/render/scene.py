@@ -26,8 +26,9 @@ MAX_SIZE = 4096       # px, largest frame side accepted
 MIN_SIZE = 16         # px, smallest frame side accepted
 GRF_SCALE = 1.0       # m of arrow per body weight
 MARK_SPACING = 0.5    # m between distance marks on the ground (every 2nd labelled)
-# render presets: "fast" (the default: >= 60 fps at 640x480 on 2 CPU cores without a
-# GPU) and "high" (4x MSAA and shadows, about 4x slower in software)
+# render presets: "fast" (the default: no anti-aliasing, no shadows) and "high" (4x MSAA
+# and shadows, slower on a software GL); frame rates of both: the README and
+# benchmarks/bench_render.py
 QUALITY = {"fast": {"shadows": False, "samples": 0},
            "high": {"shadows": True, "samples": 4}}
 
@@ -50,7 +51,8 @@ def _check_size(width: int, height: int) -> tuple[int, int]:
 
 
 def _model_scale(model: mujoco.MjModel) -> float:
-    """Body size relative to the 1.80 m reference (hip height at qpos0 / 0.94 m)."""
+    """Body size relative to the 1.80 m reference body: the hip height at qpos0
+    over the reference's 0.94 m (docs/model.md, sec. 2.1 and 2.3)."""
     b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
     z = float(model.body_pos[b, 2]) if b >= 0 else 0.94
     return z / 0.94 if z > 0 else 1.0
@@ -118,8 +120,8 @@ def _add_ground_decor(scene: mujoco.MjvScene, center_x: float, half_span: float,
 def _clip_at_backdrop(scene: mujoco.MjvScene, s: float) -> None:
     """Move the far clipping plane just behind the backdrop (side view only).
 
-    Nothing beyond it is visible, and the infinite floor plane's far part is
-    most of a software rasterizer's work: this saves about a quarter of it.
+    Nothing beyond it is visible, and a software rasterizer then does not
+    draw the far part of the infinite floor plane.
     """
     for cam in scene.camera:
         far = BACKDROP_Y * s - float(cam.pos[1]) + 2.0 * s
@@ -373,8 +375,9 @@ def render_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: 
             sky backdrop (default True).
         shadows: cast shadows (default False).
         samples: multisample anti-aliasing samples (default 0; None keeps the
-            model's ``offsamples``, 4).  On a software GL (llvmpipe) 4x MSAA
-            and shadows each cost about 2x; :data:`QUALITY` has presets.
+            model's ``offsamples``, 4).  On a software GL (llvmpipe) MSAA and
+            shadows each cost frame rate (benchmarks/bench_render.py measures
+            it); :data:`QUALITY` has presets.
 
     Returns:
         (F, height, width, 3) uint8 array.
