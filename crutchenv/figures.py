@@ -28,6 +28,7 @@ import numpy as np
 
 from .atomic import replacing
 from .solution import ANGLE_COORDS, CONTROL_NAMES, COORD_NAMES, Solution
+from .state import interp
 
 PHASE_COLOURS = {"crutch stance": "#1f5fbf", "foot stance": "#d9731a",
                  "double support": "#7a7a7a", "flight": "#2ca02c"}
@@ -156,7 +157,6 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle
     from . import render
-    from .render.playback import _interp_columns
     from .render.scene import _model_scale
     sols = _as_solutions(solutions)
     names = _labels(sols, labels)
@@ -166,7 +166,7 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     rows = []
     for s, m in zip(sols, models):
         times = np.arange(n_poses) * s.cycle_time / n_poses
-        q = _interp_columns(s.t, s.qpos, times)
+        q = interp(s.t, s.qpos, times)
         pts = stick_points(m, q)
         if spread:
             for v in pts.values():

@@ -22,7 +22,10 @@ import mujoco
 import numpy as np
 
 from .. import model as _model
+from ..contacts import contact_outputs
 from ..solution import Solution
+from ..state import cycles as cycles_of
+from ..state import split
 from .encoding import even_size, write_video
 from .scene import _check_size, iter_frames
 
@@ -50,13 +53,6 @@ class Playback:
         return int(self.time.shape[0])
 
 
-def _interp_columns(t: np.ndarray, values: np.ndarray, tq: np.ndarray) -> np.ndarray:
-    """Linear interpolation of each column of ``values`` (N, k) at times ``tq``."""
-    i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
-    w = ((tq - t[i]) / (t[i + 1] - t[i]))[:, None]
-    return (1 - w) * values[i] + w * values[i + 1]
-
-
 def solution_frames(solution: Solution, model: mujoco.MjModel, fps: float,
                     cycles: float = 1, slowmo: float = 1.0) -> Playback:
     """Poses to render a solution at ``fps`` video frames per second.
@@ -65,8 +61,8 @@ def solution_frames(solution: Solution, model: mujoco.MjModel, fps: float,
     the frame times ``k / (fps * slowmo)`` (solution time; ``slowmo`` > 1 is
     slow motion), for ``cycles`` gait cycles (may be fractional).  The gait
     is periodic in everything but root_x, which is shifted by the stride
-    each cycle.  Ground reaction forces come from the contact plugin after
-    ``mj_forward`` at each interpolated state (qpos, qvel, act).
+    each cycle (:meth:`Solution.state_at`).  Ground reaction forces come from
+    the contact plugin at each interpolated state (:func:`crutchenv.contacts.contact_outputs`).
     """
     for name, v in (("fps", fps), ("cycles", cycles), ("slowmo", slowmo)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -74,44 +70,22 @@ def solution_frames(solution: Solution, model: mujoco.MjModel, fps: float,
     T = solution.cycle_time
     n = max(1, int(round(cycles * T * slowmo * fps)))
     tq = np.arange(n) / (fps * slowmo)
-    cyc = np.floor(tq / T + 1e-12).astype(int)
-    local = np.clip(tq - cyc * T, 0.0, T)
-    x = _interp_columns(solution.t, solution.x, local)
-    nq, nv = 5, 5
-    qpos = x[:, :nq].copy()
-    qpos[:, 0] += cyc * solution.stride_length
-    qvel, act = x[:, nq:nq + nv], x[:, nq + nv:]
+    cyc, local = cycles_of(tq, T)
+    x = solution.state_at(tq)
+    qpos, qvel, act = split(x)
     phase_idx = np.atleast_1d(solution.phase_of_time(local))
     phases = [solution.phase_names[int(k)] for k in phase_idx]
-    grf = _playback_grf(model, qpos, qvel, act)
+    forces = contact_outputs(model, x, solution.control_at(tq))
+    grf = {site: forces[f"grf_{site}"] for site in _model.SITES}
     return Playback(time=tq, cycle=cyc, phase=phases, qpos=qpos, qvel=qvel, act=act,
                     grf=grf, fps=float(fps), slowmo=float(slowmo))
 
 
-def _playback_grf(model, qpos, qvel, act) -> dict[str, np.ndarray]:
-    """Contact-plugin forces {site: (F, 2)} at each state (N)."""
-    data = mujoco.MjData(model)
-    out = {site: np.zeros((qpos.shape[0], 2)) for site in _model.SITES}
-    for k in range(qpos.shape[0]):
-        data.qpos[:] = qpos[k]
-        data.qvel[:] = qvel[k]
-        if model.na == act.shape[1]:
-            data.act[:] = act[k]
-        mujoco.mj_forward(model, data)
-        res = _model.plugin_outputs(model, data)
-        for site in _model.SITES:
-            out[site][k] = res[f"grf_{site}"]
-    return out
-
-
 def model_for(solution: Solution) -> mujoco.MjModel:
-    """``load_model`` with the model options stored in ``solution.options``.
-
-    Uses the keys sci, hip_strength, mass, height, crutch_length (missing
-    ones keep their defaults).  Warns if the compiled model's parameters
-    differ from the ones the solution was solved with.
+    """``load_model(solution.body)``, the model the solution was solved on;
+    warns if the compiled model's parameters differ from the ones recorded.
     """
-    model = _model.load_model_for(solution)
+    model = _model.load_model(solution.body)
     if solution.model_params:
         try:
             solution.check_model(_model.model_parameters(model))
