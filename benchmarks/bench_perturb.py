@@ -28,8 +28,9 @@ import mujoco
 
 from crutchenv import battery as pt
 from crutchenv.battery import per_phase, run_battery
-from crutchenv.controller import GaitController, clear_cache, compute_gains
+from crutchenv.controller import GaitController
 from crutchenv.env import DEFAULT_PHYSICS
+from crutchenv.gains import clear_cache, compute_gains
 from crutchenv.references import data_dir
 from crutchenv.solution import Solution
 

@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from crutchenv import cli, model_parameters
-from crutchenv.controller import (NS, GaitController, Gains, box_qp, clear_cache,
-                                  compute_gains, expm, model_for_reference)
+from crutchenv.controller import GaitController
+from crutchenv.gains import (NS, Gains, box_qp, clear_cache, compute_gains, expm,
+                             model_for_reference)
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
 from crutchenv.env import default_reference_path
 from crutchenv.battery import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
