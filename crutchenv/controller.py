@@ -260,8 +260,8 @@ class GaitController:
         slope the body then follows the ground its contacts stand on, smoothly
         (the forces change continuously), rather than the ground under the hip."""
         base = env.unwrapped
-        if base._flat_ground is not None:
-            return base._flat_ground
+        if base.ground_x.size == 0:      # flat: ground_z[0] everywhere (docs/model.md, sec. 3.2)
+            return float(base.ground_z[0])
         out = base.contact_outputs()
         forces = np.array([max(0.0, float(out[f"grf_{site}"][1])) for site in SWING_SITES])
         total = forces.sum()
