@@ -32,10 +32,10 @@ Example::
 
     import gymnasium as gym, crutchenv
     from crutchenv.controller import GaitController
-    env = gym.make("CrutchGait-v0", max_episode_steps=4000)   # 1 ms implicitfast
+    env = gym.make("CrutchGait-v0", max_episode_steps=4000)
     ctrl = GaitController.for_env(env)         # the env's reference (low SCI)
     obs, info = env.reset(seed=0)
-    for _ in range(4000):                      # 20 gait cycles
+    for _ in range(4000):                      # 40 s at the default 100 Hz control
         obs, reward, terminated, truncated, info = env.step(ctrl.act(env))
         if terminated or truncated:
             break
@@ -70,7 +70,8 @@ class GaitController:
             own).  Pass the environment's model to design for a weakened or
             resized body; with the default such a body is an unmodelled
             perturbation.
-        dt: the control period (s): the environment's ``env.dt`` (0.01).
+        dt: the control period (s), the environment's ``env.dt`` (default 0.01,
+            as the environment's).
         use_feedforward: add ``k_ff`` (default True).
         gain_scale: factor on the feedback gains ``K`` (default 1; 0 =
             feedforward only: the nominal excitations plus ``k_ff``, no

@@ -1,13 +1,13 @@
 r"""Gain synthesis for the gait controller: periodic time-varying LQR along a reference.
 
-The optimized gaits are open-loop unstable (replayed with their own
-excitations, the shipped 0.5 m/s low-SCI gait falls at 1.2 cycles; the linearized
-one-cycle map grows errors about 1500x, high SCI 160x), so anything that walks a reference
-gait in the MuJoCo world needs feedback.  This module computes that feedback's
-gains (:func:`compute_gains`); :class:`crutchenv.controller.GaitController`
-applies them at run time.  The gains are those of a discrete periodic
-linear-quadratic regulator on the model's dynamics linearized along the
-reference::
+The optimized gaits are strongly open-loop unstable (replayed with their own
+excitations they fall within about two cycles; README, "Replaying and
+validating in MuJoCo", has the measured growth of errors per cycle), so
+anything that walks a reference gait in the MuJoCo world needs feedback.  This
+module computes that feedback's gains (:func:`compute_gains`);
+:class:`crutchenv.controller.GaitController` applies them at run time.  The
+gains are those of a discrete periodic linear-quadratic regulator on the
+model's dynamics linearized along the reference::
 
     u = u_nom(t) + v,   v = argmin over u in [0, 1]^6 of the LQR cost-to-go
                           near  k_ff(t) - K(t) (s - s_nom(t))
@@ -20,9 +20,10 @@ feedforward that cancels the reference's drift, all periodic in the gait time
 ``t``; the excitation of a control step (``dt``, the environment's ``env.dt``,
 excitations held) is the reference's in the middle of the step.
 
-How the gains are computed (:func:`compute_gains`, about 0.7-1.3 s):
+How the gains are computed (:func:`compute_gains`; its time per shipped gait
+is measured by benchmarks/bench_controller.py):
 
-1. Knots ``t_k = k T / n``, ``n = round(T / dt)`` (192 for the 1.92 s cycle).
+1. Knots ``t_k = k T / n``, ``n = round(T / dt)``: one per control step.
 2. Linearization: the continuous dynamics ``ds/dt = f(s, u)`` (``mj_forward``)
    are finite-differenced at the nominal (central in the state, one-sided in
    each excitation, inward from 0 and 1 where the plugins clamp it) at 5
@@ -31,23 +32,22 @@ How the gains are computed (:func:`compute_gains`, about 0.7-1.3 s):
    + c_k``; ``r`` is the nominal's residual in the model's dynamics (the
    collocation solution is not an exact trajectory).  The contact law is
    smooth, so this holds through the contact switches, near the reference.
-   Finite differences of the simulation step itself would be useless (and
-   ``mjd_transitionFD`` refuses RK4): the ground friction ``tanh(v / 2 v0)``,
-   ``v0 = 0.01 m/s``, is a viscous mode with eigenvalues down to -4.5e4 /s,
-   outside RK4's stability region at 1-2 ms, where the simulated contact point
-   chatters and the step map has no useful derivative; the exponential damps
-   it as the true dynamics do.  (Explicit simulation is only faithful at about
-   0.05 ms steps; the environment's default, implicitfast at 1 ms, integrates
-   the friction implicitly; with 2 ms RK4 the controller falls within a
-   cycle.)
-3. Co-contraction (``cocontraction``, 0.05): half the time the optimized
-   excitations are 0, where feedback could only raise them.  The nominal
-   raises every actuator to at least 0.05 and balances the extra moment with
-   its antagonists (the net hip and shoulder moments of the reference are
-   kept; the activations follow their own dynamics); a joint without working
-   antagonists (no active hip force at high SCI) is left alone.
+   Finite differences of the simulation step itself would tie the gains to
+   one integrator and step, and through an explicit step they are useless:
+   the ground friction (docs/model.md, sec. 3.1) is a stiff viscous mode near
+   rest (sec. 3.3) that an explicit step at milliseconds does not resolve
+   (the simulated contact point chatters, the step map has no useful
+   derivative); the exponential damps it as the true dynamics do.  (How each
+   integrator and step walks: README, "Physics step".)
+3. Co-contraction (``cocontraction``, default 0.05): for much of the cycle the
+   optimized excitations are 0, where feedback could only raise them.  The
+   nominal raises every actuator to at least ``cocontraction`` and balances
+   the extra moment with its antagonists (the net hip and shoulder moments of
+   the reference are kept; the activations follow their own dynamics); a
+   joint without working antagonists (no active hip muscle at high SCI,
+   docs/model.md sec. 8) is left alone.
 4. Ground clearance: the optimized gait skims the ground with the swinging
-   foot (0-3 mm in crutch stance), and the linear model does not see a scuff.
+   foot (by millimetres), and the linear model does not see a scuff.
    While a contact swings, its height error enters the cost with weight
    ``1 / height_scale^2`` towards the reference height plus ``clearance *
    sin(pi tau)`` (``tau`` the fraction of the phase), and where the linear
@@ -55,10 +55,11 @@ How the gains are computed (:func:`compute_gains`, about 0.7-1.3 s):
    weight is raised (x3, up to ``clearance_iterations`` times).
 5. The periodic Riccati recursion for ``sum e'Qe - 2q'e + v'Rv`` runs backward
    over the cycle, wrapping at its end, until the gains of two successive
-   sweeps agree to ``tol`` (4 sweeps); the affine part gives ``k_ff``.
+   sweeps agree to ``tol`` (a few sweeps: ``Gains.sweeps``); the affine part
+   gives ``k_ff``.
    ``Q = diag(1 / state_scale^2)`` plus the clearance terms, ``R = diag(1 /
-   control_scale^2)``.  ``S_k = R + B_k' P_{k+1} B_k`` is kept for the controller's bounds
-   (:func:`box_qp`).
+   control_scale^2)``.  ``S_k = R + B_k' P_{k+1} B_k`` is kept for the
+   controller's bounds (:func:`box_qp`).
 
 Gains depend only on the model, the reference, ``dt`` and the settings, not on
 the simulation's integrator or timestep: :func:`compute_gains` caches them in
@@ -156,7 +157,8 @@ def _slope(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
 
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential: scaling and squaring with a (6, 6) Pade approximant
-    (the scaled matrix has 1-norm <= 0.5; relative error about 1e-15)."""
+    (the scaled matrix has 1-norm <= 0.5, where the approximant's truncation
+    error is below round-off)."""
     norm = float(np.abs(a).sum(axis=0).max())
     n_sq = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
     x = a / (2.0 ** n_sq)

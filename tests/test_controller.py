@@ -1,9 +1,10 @@
 """Tests of the periodic LQR gait controller and the perturbation battery (real
 plugins, the shipped low-SCI reference gait, no mocks).
 
-The closed-loop rollouts use the faithful simulation (``ACCURATE_PHYSICS``:
-Euler at 0.05 ms); at the environment's default 2 ms RK4 the crutch tips slide
-(see the physics caveat in crutchenv/env.py).
+The 20-cycle walk, the policy-equals-act check and the large push use
+``ACCURATE_PHYSICS`` (Euler at 0.05 ms); the battery trials run at the
+environment's default physics, as the battery does (README, "Physics step",
+for how each setting walks).
 """
 
 from __future__ import annotations
