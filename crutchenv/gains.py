@@ -390,6 +390,8 @@ def box_qp(S: np.ndarray, v0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     """argmin (v - v0)' S (v - v0) subject to lo <= v <= hi (S positive
     definite, small): an active-set iteration started from the clipped v0."""
     v = np.minimum(np.maximum(v0, lo), hi)
+    if (v == v0).all():
+        return v     # v0 inside the box: the minimum, as the first iteration would find
     for _ in range(iterations):
         g = S @ (v - v0)
         fixed = ((v <= lo) & (g > 0)) | ((v >= hi) & (g < 0))
