@@ -155,6 +155,16 @@ def _slope(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- linearization
 
+# Hand-written rather than scipy.linalg.expm (scipy is not a dependency).  Measured by
+# benchmarks/bench_controller.py on the synthesis's own matrices (the low gait: 1255 of
+# 22 x 22, 1-norm 20-162) against a long-double reference: largest error 1.6e-13 here,
+# 4.3e-15 scipy's; with scipy's the gains move by 1.2e-11 (relative) and the closed-loop
+# rho not in its 6th digit: both far below the round-off of the central-difference
+# Jacobians they exponentiate (~1e-9 at 1e-7 steps).  Alone scipy's call is faster (32-35
+# us against 53-88 us), but scipy brings its own OpenBLAS beside numpy's, whose threads
+# compete with the main one: on 2 cores the cold synthesis took 4.0-5.6 s against 0.7-1.0 s
+# (alike, ~1 s, only with OPENBLAS_NUM_THREADS=1).  Not worth a 143 MB (installed)
+# dependency for this one call.
 def expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential: scaling and squaring with a (6, 6) Pade approximant
     (the scaled matrix has 1-norm <= 0.5, where the approximant's truncation
@@ -385,6 +395,14 @@ def _periodic_activation(dyn: _Dynamics, s_ref: np.ndarray, u: np.ndarray, dt: f
     return out
 
 
+# Hand-written rather than scipy.optimize.lsq_linear(method="bvls") on the Cholesky factor
+# of S, the same QP as a bounded least squares.  Measured by benchmarks/bench_controller.py
+# on the 753 calls of a 3-cycle walk of the low gait: the same solutions (2e-16 apart;
+# box_qp's equal to an exhaustive search over the active sets on 1354 calls of the
+# synthesis and of push and step trials), but per call 36-70 us against 1.6 us here with
+# the step inside the box (86% of the calls), 84-155 us against 54-89 us with a bound
+# active: bvls would about double GaitController.act (50-120 us per control step), which
+# runs once per environment step.
 def box_qp(S: np.ndarray, v0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
            iterations: int = 8) -> np.ndarray:
     """argmin (v - v0)' S (v - v0) subject to lo <= v <= hi (S positive
