@@ -1,9 +1,10 @@
 """Tests of the periodic LQR gait controller and the perturbation battery (real
 plugins, the shipped low-SCI reference gait, no mocks).
 
-The closed-loop rollouts use the faithful simulation (``ACCURATE_PHYSICS``:
-Euler at 0.05 ms); at the environment's default 2 ms RK4 the crutch tips slide
-(see the physics caveat in crutchenv/env.py).
+The 20-cycle walk, the policy-equals-act check and the large push use
+``ACCURATE_PHYSICS`` (Euler at 0.05 ms); the battery trials run at the
+environment's default physics, as the battery does (README, "Physics step",
+for how each setting walks).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import numpy as np
 import pytest
 
 from crutchenv import cli, model_parameters
-from crutchenv.controller import (NS, GaitController, Gains, box_qp, clear_cache,
-                                  compute_gains, expm, model_for_reference)
+from crutchenv.controller import GaitController
+from crutchenv.gains import (NS, Gains, box_qp, clear_cache, compute_gains, expm,
+                             model_for_reference)
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
 from crutchenv.env import default_reference_path
 from crutchenv.battery import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
