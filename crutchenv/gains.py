@@ -87,15 +87,14 @@ import numpy as np
 from . import model as _model
 from .atomic import replacing
 from .solution import Solution
+from .state import NA, NQ, NU, NV, interp, slope
 
 __all__ = ["Gains", "compute_gains", "clear_cache", "cache_gains", "jacobians",
-           "linearize_step", "expm", "box_qp", "model_for_reference",
+           "linearize_step", "expm", "box_qp",
            "DEFAULT_STATE_SCALE", "DEFAULT_CONTROL_SCALE", "DEFAULT_HEIGHT_SCALE",
            "DEFAULT_CLEARANCE", "DEFAULT_COCONTRACTION", "NS", "NU"]
 
-NQ, NV, NA = 5, 5, 6
 NS = NQ - 1 + NV + NA        # controlled state: qpos without root_x, qvel, act
-NU = 6
 
 # errors considered large (the LQR weights are 1/scale^2): root_z (m), trunk, hip,
 # shoulder (rad), velocities of root_x, root_z (m/s), trunk, hip, shoulder (rad/s),
@@ -122,35 +121,6 @@ def cache_gains(gains: "Gains") -> None:
     there already (an unpickled controller's: :func:`compute_gains` then finds
     them without recomputing)."""
     _CACHE.setdefault(gains.key, gains)
-
-
-# ----------------------------------------------------------------------------- reference
-
-def model_for_reference(reference: Solution, **overrides) -> mujoco.MjModel:
-    """The model the reference was solved with, from its ``options`` (sci,
-    hip_strength, mass, height, crutch_length), with ``overrides`` (arguments of
-    :func:`crutchenv.load_model`) on top."""
-    return _model.load_model_for(reference, **overrides)
-
-
-def _locate(t_nodes: np.ndarray, tc) -> tuple[np.ndarray, np.ndarray]:
-    """Left node index and weight of in-cycle times ``tc`` (s)."""
-    tc = np.atleast_1d(np.asarray(tc, dtype=float))
-    j = np.clip(np.searchsorted(t_nodes, tc, side="right") - 1, 0, len(t_nodes) - 2)
-    w = np.clip((tc - t_nodes[j]) / (t_nodes[j + 1] - t_nodes[j]), 0.0, 1.0)
-    return j, w
-
-
-def _interp(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
-    """Rows of ``values`` linear in time between the nodes, at times ``tc`` (s)."""
-    j, w = _locate(t_nodes, tc)
-    return (1.0 - w[:, None]) * values[j] + w[:, None] * values[j + 1]
-
-
-def _slope(t_nodes: np.ndarray, values: np.ndarray, tc) -> np.ndarray:
-    """Rate of change (per s) of the piecewise-linear interpolation at ``tc``."""
-    j, _ = _locate(t_nodes, tc)
-    return (values[j + 1] - values[j]) / (t_nodes[j + 1] - t_nodes[j])[:, None]
 
 
 # ----------------------------------------------------------------------------- linearization
@@ -560,7 +530,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     Args:
         reference: the gait (one cycle).
         m: the model to linearize (default: the reference's own,
-            :func:`model_for_reference`).
+            ``load_model(reference.body)``).
         dt: the control period (s), the environment's ``env.dt``.
         state_scale: 15 errors considered large (m, rad, m/s, rad/s, 0..1).
         control_scale: excitation change considered large (a number or 6).
@@ -579,7 +549,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
         process, and read from ``cache_dir`` if it holds them.
     """
     if m is None:
-        m = model_for_reference(reference)
+        m = _model.load_model(reference.body)
     dt = float(dt)
     if not (math.isfinite(dt) and 0 < dt < reference.cycle_time / 4):
         raise ValueError(f"dt must be a control period > 0 s and well below the cycle "
@@ -609,12 +579,12 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     T = float(reference.cycle_time)
     n = int(round(T / dt))
     t = np.arange(n) * (T / n)
-    s_ref = _interp(reference.t, reference.x, t)[:, 1:]
-    u_ff = np.clip(_interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
+    s_ref = interp(reference.t, reference.x, t)[:, 1:]
+    u_ff = np.clip(interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
     h = dt / substeps
     t_sub = ((t[:, None] + (np.arange(substeps) + 0.5) * h) % T).ravel()
-    s_sub = _interp(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
-    sdot_sub = _slope(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
+    s_sub = interp(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
+    sdot_sub = slope(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
     dyn = _Dynamics(m)
     if cocontraction > 0:
         # the nominal: co-contracted excitations, the activations that follow them

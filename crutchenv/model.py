@@ -278,10 +278,6 @@ def load_model(body=None, *, xml_path: str | Path | None = None, **fields) -> mu
     return load_spec(body, xml_path=xml_path, **fields).compile()
 
 
-def load_model_for(solution, **overrides) -> mujoco.MjModel:
-    """TEMPORARY (until the controller split lands): ``load_model(solution.body, **overrides)``."""
-    return load_model(solution.body, **overrides)
-
 
 # ----------------------------------------------------------------------------- reading
 

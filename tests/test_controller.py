@@ -18,10 +18,9 @@ import time
 import numpy as np
 import pytest
 
-from crutchenv import cli, model_parameters
+from crutchenv import cli, load_model, model_parameters
 from crutchenv.controller import GaitController
-from crutchenv.gains import (NS, Gains, box_qp, clear_cache, compute_gains, expm,
-                             model_for_reference)
+from crutchenv.gains import NS, Gains, box_qp, clear_cache, compute_gains, expm
 from crutchenv.env import ACCURATE_PHYSICS, CrutchGaitEnv
 from crutchenv.env import default_reference_path
 from crutchenv.battery import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IMPULSES,
@@ -106,9 +105,9 @@ def test_gains_stable_and_cached(reference, tmp_path):
     assert other.key != gains.key
 
 
-def test_model_for_reference_is_the_solved_body(reference):
-    reference.check_model(model_parameters(model_for_reference(reference)))   # no raise
-    weak = model_for_reference(reference, hip_strength=0.5)
+def test_the_controllers_model_is_the_solved_body(reference):
+    reference.check_model(model_parameters(load_model(reference.body)))   # no raise
+    weak = load_model(reference.body, hip_strength=0.5)
     assert model_parameters(weak)["actuators"]["glutei"]["strength"] == 0.5
 
 
