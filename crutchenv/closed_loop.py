@@ -45,6 +45,7 @@ import time
 import numpy as np
 
 from .solution import Solution
+from .state import QPOS
 
 __all__ = ["closed_loop", "closed_loop_verdict", "DEFAULT_CYCLES"]
 
@@ -128,7 +129,7 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
         _, _, terminated, _, info = env.step(u)
         done = i + 1
         ref = env.reference_state(env.gait_time)
-        dev[i] = env.data.qpos[:5] - ref[:5]
+        dev[i] = env.data.qpos - ref[QPOS]
         if x_last_cycle_start is None and done >= (cycles - 1) * steps_per_cycle:
             x_last_cycle_start = info["x_position"]
         if terminated:

@@ -60,12 +60,12 @@ import casadi as ca
 import numpy as np
 
 from crutchenv.closed_loop import closed_loop, closed_loop_verdict
+from crutchenv.contacts import ContactReader
 from crutchenv.features import SKATING_M, solution_sliding
 from crutchenv.model import load_model
-from crutchenv.contacts import ContactReader
 from crutchenv.replay import FallCriteria, Replay, control_schedule, replay, replay_intervals
-from crutchenv.state import set_state
 from crutchenv.solution import ANGLE_COORDS, COORD_NAMES, CONTROL_NAMES, STATE_NAMES, Solution
+from crutchenv.state import ACT, QPOS, QVEL, set_state
 
 from .dynamics import model_functions
 
@@ -130,9 +130,9 @@ def dynamics_residual(solution: Solution, model, functions=None) -> dict:
     rel = np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), err)
     return {
         "dynamics_residual": float(rel.max()),
-        "dynamics_residual_per_block": {"qvel": float(rel[:5].max()),
-                                        "qacc": float(rel[5:10].max()),
-                                        "act_dot": float(rel[10:].max())},
+        "dynamics_residual_per_block": {"qvel": float(rel[QPOS].max()),
+                                        "qacc": float(rel[QVEL].max()),
+                                        "act_dot": float(rel[ACT].max())},
         "dynamics_points": n,
         "grf_model_residual_N": float(np.abs(grf_mj - grf_ca).max()),
     }
@@ -142,7 +142,7 @@ def _mapped_grf(functions, X: np.ndarray) -> np.ndarray:
     """CasADi ground reaction forces at states X (n, 16): (n, 2 sites [foot, tip],
     2 [Fx, Fy]) in N.  The mapped 2 x 2 output comes back as 2 x 2n."""
     n = X.shape[0]
-    g = np.asarray(functions.ground_reaction_forces.map(n)(X[:, :5].T, X[:, 5:10].T))
+    g = np.asarray(functions.ground_reaction_forces.map(n)(X[:, QPOS].T, X[:, QVEL].T))
     return g.reshape(2, n, 2).transpose(1, 0, 2)
 
 
@@ -183,7 +183,7 @@ def _deviation(xr: np.ndarray, xs: np.ndarray) -> dict:
         empty = {c: None for c in COORD_NAMES}
         return {"rms": empty, "max": dict(empty), "rms_mm": None, "max_mm": None,
                 "rms_deg": None, "max_deg": None}
-    e = (xr[:, :5] - xs[:, :5]) * _SCALE_Q
+    e = (xr[:, QPOS] - xs[:, QPOS]) * _SCALE_Q
     rms = np.sqrt(np.mean(e ** 2, axis=0))
     mx = np.abs(e).max(axis=0)
     tr = [COORD_NAMES.index(c) for c in TRANSLATIONS]
@@ -294,8 +294,8 @@ def local_errors(solution: Solution, model, dt: float = 1e-4) -> dict:
     """
     xe = replay_intervals(solution, model, dt=dt)
     e = np.abs(xe - solution.x[1:])
-    q = e[:, :5] * _SCALE_Q
-    v = e[:, 5:10] * _SCALE_Q
+    q = e[:, QPOS] * _SCALE_Q
+    v = e[:, QVEL] * _SCALE_Q
     tr = [COORD_NAMES.index(c) for c in TRANSLATIONS]
     an = [COORD_NAMES.index(c) for c in ANGLE_COORDS]
     worst = int(np.argmax(np.maximum(q[:, tr].max(axis=1), q[:, an].max(axis=1))))
@@ -303,7 +303,7 @@ def local_errors(solution: Solution, model, dt: float = 1e-4) -> dict:
             "local_rms_mm": float(np.sqrt(np.mean(q[:, tr] ** 2))),
             "local_rms_deg": float(np.sqrt(np.mean(q[:, an] ** 2))),
             "local_max_mm_s": float(v[:, tr].max()), "local_max_deg_s": float(v[:, an].max()),
-            "local_max_activation": float(e[:, 10:].max()),
+            "local_max_activation": float(e[:, ACT].max()),
             "local_max_per_coordinate": {c: float(x) for c, x in zip(COORD_NAMES, q.max(0))},
             "local_worst_interval": worst,
             "local_worst_phase": solution.phase_names[int(solution.phase_of_time(
@@ -320,7 +320,7 @@ def replay_report(solution: Solution, rep: Replay, grf_ref: np.ndarray) -> dict:
            "max_per_coordinate": dev["max"],
            "nodes_compared": int(nodes.size), "fell_in_first_cycle": bool(
                rep.fell and rep.fall_time <= solution.cycle_time),
-           "activation": _activation_deviation(xr[:, 10:], xs[:, 10:])}
+           "activation": _activation_deviation(xr[:, ACT], xs[:, ACT])}
     out.update(_grf_deviation(rep, samples, grf_ref[nodes]))
     out.update(phase_timing(rep, solution))
     out.update({"time_to_fall_s": rep.fall_time, "fall_reason": rep.fall_reason,
