@@ -13,7 +13,7 @@ severalfold).  A reported optimum is therefore the best of a documented search:
    trunk lean, seeded noise on the key poses; :func:`start_variants`), each a
    cold solve (feasibility stage, then the cost), plus every shipped reference
    gait of the same phase sequence as a warm start (``references``);
-2. run in parallel on :func:`optimize.executor.map_tasks` (a local process
+2. run in parallel on :func:`crutchenv.executor.map_tasks` (a local process
    pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``;
 3. the ``refine`` best converged starts warm-started on the requested mesh
    (when ``start_nodes`` differs from ``options.nodes``);
@@ -45,7 +45,7 @@ from crutchenv.references import NAMES, reference_path
 from crutchenv.atomic import write_json, write_text
 from crutchenv.solution import Solution, SolutionError
 
-from .executor import map_tasks
+from crutchenv.executor import map_tasks
 from .guess import GuessVariant
 from .phases import sequence
 from .solve import Optimizer, SolveOptions
@@ -197,7 +197,7 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         folder: where the starts are saved (resumable).
         table: the table's CSV path (default ``<folder>/starts.csv``; a JSON
             copy with the options goes beside it).
-        workers, scheduler: see :func:`optimize.executor.map_tasks`.
+        workers, scheduler: see :func:`crutchenv.executor.map_tasks`.
         validated: return the best start that also passes validation's open-loop
             checks (the others are marked ``validated`` False in the table).
     """

@@ -61,7 +61,7 @@ from crutchenv.atomic import write_text
 from crutchenv.model import ACTUATORS
 from crutchenv.solution import Solution, SolutionError
 
-from .executor import terminate_pool
+from crutchenv.executor import terminate_pool
 from .solve import Optimizer, SolveOptions
 
 INDEX_NAME = "index.csv"
