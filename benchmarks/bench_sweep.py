@@ -25,7 +25,9 @@ import time
 from pathlib import Path
 
 from optimize.solve import Optimizer, SolveOptions
-from optimize.sweep import parse_spec, read_index, run_sweep
+from optimize.sweep import run_sweep
+from optimize.sweep_spec import parse_spec
+from optimize.sweep_store import read_index
 
 STRENGTHS = [1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4]
 SPEEDS = [0.6, 0.7, 0.5, 0.8, 0.9]

@@ -1,20 +1,11 @@
 """Parameter sweeps: a resumable grid of predictive solves, run as continuation chains.
 
-A sweep spec (TOML) names fixed :class:`~optimize.solve.SolveOptions` values
-and, in its ``[axes]`` table, lists of values; the grid is their Cartesian
-product.  Example (``examples/sweep.toml`` documents every key)::
+The spec and its cases are :mod:`optimize.sweep_spec` (``load_spec``,
+``parse_spec``); the output folder (case files, ``index.csv``, the lock, the
+resume) is :mod:`optimize.sweep_store`.  This module runs the chains.
 
-    output = "sweep-out"          # folder, relative to the current directory
-    nodes = 40
-    [axes]
-    hip_strength = [1.0, 0.5]
-    speed = [0.9, 1.0]
-
-Chains.  The cases are grouped into *chains*: one per combination of the
-other axes, running along the *chain axis* (``chain = "..."``; default
-``hip_strength`` if it is an axis, else the first axis) in the order its
-values are listed.  The first case of a chain starts from the shipped
-reference gait along the default continuation path
+Chains.  The first case of a chain (:meth:`~optimize.sweep_spec.SweepSpec.chains`)
+starts from the shipped reference gait along the default continuation path
 (:func:`optimize.paths.solve_default`, or a cold solve with
 ``start = "cold"``); every later case is warm-started from the converged case
 earlier in its chain whose chain-axis value is nearest (ties: the latest), so
@@ -23,264 +14,37 @@ work: a local process pool (one worker per core by default) or, with a Dask
 scheduler address, a Dask cluster; each worker process keeps one
 :class:`~optimize.solve.Optimizer` (its built-problem cache).
 
-Output folder.  ``<case>.npz`` per converged case, named from its axis values
-(``hip_strength=0.5_speed=0.9.npz``); ``<case>.failed.npz`` holds the last
-iterate of a case that did not converge (never the case file); ``index.csv``
-has one row per finished case (see :data:`INDEX_COLUMNS`; the columns between
-``case`` and ``status`` are the axes, in spec order).  The parent process
-writes every file atomically as results arrive, so an interrupted sweep loses
-at most the cases in flight.  Re-running skips converged cases whose file
-loads and whose options match, and failed ones unless ``retry_failed``.
+The parent process writes every file atomically as results arrive, so an
+interrupted sweep loses at most the cases in flight.  Re-running skips
+converged cases whose file loads and whose options match, and failed ones
+unless ``retry_failed``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import fcntl
-import io
 import itertools
-import json
 import math
 import os
 import pickle
 import queue as queue_mod
-import re
 import signal
 import sys
 import threading
 import time
-import tomllib
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from crutchenv.atomic import write_text
-from crutchenv.model import ACTUATORS
-from crutchenv.solution import Solution, SolutionError
-
 from crutchenv.executor import terminate_pool
+from crutchenv.solution import Solution
+
 from .solve import Optimizer, SolveOptions
-
-INDEX_NAME = "index.csv"
-LOCK_NAME = ".sweep.lock"
-START_METHODS = ("default", "cold")
-OPTION_FIELDS = tuple(f.name for f in dataclasses.fields(SolveOptions))
-SPEC_KEYS = ("output", "axes", "chain", "start", "validate") + OPTION_FIELDS
-_INT_FIELDS = {"p", "nodes", "max_iter"}
-_STR_FIELDS = {"sci", "method", "phases"}
-
-VALIDATION_KEYS = ("validation_passed", "rms_mm", "max_mm", "rms_deg", "max_deg",
-                   "dynamics_residual", "time_to_fall_s")
-#: Columns of index.csv after ``case`` and the axes.  Units: s, m, m/s; activations
-#: 0..1 (peak over the nodes, time-mean); forces in body weights; validation
-#: figures from :func:`optimize.validate.validate` (mm, deg; empty when it is not
-#: available, the case failed, or ``validate = false``); ``solve_time_s`` is the
-#: wall time of the case's solve (its continuation path included), ``iterations``
-#: the IPOPT iterations of its last solve; ``warm_start`` the case it started
-#: from, or ``default-path`` / ``cold``; ``file`` the solution file (``.failed.npz``
-#: for the last iterate of a failed case; empty after an error).
-INDEX_COLUMNS = (
-    ["status", "success", "objective", "cycle_time_s", "stride_m", "speed_m_s",
-     "crutch_stance_fraction"]
-    + [f"peak_act_{a}" for a in ACTUATORS]
-    + ["mean_act_shoulder_flexors", "mean_act_shoulder_extensors",
-       "peak_tip_force_bw", "peak_foot_force_bw",
-       "loaded_slide_foot_m", "loaded_slide_crutch_tip_m",
-       "friction_work_foot_J", "friction_work_crutch_tip_J"]
-    + list(VALIDATION_KEYS)
-    + ["solve_time_s", "iterations", "warm_start", "chain", "file"])
-
-
-# ------------------------------------------------------------------- the spec
-@dataclass(frozen=True)
-class Case:
-    """One grid point: ``name`` (file stem), ``params`` (axis -> value), ``options``
-    (the full SolveOptions dict), ``chain`` (chain number) and ``index`` (grid row)."""
-    index: int
-    name: str
-    params: dict
-    options: dict
-    chain: int
-
-
-@dataclass
-class SweepSpec:
-    """A parsed sweep: fixed options, axes (ordered), chain axis, start method."""
-    output: Path
-    fixed: dict
-    axes: dict[str, list]
-    chain_axis: str | None
-    start: str = "default"
-    validate: bool = True
-    source: Path | None = None
-    _cases: list[Case] | None = field(default=None, repr=False, compare=False)
-
-    def cases(self) -> list[Case]:
-        """All cases in grid order (the product of the axes, last axis fastest)."""
-        if self._cases is None:
-            self._cases = _build_cases(self)
-        return self._cases
-
-    def chains(self) -> list[list[Case]]:
-        """The cases grouped into chains, each in continuation order."""
-        chains: dict[int, list[Case]] = {}
-        for case in self.cases():
-            chains.setdefault(case.chain, []).append(case)
-        return [sorted(c, key=lambda k: self._position(k)) for _, c in sorted(chains.items())]
-
-    def _position(self, case: Case) -> int:
-        if self.chain_axis is None:
-            return 0
-        return _index_of(self.axes[self.chain_axis], case.params[self.chain_axis])
-
-    def to_dict(self) -> dict:
-        return {"output": str(self.output), "fixed": self.fixed, "axes": self.axes,
-                "chain": self.chain_axis, "start": self.start, "validate": self.validate}
-
-
-def _index_of(values: list, value) -> int:
-    for i, v in enumerate(values):
-        if v == value:
-            return i
-    raise KeyError(value)
-
-
-def _where(source) -> str:
-    return f"{source}: " if source else ""
-
-
-def _canonical(name: str, value, where: str):
-    """A spec value converted to the type of SolveOptions field `name` (ValueError if wrong)."""
-    if isinstance(value, dict):
-        raise ValueError(f"{where}{name}: a table is not a valid value")
-    if name in _INT_FIELDS:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                (isinstance(value, float) and not value.is_integer()):
-            raise ValueError(f"{where}{name} must be an integer, got {value!r}")
-        return int(value)
-    if name in _STR_FIELDS:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}{name} must be a string, got {value!r}")
-        return value
-    if isinstance(value, bool):
-        raise ValueError(f"{where}{name} must be a number, got {value!r}")
-    if isinstance(value, (int, float)):
-        return float(value)
-    if isinstance(value, list) and name == "hip_strength":
-        return [_canonical(name, v, where) for v in value]
-    raise ValueError(f"{where}{name} must be a number, got {value!r}")
-
-
-def parse_spec(data: dict, source: str | os.PathLike | None = None,
-               output: str | os.PathLike | None = None) -> SweepSpec:
-    """Check and parse a sweep spec given as a dict (the TOML document).
-
-    Args:
-        data: the spec (top-level keys :data:`SPEC_KEYS`, ``[axes]`` of SolveOptions
-            fields mapped to lists).
-        source: the file it came from, for error messages.
-        output: overrides the spec's ``output`` folder.  Relative folders are
-            relative to the current working directory.
-    Raises:
-        ValueError: naming the offending key/value and listing the valid keys.
-    """
-    where = _where(source)
-    unknown = [k for k in data if k not in SPEC_KEYS]
-    if unknown:
-        raise ValueError(f"{where}unknown key {unknown[0]!r} in the sweep spec; valid top-level "
-                         f"keys: {', '.join(SPEC_KEYS)}")
-    axes_in = data.get("axes", {})
-    if not isinstance(axes_in, dict):
-        raise ValueError(f"{where}'axes' must be a table ([axes]) of option = [values]")
-    axes: dict[str, list] = {}
-    for name, values in axes_in.items():
-        if name not in OPTION_FIELDS:
-            raise ValueError(f"{where}unknown axis {name!r} in [axes]; valid axes (SolveOptions "
-                             f"fields): {', '.join(OPTION_FIELDS)}")
-        if name in data:
-            raise ValueError(f"{where}{name!r} is both a fixed value and an axis: keep one")
-        if not isinstance(values, list) or not values:
-            raise ValueError(f"{where}axis {name!r} must be a non-empty list of values, "
-                             f"got {values!r}")
-        vals = [_canonical(name, v, where) for v in values]
-        names = [_value_text(v) for v in vals]
-        dup = next((n for n in names if names.count(n) > 1), None)
-        if dup is not None:
-            raise ValueError(f"{where}axis {name!r} lists the value {dup} twice")
-        axes[name] = vals
-    fixed = {k: _canonical(k, v, where) for k, v in data.items() if k in OPTION_FIELDS}
-    out = output if output is not None else data.get("output")
-    if out is None or (isinstance(out, str) and not out.strip()):
-        raise ValueError(f"{where}no output folder: set output = \"FOLDER\" in the spec "
-                         f"(or give --output)")
-    if not isinstance(out, (str, os.PathLike)):
-        raise ValueError(f"{where}output must be a folder name (string), got {out!r}")
-    chain = data.get("chain")
-    if chain is None:
-        chain = "hip_strength" if "hip_strength" in axes else next(iter(axes), None)
-    elif chain not in axes:
-        raise ValueError(f"{where}chain = {chain!r} is not an axis; axes: {', '.join(axes)}")
-    start = data.get("start", "default")
-    if start not in START_METHODS:
-        raise ValueError(f"{where}start must be one of {START_METHODS}, got {start!r}")
-    validate = data.get("validate", True)
-    if not isinstance(validate, bool):
-        raise ValueError(f"{where}validate must be true or false, got {validate!r}")
-    spec = SweepSpec(output=Path(out), fixed=fixed, axes=axes, chain_axis=chain, start=start,
-                     validate=validate, source=Path(source) if source else None)
-    spec.cases()  # check every case's options now, before any solve
-    return spec
-
-
-def load_spec(path: str | os.PathLike, output: str | os.PathLike | None = None) -> SweepSpec:
-    """Read and parse a TOML sweep spec (see :func:`parse_spec`)."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"sweep spec {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    return parse_spec(data, source=path, output=output)
-
-
-def _value_text(value) -> str:
-    """A value as it appears in a case name: 0.5, 1, 1e-06, low, 1-0.5-0.5-1."""
-    if isinstance(value, list):
-        return "-".join(_value_text(v) for v in value)
-    if isinstance(value, float):
-        return format(value, ".10g")
-    return re.sub(r"[^A-Za-z0-9.+-]", "-", str(value))
-
-
-def case_name(params: dict) -> str:
-    """The file stem of a case: ``axis=value`` joined by ``_`` (``"case"`` with no axes)."""
-    return "_".join(f"{k}={_value_text(v)}" for k, v in params.items()) or "case"
-
-
-def _build_cases(spec: SweepSpec) -> list[Case]:
-    names = list(spec.axes)
-    others = [n for n in names if n != spec.chain_axis]
-    chain_ids: dict[tuple, int] = {}
-    cases = []
-    for i, combo in enumerate(itertools.product(*(spec.axes[n] for n in names))):
-        params = dict(zip(names, combo))
-        try:
-            options = SolveOptions(**{**spec.fixed, **params})
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{_where(spec.source)}case {case_name(params)}: {exc}") from None
-        key = tuple(_value_text(params[n]) for n in others)
-        chain = chain_ids.setdefault(key, len(chain_ids))
-        cases.append(Case(i, case_name(params), params, _json_round(options.to_dict()), chain))
-    return cases
-
-
-def _json_round(obj):
-    return json.loads(json.dumps(obj))
+from .sweep_spec import Case, SweepSpec
+from .sweep_store import (INDEX_NAME, clean_temp_files, index_row, lock_folder, plan,
+                          save_case, solution_row, write_index)
 
 
 # ------------------------------------------------------------------ the chain
@@ -449,143 +213,14 @@ def _run_case(case: Case, guess, task: ChainTask) -> CaseResult:
     if _SIGINT["seen"]:   # CasADi turned a Ctrl-C during IPOPT into a failed status
         raise KeyboardInterrupt
     elapsed = time.perf_counter() - t0
-    row = _solution_row(solution, validate=task.validate and solution.success)
+    row = solution_row(solution, validate=task.validate and solution.success)
     row.update({"solve_time_s": elapsed, "warm_start": source, "chain": task.chain})
     solution.diagnostics["sweep"] = {"case": case.name, "params": case.params,
                                      "case_options": case.options, "row": row}
     return CaseResult(case.name, solution, source, elapsed, solution.status, row)
 
 
-def _solution_row(solution: Solution, validate: bool) -> dict:
-    """Index-row values of a solution: results, features and validation figures."""
-    row: dict[str, Any] = {"status": solution.status, "success": bool(solution.success),
-                           "objective": solution.objective, "iterations": solution.iterations}
-    try:
-        from crutchenv.features import gait_features
-        f = gait_features(solution)
-        row.update({"cycle_time_s": f["cycle_time_s"], "stride_m": f["stride_m"],
-                    "speed_m_s": f["speed_m_s"],
-                    "crutch_stance_fraction": f["crutch_stance_fraction"],
-                    "peak_tip_force_bw": f["peak_tip_force_bw"],
-                    "peak_foot_force_bw": f["peak_foot_force_bw"]})
-        for a in ACTUATORS:
-            row[f"peak_act_{a}"] = f["peak_activation"][a]
-        for a in ("shoulder_flexors", "shoulder_extensors"):
-            row[f"mean_act_{a}"] = f["mean_activation"][a]
-        for site in ("foot", "crutch_tip"):
-            row[f"loaded_slide_{site}_m"] = f["loaded_slide_m"][site]
-            row[f"friction_work_{site}_J"] = f["friction_work_J"][site]
-    except Exception:  # noqa: BLE001 - a diverged iterate may have no features
-        pass
-    if validate:
-        row.update(_validation(solution))
-    return {k: _plain(v) for k, v in row.items()}
 
-
-def validation_available() -> bool:
-    """True if ``optimize.validate.validate`` can be imported."""
-    try:
-        from .validate import validate  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def _validation(solution: Solution) -> dict:
-    """The validation figures of a converged solution ({} if validate is unavailable)."""
-    try:
-        from .validate import validate
-    except ImportError:
-        return {}
-    try:
-        report = validate(solution)
-    except Exception as exc:  # noqa: BLE001
-        return {"validation_passed": False, "dynamics_residual": None,
-                "validation_error": str(exc)}
-    out = {"validation_passed": report.get("passed")}
-    for k in VALIDATION_KEYS[1:]:
-        out[k] = report.get(k)
-    return out
-
-
-def _plain(v):
-    """A JSON/CSV-friendly scalar (numpy scalars to Python, NaN kept)."""
-    if hasattr(v, "item") and not isinstance(v, (list, dict)):
-        try:
-            return v.item()
-        except (ValueError, AttributeError):
-            return v
-    return v
-
-
-# ------------------------------------------------------------------- the index
-def _cell(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, (list, dict)):
-        return json.dumps(v)
-    return str(v)
-
-
-def _uncell(text: str):
-    if text == "":
-        return None
-    if text in ("true", "false"):
-        return text == "true"
-    if text[0] in "[{":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError:
-            return text
-    try:
-        return int(text) if re.fullmatch(r"-?\d+", text) else float(text)
-    except ValueError:
-        return text
-
-
-def index_columns(axes: list[str]) -> list[str]:
-    """The columns of index.csv for a sweep with these axes."""
-    return ["case"] + list(axes) + INDEX_COLUMNS
-
-
-def write_index(path: Path, axes: list[str], rows: list[dict]) -> None:
-    """Write index.csv atomically (temp file in the same folder, fsync, rename)."""
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    cols = index_columns(axes)
-    writer.writerow(cols)
-    for row in rows:
-        writer.writerow([_cell(row.get(c)) for c in cols])
-    write_text(path, buf.getvalue())
-
-
-def read_index(path: str | os.PathLike) -> tuple[list[str], list[dict]]:
-    """Read a sweep's index.csv: (axis names, rows with typed values).
-
-    Empty cells are None, ``true``/``false`` booleans, numbers floats or ints.
-    """
-    path = Path(path)
-    if path.is_dir():
-        path = path / INDEX_NAME
-    if not path.exists():
-        raise FileNotFoundError(f"sweep index {path} not found (run 'crutchgait sweep' first)")
-    with open(path, newline="", encoding="utf-8") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if not header or header[0] != "case" or "status" not in header:
-            raise ValueError(f"{path}: not a sweep index (expected columns case, <axes>, "
-                             f"status, ...)")
-        axes = header[1:header.index("status")]
-        rows = [{c: (_uncell(v) if c != "case" else v) for c, v in zip(header, r)}
-                for r in reader if r]
-    return axes, rows
-
-
-# ------------------------------------------------------------------ the sweep
 @dataclass
 class SweepResult:
     """Outcome of :func:`run_sweep`: counts, the index path and its rows."""
@@ -605,79 +240,6 @@ class SweepResult:
         """True if every case has a result (converged or failed)."""
         return self.lost == 0
 
-
-def _file_for(out: Path, case: Case, failed: bool) -> Path:
-    return out / (f"{case.name}.failed.npz" if failed else f"{case.name}.npz")
-
-
-def _matches(solution: Solution, case: Case) -> bool:
-    target = solution.diagnostics.get("sweep", {}).get("case_options", solution.options)
-    return target == case.options
-
-
-def _row_for(case: Case, result_row: dict, file: str) -> dict:
-    """The index row of a case: name, axis values, results, file name."""
-    return {"case": case.name, **case.params, **result_row, "file": file}
-
-
-def _plan(spec: SweepSpec, retry_failed: bool) -> tuple[dict, dict, dict]:
-    """Per case: action ("solve"/"done"/"failed"), existing rows, done solutions."""
-    out = spec.output
-    actions, rows, done = {}, {}, {}
-    for case in spec.cases():
-        ok_path, bad_path = _file_for(out, case, False), _file_for(out, case, True)
-        actions[case.name] = "solve"
-        if ok_path.exists():
-            try:
-                sol = Solution.load(ok_path)
-            except (SolutionError, OSError):
-                sol = None
-            if sol is not None and sol.success and _matches(sol, case):
-                actions[case.name], done[case.name] = "done", sol
-                rows[case.name] = _row_for(case, _stored_row(sol), ok_path.name)
-                continue
-        if bad_path.exists() and not retry_failed:
-            try:
-                sol = Solution.load(bad_path)
-            except (SolutionError, OSError):
-                sol = None
-            if sol is not None and _matches(sol, case):
-                actions[case.name] = "failed"
-                rows[case.name] = _row_for(case, _stored_row(sol), bad_path.name)
-    return actions, rows, done
-
-
-def case_states(spec: SweepSpec, retry_failed: bool = False) -> dict[str, str]:
-    """What a run would do with each case: "solve", "done" (converged file) or "failed"."""
-    if not spec.output.exists():
-        return {c.name: "solve" for c in spec.cases()}
-    return _plan(spec, retry_failed)[0]
-
-
-def _stored_row(solution: Solution) -> dict:
-    row = dict(solution.diagnostics.get("sweep", {}).get("row", {}))
-    if not row:
-        row = _solution_row(solution, validate=False)
-    return row
-
-
-def _clean_temp_files(out: Path) -> None:
-    """Remove temporary files a killed sweep left (safe: we hold the folder's lock)."""
-    for p in out.glob(".*.tmp"):
-        if p.name.startswith((".index.csv.", )) or ".npz." in p.name:
-            p.unlink(missing_ok=True)
-
-
-def _lock(out: Path):
-    """An exclusive lock on the output folder (one sweep per folder at a time)."""
-    f = open(out / LOCK_NAME, "w")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        raise RuntimeError(f"another sweep is running in {out}: wait for it or use another "
-                           f"output folder") from None
-    return f
 
 
 def _fmt_time(seconds: float) -> str:
@@ -710,25 +272,12 @@ class _Collector:
             return
         self.handled.add(result.name)
         case = self.by_name[result.name]
-        ok_path, bad_path = _file_for(self.spec.output, case, False), \
-            _file_for(self.spec.output, case, True)
-        file = ""
-        sol = result.solution
-        if sol is not None and sol.success:
-            sol.save(ok_path)
-            bad_path.unlink(missing_ok=True)
-            file = ok_path.name
+        file = save_case(self.spec.output, case, result.solution)
+        if result.solution is not None and result.solution.success:
             self.converged += 1
         else:
-            ok_path.unlink(missing_ok=True)  # a stale file of other options
-            if sol is not None:
-                try:
-                    sol.save(bad_path)
-                    file = bad_path.name
-                except (SolutionError, OSError):
-                    bad_path.unlink(missing_ok=True)
             self.failed += 1
-        self.rows[case.name] = _row_for(case, result.row, file)
+        self.rows[case.name] = index_row(case, result.row, file)
         self.write_index()
         self.chain_left[case.chain] = self.chain_left.get(case.chain, 1) - 1
         self._progress(result)
@@ -754,7 +303,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, scheduler: str | None
     """Run (or resume) a sweep; returns its :class:`SweepResult`.
 
     Args:
-        spec: from :func:`load_spec` / :func:`parse_spec`.
+        spec: from :func:`optimize.sweep_spec.load_spec` / ``parse_spec``.
         workers: local pool size (default ``os.cpu_count()``); with 1 (or a
             single chain to run) the chains run in this process.  Ignored with
             `scheduler`.  The pool starts its workers with "spawn": a script
@@ -770,10 +319,10 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, scheduler: str | None
     printer = printer or (lambda s: print(s, file=sys.stderr, flush=True))
     out = spec.output
     out.mkdir(parents=True, exist_ok=True)
-    lock = _lock(out)
+    lock = lock_folder(out)
     try:
-        _clean_temp_files(out)
-        actions, rows, done = _plan(spec, retry_failed)
+        clean_temp_files(out)
+        actions, rows, done = plan(spec, retry_failed)
         tasks = _tasks(spec, actions, done)
         to_solve = sum(1 for a in actions.values() if a == "solve")
         workers = max(1, int(workers or os.cpu_count() or 1))
@@ -944,3 +493,4 @@ def _run_dask(tasks: list[ChainTask], address: str, collector: _Collector) -> No
         raise
     finally:
         client.close()
+

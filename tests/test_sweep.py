@@ -21,8 +21,9 @@ import numpy as np
 import pytest
 
 from crutchenv.solution import Solution
-from optimize.sweep import (INDEX_NAME, case_states, load_spec, parse_spec, read_index,
-                            run_sweep)
+from optimize.sweep import run_sweep
+from optimize.sweep_spec import load_spec, parse_spec
+from optimize.sweep_store import INDEX_NAME, case_states, read_index
 
 SMALL_SLIP = 0.05   # m/s: the small low-SCI test problems hold the stance contacts (conftest)
 GRID = {"nodes": 24, "validate": False, "max_slip": SMALL_SLIP,
@@ -209,7 +210,7 @@ def test_failed_case_is_recorded_and_the_chain_goes_on(tmp_path):
     assert bad["file"] == "speed=3.failed.npz" and not (tmp_path / "speed=3.npz").exists()
     assert Solution.load(tmp_path / bad["file"]).status == bad["status"]
     assert rows["speed=0.7"]["success"] and rows["speed=0.7"]["warm_start"] == "speed=0.6"
-    from optimize.sweep import validation_available
+    from optimize.sweep_store import validation_available
     if validation_available():
         assert isinstance(rows["speed=0.6"]["validation_passed"], bool)
         assert rows["speed=0.6"]["dynamics_residual"] < 1e-6
@@ -344,7 +345,7 @@ def test_folder_lock_and_ctrl_c(tmp_path, capsys):
     import fcntl
 
     from crutchenv.cli import main
-    from optimize.sweep import LOCK_NAME
+    from optimize.sweep_store import LOCK_NAME
     out = tmp_path / "out"
     spec_path = tmp_path / "spec.toml"
     spec_path.write_text(f'output = "{out}"\n' + SUB_TOML)

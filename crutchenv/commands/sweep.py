@@ -59,7 +59,9 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from optimize.sweep import load_spec, run_sweep, validation_available
+    from optimize.sweep import run_sweep
+    from optimize.sweep_spec import load_spec
+    from optimize.sweep_store import validation_available
 
     spec = load_spec(args.spec, output=args.output)
     if args.workers is not None and args.workers < 1:
@@ -77,7 +79,7 @@ def run(args) -> int:
 
 def _dry_run(spec) -> int:
     """Print the chains and each case's state in the output folder."""
-    from optimize.sweep import case_states
+    from optimize.sweep_store import case_states
 
     actions = case_states(spec)
     print(f"output: {spec.output.resolve()}")

@@ -41,7 +41,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from optimize.sweep import INDEX_NAME
+    from optimize.sweep_store import INDEX_NAME
 
     index = args.index / INDEX_NAME if args.index.is_dir() else args.index
     out = args.output if args.output is not None else index.parent
@@ -62,8 +62,8 @@ def _value(row: dict, key: str):
 
 
 def _label(value) -> str:
-    from optimize.sweep import _value_text
-    return _value_text(value)
+    from optimize.sweep_spec import value_text
+    return value_text(value)
 
 
 def _positions(values: list) -> tuple[dict, bool]:
@@ -139,7 +139,7 @@ def write_report(index: str | os.PathLike, out_dir: str | os.PathLike, x: str | 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from optimize.sweep import read_index
+    from optimize.sweep_store import read_index
 
     axes, rows = read_index(index)
     if not rows:
