@@ -23,22 +23,17 @@ unless ``retry_failed``.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import itertools
 import math
-import os
-import pickle
-import queue as queue_mod
 import signal
 import sys
 import threading
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from crutchenv.executor import terminate_pool
+from crutchenv.executor import WorkerDied, default_workers, emit, map_tasks, parent_alive
 from crutchenv.solution import Solution
 
 from .solve import Optimizer, SolveOptions
@@ -64,20 +59,16 @@ class CaseResult:
 class ChainTask:
     """A chain to run: ``cases`` with an action each ("solve", "done", "failed"),
     the converged solutions of the "done" ones (warm-start sources), the spec's
-    chain axis, start method and validation flag.  ``queue_name``: the Dask
-    queue to report to (None in a local pool: the worker's process queue)."""
+    chain axis, start method and validation flag."""
     chain: int
     cases: list[tuple[Case, str]]
     done: dict[str, Solution]
     chain_axis: str | None
     start: str
     validate: bool
-    queue_name: str | None = None
 
 
 _LOCAL = threading.local()
-_PROCESS_QUEUE = None
-_PARENT_PID = None
 
 
 def _optimizer() -> Optimizer:
@@ -86,29 +77,6 @@ def _optimizer() -> Optimizer:
     if opt is None:
         opt = _LOCAL.optimizer = Optimizer(print_every=0, printer=lambda s: None)
     return opt
-
-
-def _init_pool_worker(result_queue) -> None:
-    """Pool-worker initializer: the queue to report cases to; SIGINT left to the parent.
-
-    The queue is only for timely progress (the chain's return value repeats every
-    result), so a worker never waits at exit for the parent to read it.
-    """
-    global _PROCESS_QUEUE, _PARENT_PID
-    _PROCESS_QUEUE, _PARENT_PID = result_queue, os.getppid()
-    result_queue.cancel_join_thread()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _sink_for(task: ChainTask) -> Callable[[CaseResult], None] | None:
-    """Where a worker reports each finished case: a Dask queue or the pool's queue."""
-    if task.queue_name is not None:
-        from distributed import Queue
-        q = Queue(task.queue_name)
-        return lambda result: q.put(pickle.dumps(result))
-    if _PROCESS_QUEUE is not None:
-        return _PROCESS_QUEUE.put
-    return None
 
 
 def _nearest(converged: list[tuple[Any, str, Solution]], value) -> tuple[str, Solution] | None:
@@ -171,13 +139,15 @@ def continue_from(neighbour: Solution, options: SolveOptions, optimizer: Optimiz
 
 def run_chain(task: ChainTask, sink: Callable[[CaseResult], None] | None = None
               ) -> list[CaseResult]:
-    """Run one chain of cases in order; report each finished case to `sink`.
+    """Run one chain of cases in order; report each finished case to `sink`
+    (default :func:`crutchenv.executor.emit`: to the sweep process, as it finishes).
 
-    The same function runs in-process, in a pool worker and on a Dask worker.
-    A case that fails (or raises) is reported and the chain goes on, warm-starting
-    from the nearest converged case before it.  Returns all results of the chain.
+    The same function runs in-process, in a pool worker and on a Dask worker
+    (a task of :func:`crutchenv.executor.map_tasks`).  A case that fails (or
+    raises) is reported and the chain goes on, warm-starting from the nearest
+    converged case before it.  Returns all results of the chain.
     """
-    emit = sink or _sink_for(task)
+    report = sink or emit
     converged: list[tuple[Any, str, Solution]] = []
     results = []
     for case, action in task.cases:
@@ -187,12 +157,11 @@ def run_chain(task: ChainTask, sink: Callable[[CaseResult], None] | None = None
             continue
         if action != "solve":
             continue
-        if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
+        if not parent_alive():
             break  # the sweep process is gone: stop instead of solving for nobody
         result = _run_case(case, _nearest(converged, value), task)
         results.append(result)
-        if emit is not None:
-            emit(result)
+        report(result)
         if result.solution is not None and result.solution.success:
             converged.append((value, case.name, result.solution))
     return results
@@ -325,7 +294,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, scheduler: str | None
         actions, rows, done = plan(spec, retry_failed)
         tasks = _tasks(spec, actions, done)
         to_solve = sum(1 for a in actions.values() if a == "solve")
-        workers = max(1, int(workers or os.cpu_count() or 1))
+        workers = max(1, int(workers or default_workers()))
         parallel = len(tasks) if scheduler else min(workers, len(tasks))
         collector = _Collector(spec, rows, to_solve, max(parallel, 1), printer)
         for task in tasks:
@@ -335,14 +304,8 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, scheduler: str | None
                 f"{spec.chain_axis or '-'}; {len(actions) - to_solve} already done or failed, "
                 f"{to_solve} to solve {where}")
         collector.write_index()
-        if scheduler is not None and tasks:
-            _run_dask(tasks, scheduler, collector)
-        elif parallel == 1:
-            with _catch_sigint():
-                for task in tasks:
-                    run_chain(task, sink=collector.handle)
-        elif tasks:
-            _run_pool(tasks, parallel, collector)
+        if tasks:
+            _run_chains(tasks, parallel, scheduler, collector)
         collector.write_index()
         return _summary(spec, collector, len(actions) - to_solve, printer)
     finally:
@@ -377,57 +340,28 @@ def _tasks(spec: SweepSpec, actions: dict, done: dict) -> list[ChainTask]:
     return tasks
 
 
-def _run_pool(tasks: list[ChainTask], workers: int, collector: _Collector) -> None:
-    """Run the chains on a local process pool, collecting per-case results."""
-    import concurrent.futures as cf
-    import multiprocessing as mp
+def _run_chains(tasks: list[ChainTask], workers: int, scheduler: str | None,
+                collector: _Collector) -> None:
+    """Run the chains on the shared executor: in this process (``workers`` 1),
+    on a local pool or on Dask.  Each case reaches the collector as it finishes
+    (run_chain emits it) and again with its chain's results (ignored then)."""
+    def chain_done(i, results):
+        for r in results:
+            collector.handle(r)
 
-    ctx = mp.get_context("spawn")
-    results = ctx.Queue()
-    pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
-                                  initializer=_init_pool_worker, initargs=(results,))
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) \
-        if threading.current_thread() is threading.main_thread() else None
+    def chain_failed(i, exc):
+        collector.printer(f"sweep: chain {tasks[i].chain} failed: {type(exc).__name__}: "
+                          f"{exc}")
+
+    serial = scheduler is None and workers <= 1
     try:
-        pending = {pool.submit(run_chain, t) for t in tasks}
-        while pending:
-            finished, pending = cf.wait(pending, timeout=0.2,
-                                        return_when=cf.FIRST_COMPLETED)
-            _drain(results, collector)
-            for fut in finished:
-                try:
-                    chain_results = fut.result()
-                except cf.process.BrokenProcessPool:
-                    collector.printer("sweep: a worker process died; the cases in flight "
-                                      "are lost (re-run the sweep to finish them)")
-                    for f in pending:
-                        f.cancel()
-                    pending = set()
-                    break
-                for r in chain_results:
-                    collector.handle(r)
-        _drain(results, collector)
-    except BaseException:
-        terminate_pool(pool)
-        raise
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-        pool.shutdown(wait=True, cancel_futures=True)
-        results.close()
-
-
-def _drain(results, collector: _Collector) -> None:
-    while True:
-        try:
-            item = results.get_nowait()
-        except queue_mod.Empty:
-            return
-        collector.handle(item)
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+        with _catch_sigint() if serial else contextlib.nullcontext():
+            map_tasks(run_chain, tasks, workers=workers, scheduler=scheduler,
+                      on_result=chain_done, on_error=chain_failed,
+                      on_message=collector.handle)
+    except WorkerDied:
+        collector.printer("sweep: a worker process died; the cases in flight are lost "
+                          "(re-run the sweep to finish them)")
 
 
 _SIGINT = {"seen": False}
@@ -455,42 +389,3 @@ def _catch_sigint():
     finally:
         signal.signal(signal.SIGINT, old)
         _SIGINT["seen"] = False
-
-
-def _run_dask(tasks: list[ChainTask], address: str, collector: _Collector) -> None:
-    """Run the chains on a Dask distributed cluster, one task per chain."""
-    try:
-        from distributed import Client, Queue
-    except ImportError:
-        raise RuntimeError("--scheduler needs dask.distributed: pip install "
-                           "'crutchgait[dask]'") from None
-    client = Client(address)
-    futures = []
-    try:
-        name = f"crutchgait-sweep-{uuid.uuid4().hex}"
-        q = Queue(name, client=client)
-        for t in tasks:
-            futures.append(client.submit(run_chain, dataclasses.replace(t, queue_name=name),
-                                         pure=False, key=f"sweep-chain-{t.chain}-{name}"))
-        pending = set(futures)
-        while pending:
-            time.sleep(0.2)
-            for item in q.get(batch=True):
-                collector.handle(pickle.loads(item))
-            for fut in [f for f in pending if f.done()]:
-                pending.discard(fut)
-                if fut.status == "finished":
-                    for r in fut.result():
-                        collector.handle(r)
-                else:
-                    collector.printer(f"sweep: chain task {fut.key} {fut.status}: "
-                                      f"{fut.exception()}")
-        for item in q.get(batch=True):
-            collector.handle(pickle.loads(item))
-    except BaseException:
-        for f in futures:
-            f.cancel()
-        raise
-    finally:
-        client.close()
-
