@@ -26,9 +26,10 @@ sweeps (:mod:`optimize.sweep`) and the perturbation battery
 - A task may call :func:`emit` to report progress before it returns (a
   sweep's chain reports each case as it finishes): ``on_message(message)``
   runs in the calling process as each message arrives, a task's messages in
-  the order it emitted them.  Messages must be picklable.  On a pool, delivery
-  is for timely progress only (a worker never waits at exit for the parent to
-  read them), so a task's result should repeat what matters.
+  the order it emitted them and before its ``on_result``.  Messages must be
+  picklable; on a pool a large one (over the pipe's 64 KiB) holds its worker
+  until the parent reads it (every ``POLL_S``).  A worker that dies while
+  sending one may lose it, so a task's result should repeat what matters.
 - :func:`parent_alive`, in a pool worker: False once the process that started
   the pool is gone (a long task should stop instead of working for nobody).
 - Local workers are *spawned*, not forked (CasADi and MuJoCo hold state a fork
@@ -43,7 +44,6 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
-import queue as queue_mod
 import signal
 import threading
 import time
@@ -105,7 +105,7 @@ def emit(message: Any) -> None:
     if sink is not None:
         sink(message)
     elif _PROCESS["queue"] is not None:
-        _PROCESS["queue"].put(message)
+        _PROCESS["queue"].put(message)      # synchronous: in the pipe before the result
 
 
 def parent_alive() -> bool:
@@ -134,8 +134,6 @@ def _init_worker(messages, initializer, initargs) -> None:
     parent's pid, then the map's own initializer."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _PROCESS.update(queue=messages, parent=os.getppid())
-    if messages is not None:
-        messages.cancel_join_thread()    # never wait at exit for the parent to read
     if initializer is not None:
         initializer(*initargs)
 
@@ -190,14 +188,9 @@ def _sigterm_interrupts():
 
 
 def _drain(messages, on_message) -> None:
-    if messages is None:
-        return
-    while True:
-        try:
-            message = messages.get_nowait()
-        except queue_mod.Empty:
-            return
-        on_message(message)
+    """Every message in the pool's queue to on_message (only this process reads)."""
+    while messages is not None and not messages.empty():
+        on_message(messages.get())
 
 
 def _map_pool(fn, items, workers, on_result, on_error, on_message, initializer,
@@ -206,7 +199,9 @@ def _map_pool(fn, items, workers, on_result, on_error, on_message, initializer,
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    messages = ctx.Queue() if on_message is not None else None
+    # A SimpleQueue has no feeder thread: a task's messages are in the pipe before
+    # the pool sends its result, so the drain after a finished task has them all.
+    messages = ctx.SimpleQueue() if on_message is not None else None
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                   initializer=_init_worker,
                                   initargs=(messages, initializer, initargs))
@@ -284,8 +279,9 @@ def _map_dask(fn, items, address, on_result, on_error, on_message, initializer,
 
         while pending:
             time.sleep(POLL_S)
-            drain()
-            for fut in sorted((f for f in pending if f.done()), key=lambda f: index[f.key]):
+            finished = sorted((f for f in pending if f.done()), key=lambda f: index[f.key])
+            drain()         # after the look: a finished task's messages are all queued
+            for fut in finished:
                 pending.discard(fut)
                 i = index[fut.key]
                 if fut.status == "finished":

@@ -132,15 +132,18 @@ def test_the_initializer_prepares_each_worker_once(workers):
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_emit_reaches_on_message_while_tasks_run(workers):
-    messages = []
-    results = map_tasks(_chatty, range(4), workers=workers, on_message=messages.append)
+def test_emit_reaches_on_message_before_the_result(workers):
+    events = []
+    results = map_tasks(_chatty, range(4), workers=workers, on_message=events.append,
+                        on_result=lambda i, r: events.append((i, "result")))
     assert results == [0, 1, 2, 3]
-    assert sorted(messages) == sorted((x, w) for x in range(4) for w in ("first", "second"))
-    for x in range(4):          # a task's messages in the order it sent them
-        assert messages.index((x, "first")) < messages.index((x, "second"))
+    assert sorted(events) == sorted((x, w) for x in range(4)
+                                    for w in ("first", "second", "result"))
+    for x in range(4):          # a task's messages in the order it sent them, then its result
+        assert events.index((x, "first")) < events.index((x, "second")) < \
+            events.index((x, "result")), events
     if workers == 1:
-        assert messages == [(x, w) for x in range(4) for w in ("first", "second")]
+        assert events == [(x, w) for x in range(4) for w in ("first", "second", "result")]
     # without on_message, emit is a no-op (also outside any map)
     assert map_tasks(_chatty, range(2), workers=workers) == [0, 1]
     emit("nobody listens")
