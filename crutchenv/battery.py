@@ -20,12 +20,12 @@ perturb`` is the command line over :func:`run_battery`.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from .env import CrutchGaitEnv
+from .executor import map_tasks
 from .perturb import Push, ground_step
 
 BATTERY_IMPULSES = (5.0, 10.0, 20.0, 40.0, 80.0)   # N s, on the trunk, over PUSH_DURATION
@@ -239,9 +239,11 @@ def run_battery(solutions: dict, trials: dict, controllers: dict, physics: dict,
     """Run every trial of every solution; {label: [result, ...]} in trial order.
 
     ``solutions``, ``trials`` (lists of Trial) and ``controllers`` are keyed by
-    label; ``workers`` > 1 uses a process pool (each worker gets the solutions
-    and controllers once); ``progress(done, total, label, result)`` is called
-    after each trial."""
+    label; ``workers`` > 1 uses a process pool of the shared executor
+    (:func:`crutchenv.executor.map_tasks`: spawned workers, each given the
+    solutions and controllers once; a script that calls this must guard its
+    top level with ``if __name__ == "__main__":``); ``progress(done, total,
+    label, result)`` is called after each trial."""
     tasks = [(label, i, trial) for label in solutions for i, trial in enumerate(trials[label])]
     results = {label: [None] * len(trials[label]) for label in solutions}
     done = 0
@@ -253,20 +255,8 @@ def run_battery(solutions: dict, trials: dict, controllers: dict, physics: dict,
         if progress is not None:
             progress(done, len(tasks), label, result)
 
-    if workers <= 1:
-        _init_worker(solutions, controllers, physics, cycles)
-        for task in tasks:
-            record(*_run_one(task))
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        ctx = multiprocessing.get_context("spawn" if sys.platform == "darwin" else "fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                 initializer=_init_worker,
-                                 initargs=(solutions, controllers, physics, cycles)) as pool:
-            futures = [pool.submit(_run_one, task) for task in tasks]
-            for fut in as_completed(futures):
-                record(*fut.result())
+    map_tasks(_run_one, tasks, workers=max(1, workers), on_result=lambda _, r: record(*r),
+              initializer=_init_worker, initargs=(solutions, controllers, physics, cycles))
     return results
 
 

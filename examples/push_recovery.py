@@ -31,63 +31,68 @@ from crutchenv.battery import Trial, phase_midpoints  # noqa: E402
 from crutchenv.references import reference_path  # noqa: E402
 from crutchenv.solution import Solution  # noqa: E402
 
-args = arguments(__doc__, workers=dict(type=int, default=None,
-                                       help="worker processes (default: one per core)"))
-if args.quick:
-    phases, impulses, cycles, workers = [0.3, 0.8], [-10.0, 10.0], 1, 1
-else:
-    phases = list((np.arange(10) + 0.5) / 10)
-    impulses = [-40.0, -30.0, -20.0, -10.0, -5.0, 5.0, 10.0, 20.0, 30.0, 40.0]
-    cycles, workers = 2, args.workers or os.cpu_count() or 1
 
-gait = Solution.load(reference_path("low"))
-controller = GaitController(gait)
-bounds = gait.t[gait.phase_start_nodes] / gait.cycle_time
-names = dict(zip(range(gait.n_phases), gait.phase_names))
+def main() -> None:
+    args = arguments(__doc__, workers=dict(type=int, default=None,
+                                           help="worker processes (default: one per core)"))
+    if args.quick:
+        phases, impulses, cycles, workers = [0.3, 0.8], [-10.0, 10.0], 1, 1
+    else:
+        phases = list((np.arange(10) + 0.5) / 10)
+        impulses = [-40.0, -30.0, -20.0, -10.0, -5.0, 5.0, 10.0, 20.0, 30.0, 40.0]
+        cycles, workers = 2, args.workers or os.cpu_count() or 1
+
+    gait = Solution.load(reference_path("low"))
+    controller = GaitController(gait)
+    bounds = gait.t[gait.phase_start_nodes] / gait.cycle_time
+    names = dict(zip(range(gait.n_phases), gait.phase_names))
+
+    def phase_name(f: float) -> str:
+        return names[int(np.searchsorted(bounds[1:-1], f, side="right"))]
+
+    trials = [Trial("baseline", "baseline")] + [
+        Trial(f"push {j:+g} N s @ {f:.2f}", "push", j, f, phase_name(f))
+        for j in impulses for f in phases]
+    t0 = time.perf_counter()
+    results = run_battery({"low": gait}, {"low": trials}, {"low": controller},
+                          dict(ACCURATE_PHYSICS), cycles, workers)["low"]
+    print(f"{len(trials)} trials in {time.perf_counter() - t0:.1f} s on {workers} worker(s); "
+          f"baseline {'survived' if results[0]['survived'] else 'FELL'}")
+
+    n = len(phases)
+    grid = np.array([[r["survived"] for r in results[1 + i * n:1 + (i + 1) * n]]
+                     for i in range(len(impulses))], dtype=float)
+    for j, row in zip(impulses, grid):
+        print(f"{j:+6.0f} N s  " + " ".join("o" if v else "x" for v in row))
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
+    dphase = phases[1] - phases[0] if len(phases) > 1 else 0.2
+    edges_x = np.concatenate([[phases[0] - dphase / 2], np.array(phases) + dphase / 2])
+    edges_y = np.arange(len(impulses) + 1) - 0.5
+    ax.pcolormesh(edges_x, edges_y, grid, cmap=ListedColormap(["#d9534f", "#5cb85c"]),
+                  vmin=0, vmax=1, edgecolors="white", linewidth=1)
+    ax.set_yticks(range(len(impulses)), [f"{j:+g}" for j in impulses])
+    SHORT = {"double_support_1": "DS1", "crutch_stance": "crutch stance",
+             "double_support_2": "DS2", "foot_stance": "foot stance"}
+    mids = phase_midpoints(gait)
+    for k in range(gait.n_phases):
+        ax.axvline(bounds[k], color="k", lw=0.8, ls="--")
+    top = ax.secondary_xaxis("top")
+    top.set_xticks([m for _, m in mids], [SHORT.get(n, n) for n, _ in mids], fontsize=8)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("gait phase at the push (0 = crutch strike)")
+    ax.set_ylabel("impulse on the trunk (N s, + forward)")
+    ax.set_title(f"Push recovery of low.npz with the LQR controller: green survived, red fell "
+                 f"({cycles} cycle(s) after)", fontsize=9)
+    path = args.out / "push_recovery.png"
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
 
 
-def phase_name(f: float) -> str:
-    return names[int(np.searchsorted(bounds[1:-1], f, side="right"))]
-
-
-trials = [Trial("baseline", "baseline")] + [
-    Trial(f"push {j:+g} N s @ {f:.2f}", "push", j, f, phase_name(f))
-    for j in impulses for f in phases]
-t0 = time.perf_counter()
-results = run_battery({"low": gait}, {"low": trials}, {"low": controller},
-                      dict(ACCURATE_PHYSICS), cycles, workers)["low"]
-print(f"{len(trials)} trials in {time.perf_counter() - t0:.1f} s on {workers} worker(s); "
-      f"baseline {'survived' if results[0]['survived'] else 'FELL'}")
-
-grid = np.array([[r["survived"] for r in results[1 + i * len(phases):1 + (i + 1) * len(phases)]]
-                 for i in range(len(impulses))], dtype=float)
-for j, row in zip(impulses, grid):
-    print(f"{j:+6.0f} N s  " + " ".join("o" if v else "x" for v in row))
-
-import matplotlib  # noqa: E402
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-
-fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
-dphase = phases[1] - phases[0] if len(phases) > 1 else 0.2
-edges_x = np.concatenate([[phases[0] - dphase / 2], np.array(phases) + dphase / 2])
-edges_y = np.arange(len(impulses) + 1) - 0.5
-ax.pcolormesh(edges_x, edges_y, grid, cmap=ListedColormap(["#d9534f", "#5cb85c"]),
-              vmin=0, vmax=1, edgecolors="white", linewidth=1)
-ax.set_yticks(range(len(impulses)), [f"{j:+g}" for j in impulses])
-SHORT = {"double_support_1": "DS1", "crutch_stance": "crutch stance",
-         "double_support_2": "DS2", "foot_stance": "foot stance"}
-mids = phase_midpoints(gait)
-for k in range(gait.n_phases):
-    ax.axvline(bounds[k], color="k", lw=0.8, ls="--")
-top = ax.secondary_xaxis("top")
-top.set_xticks([m for _, m in mids], [SHORT.get(n, n) for n, _ in mids], fontsize=8)
-ax.set_xlim(0, 1)
-ax.set_xlabel("gait phase at the push (0 = crutch strike)")
-ax.set_ylabel("impulse on the trunk (N s, + forward)")
-ax.set_title(f"Push recovery of low.npz with the LQR controller: green survived, red fell "
-             f"({cycles} cycle(s) after)", fontsize=9)
-path = args.out / "push_recovery.png"
-fig.savefig(path, dpi=110)
-print(f"wrote {path}")
+if __name__ == "__main__":   # the trials run in spawned worker processes
+    main()

@@ -203,3 +203,27 @@ def test_ctrl_c_or_sigterm_terminates_the_pool(tmp_path, how):
     while any(_alive(p) for p in workers) and time.monotonic() - t0 < 5:
         time.sleep(0.05)
     assert not any(_alive(p) for p in workers), workers
+
+
+# ----------------------------------------------------------------- one executor
+_POOL_WORDS = ("ProcessPoolExecutor", "multiprocessing", "get_context(", "mp_context",
+               "os.fork", "def map_tasks", "def terminate_pool")
+
+
+def test_battery_sweeps_and_multistart_share_this_executor():
+    """One definition, imported where used: the three parallel users call
+    crutchenv.executor.map_tasks, and no other file of the source tree builds a
+    process pool (or keeps a copy of the executor)."""
+    import crutchenv.battery
+    import optimize.multistart
+    import optimize.sweep
+    for module in (crutchenv.battery, optimize.multistart, optimize.sweep):
+        assert module.map_tasks is executor.map_tasks, module.__name__
+    assert not (ROOT / "optimize" / "executor.py").exists()
+    sources = [p for folder in ("crutchenv", "optimize", "benchmarks", "examples")
+               for p in sorted((ROOT / folder).rglob("*.py"))]
+    assert len(sources) > 30
+    offenders = [f"{p.relative_to(ROOT)}: {w}" for p in sources
+                 if p != ROOT / "crutchenv" / "executor.py"
+                 for w in _POOL_WORDS if w in p.read_text(encoding="utf-8")]
+    assert not offenders, offenders
