@@ -20,9 +20,7 @@ friction's velocity derivative to MuJoCo's implicit integrator (see
 
 from __future__ import annotations
 
-import math
 import weakref
-from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 
@@ -30,117 +28,19 @@ import mujoco
 import numpy as np
 
 from . import plugins
+from .body import CONTACT_MODES, MUSCLES, REFERENCE_HEIGHT, REFERENCE_MASS, Body, _ground_config
 
 JOINTS = ("root_x", "root_z", "trunk", "hip", "shoulder")
-MUSCLES = ("iliopsoas", "glutei", "hamstrings", "rectus_femoris")
 SHOULDER_ACTUATORS = ("shoulder_flexors", "shoulder_extensors")
 ACTUATORS = MUSCLES + SHOULDER_ACTUATORS
 SITES = ("foot", "crutch_tip")
 CONTACT_INSTANCE = "ground_contact"
 PASSIVE_INSTANCE = "joint_passive"
-REFERENCE_MASS = 75.0     # kg, the body of the MJCF (Winter's tables)
-REFERENCE_HEIGHT = 1.80   # m
-SCI_LEVELS = ("low", "high")
-CONTACT_MODES = ("plugin", "native", "none")
 
 
 def mjcf_path() -> Path:
     """Path of the packaged ``crutch_gait.xml``."""
     return Path(str(resources.files("crutchgait_mjcf").joinpath("crutch_gait.xml")))
-
-
-# ----------------------------------------------------------------------------- checks
-
-def _as_floats(name: str, value) -> np.ndarray:
-    """``value`` as a flat float array; ValueError naming ``name`` if not numeric."""
-    try:
-        return np.asarray(value, dtype=float).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number (or numbers) in [0, 1], got "
-                         f"{value!r}") from None
-
-
-def _positive(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
-def hip_strengths(sci: str = "low", hip_strength=None) -> dict[str, float]:
-    """Active-force fraction (0..1) of each hip muscle for an SCI level.
-
-    ``sci="low"`` (injury below L3): all hip muscles, strength 1 unless
-    ``hip_strength`` says otherwise (one fraction for the group, a sequence of
-    four in MUSCLES order, or a ``{muscle: fraction}`` mapping; unnamed muscles
-    keep 1).  ``sci="high"`` (above L1): no hip muscle control, all 0.
-    """
-    if sci not in SCI_LEVELS:
-        raise ValueError(f"sci must be one of {SCI_LEVELS}, got {sci!r}")
-    if sci == "high":
-        if hip_strength is not None and np.any(_as_floats(
-                "hip_strength", list(hip_strength.values())
-                if isinstance(hip_strength, Mapping) else hip_strength) != 0):
-            raise ValueError("hip_strength: sci='high' means no hip muscle control; "
-                             "use sci='low' with hip_strength for partial impairment")
-        return {m: 0.0 for m in MUSCLES}
-    if hip_strength is None:
-        values = {m: 1.0 for m in MUSCLES}
-    elif isinstance(hip_strength, Mapping):
-        unknown = set(hip_strength) - set(MUSCLES)
-        if unknown:
-            raise ValueError(f"hip_strength: unknown muscles {sorted(unknown)}; "
-                             f"known: {MUSCLES}")
-        values = {m: float(_as_floats(f"hip_strength[{m!r}]", hip_strength.get(m, 1.0))[0])
-                  for m in MUSCLES}
-    elif (isinstance(hip_strength, Sequence) and not isinstance(hip_strength, (str, bytes))
-          or isinstance(hip_strength, np.ndarray)):
-        arr = _as_floats("hip_strength", hip_strength)
-        if arr.size != len(MUSCLES):
-            raise ValueError(f"hip_strength: give one fraction or {len(MUSCLES)} "
-                             f"(one per muscle {MUSCLES}), got {arr.size}")
-        values = dict(zip(MUSCLES, arr.tolist()))
-    else:
-        try:
-            s = float(hip_strength)
-        except (TypeError, ValueError):
-            raise ValueError(f"hip_strength must be a number in [0, 1], got "
-                             f"{hip_strength!r}") from None
-        values = {m: s for m in MUSCLES}
-    for m, s in values.items():
-        if not (math.isfinite(s) and 0.0 <= s <= 1.0):
-            raise ValueError(f"hip_strength for {m} must be in [0, 1], got {s}")
-    return values
-
-
-def _ground_config(ground) -> tuple[str, str]:
-    """(ground_x, ground_z) config strings for a flat height or a profile."""
-    if ground is None:
-        return "", "0"
-    if np.isscalar(ground):
-        try:
-            z = float(ground)
-        except (TypeError, ValueError):
-            raise ValueError(f"ground must be a height (m) or a pair (x_breakpoints, "
-                             f"heights), got {ground!r}") from None
-        if not math.isfinite(z):
-            raise ValueError(f"ground must be finite, got {ground!r}")
-        return "", repr(z)
-    try:
-        xs, zs = (np.asarray(a, dtype=float).ravel() for a in ground)
-    except (TypeError, ValueError):
-        raise ValueError("ground must be a height (m) or a pair (x_breakpoints, "
-                         "heights)") from None
-    if xs.size != zs.size or xs.size < 2 or xs.size > 64:
-        raise ValueError("ground: give 2 to 64 breakpoints and as many heights")
-    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(zs))):
-        raise ValueError("ground: breakpoints and heights must be finite")
-    if np.any(np.diff(xs) <= 0):
-        raise ValueError("ground: x breakpoints must increase strictly")
-    return " ".join(map(repr, xs.tolist())), " ".join(map(repr, zs.tolist()))
 
 
 # ----------------------------------------------------------------------------- editing
@@ -209,9 +109,8 @@ def _spec_plugin(spec: mujoco.MjSpec, name: str):
     raise ValueError(f"the MJCF has no plugin instance named {name!r}")
 
 
-def _body_of(body, fields: dict):
+def _body_of(body, fields: dict) -> Body:
     """The :class:`crutchenv.Body` of ``body`` with ``fields`` on top."""
-    from .body import Body
     body = Body.of(body)
     return body.replace(**fields) if fields else body
 

@@ -91,6 +91,7 @@ import numpy as np
 
 from . import state as _state
 from .atomic import write_file
+from .body import Body
 from .state import ACT, NU, NX, QPOS, QVEL
 
 FORMAT_VERSION = 1
@@ -648,7 +649,6 @@ class Solution:
     def body(self):
         """The :class:`crutchenv.Body` the gait was solved for (recorded in
         ``options``): ``load_model(solution.body)`` is its model."""
-        from .body import Body
         return Body.from_recorded(self.options)
 
     def check_model(self, params: dict, rtol: float = 1e-9, max_listed: int = 10) -> None:

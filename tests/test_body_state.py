@@ -59,13 +59,12 @@ def test_body_of_and_replace():
 
 
 def test_load_model_takes_a_body_or_its_fields():
-    """load_model(Body(...)) == load_model(**fields) == Body(...).load_model(); fields
-    given beside a body override it."""
+    """load_model(Body(...)) == load_model(**fields); fields given beside a body
+    override it."""
     body = Body(hip_strength=0.5, mass=80.0, height=1.7, crutch_length=1.3)
     a = model_parameters(load_model(body))
     b = model_parameters(load_model(hip_strength=0.5, mass=80.0, height=1.7, crutch_length=1.3))
-    c = model_parameters(body.load_model())
-    assert a == b == c
+    assert a == b
     native = load_model(body, contact="native")
     assert native.geom_contype.any() and not load_model(body).geom_contype.any()
 
