@@ -58,12 +58,13 @@ def _print(rows) -> None:
               f"{r['J']:8.4f} {r['target']:>7} {r['met']:>4}  {r['note']}", flush=True)
 
 
-def _path_command(tmp: Path):
-    """The whole default-path command to 1.0 m/s, as a user runs it."""
+def _path_command(tmp: Path, *extra: str):
+    """The whole default-path command to 1.0 m/s, as a user runs it (``extra``
+    arguments on top, e.g. ``--max-slide none``)."""
     out = tmp / "low10.npz"
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--sci", "low",
-                           "--speed", "1.0", "--print-every", "0", "-o", str(out)],
+                           "--speed", "1.0", "--print-every", "0", "-o", str(out), *extra],
                           capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     if done.returncode != 0:
@@ -100,6 +101,13 @@ def main() -> None:
         met_J = "J target met" if sol.objective <= PATH_J_TARGET else "J target NOT met"
         rows.append(_row("crutchgait optimize --speed 1.0 (command)", sol, t, TARGETS["path"],
                          f"{met_J} (<= {PATH_J_TARGET}); cycle {sol.cycle_time:.2f} s"))
+        _print(rows[-1:])
+    with tempfile.TemporaryDirectory() as tmp:      # the law the J target was set on
+        sol, t = _path_command(Path(tmp), "--max-slide", "none")
+        met_J = "J target met" if sol.objective <= PATH_J_TARGET else "J target NOT met"
+        rows.append(_row("same, --max-slide none (free slip, skates)", sol, t,
+                         TARGETS["path"], f"{met_J} (<= {PATH_J_TARGET}); cycle "
+                         f"{sol.cycle_time:.2f} s"))
         _print(rows[-1:])
     cold, t = _timed(make().solve, SolveOptions(Body(sci="low")))
     stages = "+".join(str(s["iterations"]) for s in cold.diagnostics["stages"])
