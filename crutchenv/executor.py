@@ -158,16 +158,24 @@ def _map_serial(fn, items, on_result, on_error, on_message, initializer, initarg
     results: list = [None] * len(items)
     with _sink(on_message or _discard):
         for i, item in enumerate(items):
-            try:
-                results[i] = fn(item)
-            except Exception as exc:
-                if on_error is None:
-                    raise
-                on_error(i, exc)
-                continue
-            if on_result is not None:
-                on_result(i, results[i])
+            _deliver(i, lambda: fn(item), results, on_result, on_error)
     return results
+
+
+def _deliver(i, get, results, on_result, on_error) -> None:
+    """``results[i] = get()`` and on_result; a failure goes to on_error (raised
+    without one; a dead pool is always raised)."""
+    try:
+        results[i] = get()
+    except BrokenProcessPool:
+        raise
+    except Exception as exc:
+        if on_error is None:
+            raise
+        on_error(i, exc)
+        return
+    if on_result is not None:
+        on_result(i, results[i])
 
 
 def _raise_interrupt(signum, frame):
@@ -215,20 +223,12 @@ def _map_pool(fn, items, workers, on_result, on_error, on_message, initializer,
                                             return_when=cf.FIRST_COMPLETED)
                 _drain(messages, on_message)
                 for fut in sorted(finished, key=futures.get):
-                    i = futures[fut]
                     try:
-                        results[i] = fut.result()
+                        _deliver(futures[fut], fut.result, results, on_result, on_error)
                     except BrokenProcessPool as exc:
                         _drain(messages, on_message)
                         raise WorkerDied("a worker process died; the tasks in flight "
                                          "are lost") from exc
-                    except Exception as exc:
-                        if on_error is None:
-                            raise
-                        on_error(i, exc)
-                        continue
-                    if on_result is not None:
-                        on_result(i, results[i])
             _drain(messages, on_message)
     except BaseException:
         terminate_pool(pool)
