@@ -15,13 +15,18 @@ severalfold).  A reported optimum is therefore the best of a documented search:
    gait of the same phase sequence as a warm start (``references``);
 2. run in parallel on :func:`optimize.executor.map_tasks` (a local process
    pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``;
-3. the ``refine`` best converged starts warm-started on the requested mesh
-   (when ``start_nodes`` differs from ``options.nodes``);
-4. the best converged result returned (with ``validated``, the best whose
-   mesh resolves its dynamics: the open-loop checks of
-   :func:`optimize.validate.validate`, e.g. a per-interval error <= 1 mm, pass);
-   every start recorded in the table (``<folder>/starts.csv`` and ``.json``),
-   a failed start recorded, not fatal.
+3. when ``start_nodes`` differs from ``options.nodes``: the ``refine`` best
+   converged starts (by their J on the start mesh) re-solved on the requested
+   mesh, warm from their start solutions, so the gait returned is an optimum
+   of the requested mesh; if none of them gives one (or, with ``validated``,
+   none that passes), the next ranked starts are refined one at a time until
+   one does;
+4. the best converged result returned (the lowest refined J; with
+   ``validated``, the best whose mesh resolves its dynamics: the open-loop
+   checks of :func:`optimize.validate.validate`, e.g. a per-interval error
+   <= 1 mm, pass); every start recorded in the table (``<folder>/starts.csv``
+   and ``.json``: its mesh, J and iterations there, the refined J and
+   iterations), a failed start recorded, not fatal.
 
 Work is capped in iterations (``max_iter`` per stage), never in wall time, so
 the same call gives the same gait on an idle or a busy machine.  Each finished
@@ -51,9 +56,10 @@ from .phases import sequence
 from .solve import Optimizer, SolveOptions
 
 START_MAX_ITER = 1000    # IPOPT iterations per stage of a start
-TABLE_COLUMNS = ("start", "kind", "status", "success", "J", "iterations", "cycle_time",
-                 "crutch_stance_fraction", "refined_J", "validated", "best", "shares",
-                 "cycle_scale", "trunk_lean_deg", "noise", "seed")
+TABLE_COLUMNS = ("start", "kind", "nodes", "status", "success", "J", "iterations",
+                 "cycle_time", "crutch_stance_fraction", "refined_J", "refined_iterations",
+                 "validated", "best", "shares", "cycle_scale", "trunk_lean_deg", "noise",
+                 "seed")
 
 
 def start_variants(count: int, seed: int, phases: str = "swing-through"
@@ -98,7 +104,7 @@ class MultistartResult:
 
 def _describe(solution: Solution | None, task: StartTask) -> dict:
     v = task.variant or {}
-    row = {"start": task.index, "kind": task.kind,
+    row = {"start": task.index, "kind": task.kind, "nodes": task.options["nodes"],
            "shares": " ".join(f"{s:.3f}" for s in v["shares"]) if v.get("shares") else "",
            "cycle_scale": v.get("cycle_scale", ""),
            "trunk_lean_deg": round(math.degrees(v["trunk_lean"]), 3) if v else "",
@@ -191,18 +197,21 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         starts: number of key-pose variants (the shipped references come on top).
         seed: draws the variants (same seed, same starts, same result).
         refine: how many of the best starts are refined on ``options.nodes``
-            when ``start_nodes`` is a coarser mesh.
+            when ``start_nodes`` is another mesh (more when none of them gives
+            a converged, or with ``validated`` a validated, gait there).
         start_nodes: mesh of the starts (None: ``options.nodes``).
         references: shipped reference gaits also used as (warm) starts.
         folder: where the starts are saved (resumable).
         table: the table's CSV path (default ``<folder>/starts.csv``; a JSON
             copy with the options goes beside it).
         workers, scheduler: see :func:`optimize.executor.map_tasks`.
-        validated: return the best start that also passes validation's open-loop
-            checks (the others are marked ``validated`` False in the table).
+        validated: return the best (refined) start that also passes validation's
+            open-loop checks (the others tried are marked ``validated`` False).
     """
     if starts < 1:
         raise ValueError(f"starts must be >= 1, got {starts}")
+    if refine < 1:
+        raise ValueError(f"refine must be >= 1, got {refine}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     coarse = options.replace(nodes=start_nodes or options.nodes,
@@ -222,41 +231,61 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
     best = _pick(options, coarse, tasks, rows, refine, printer, validated)
     table = _write_table(Path(table or folder / "starts.csv"), rows, best, options, seed)
     if best is not None:
-        best.diagnostics["multistart"] = _summary(rows, seed, best, table)
+        best.diagnostics["multistart"] = _summary(rows, seed, best, table, coarse.nodes)
     return MultistartResult(best, rows, table)
 
 
 def _pick(options, coarse, tasks, rows, refine, printer, validated=False
           ) -> Solution | None:
-    """The best converged start (refined on the requested mesh if it differs);
-    with `validated`, the best that passes validation's open-loop checks."""
+    """The best converged start, refined on the requested mesh if it differs;
+    with `validated`, the best that passes validation's open-loop checks.
+
+    On a coarser start mesh the `refine` best starts (by their J there) are
+    re-solved on ``options.nodes`` and the lowest refined J wins; if none of
+    them gives a (validated) optimum there, the next ranked starts are refined
+    one at a time until one does, so a search with converged starts never
+    returns nothing for want of refinement."""
     ok = sorted((r for r in rows if r.get("success")), key=lambda r: (r["J"], r["start"]))
     if coarse.nodes == options.nodes:
-        candidates = ((r, Solution.load(tasks[r["start"]].path)) for r in ok)
-    else:
-        candidates = _refined(options, tasks, ok[:refine], printer)
-    for row, solution in candidates:
-        if validated and not _passes_validation(solution, row, printer):
-            continue
-        solution.options = options.to_dict()
-        return solution
+        for row in ok:
+            solution = Solution.load(tasks[row["start"]].path)
+            if validated and not _passes_validation(solution, row, printer):
+                continue
+            solution.options = options.to_dict()
+            return solution
+        return None
+    refiner = _Refiner(options, tasks, printer)
+    for batch in [ok[:refine]] + [[r] for r in ok[refine:]]:
+        refined = sorted(((s.objective, r["start"], r, s) for r, s in map(refiner, batch)
+                          if s is not None), key=lambda t: (t[0], t[1]))
+        for _, _, row, solution in refined:
+            if validated and not _passes_validation(solution, row, printer):
+                continue
+            return solution
     return None
 
 
-def _refined(options, tasks, rows, printer):
-    """(row, solution) of the given starts warm-started on the requested mesh,
-    best J first."""
-    optimizer = Optimizer(print_every=0, printer=lambda s: None)
-    refined = []
-    for r in rows:
-        solution = optimizer.solve(options, guess=Solution.load(tasks[r["start"]].path))
-        r["refined_J"] = solution.objective if solution.success else solution.status
-        printer(f"multistart: start {r['start']} on {options.nodes} nodes: "
-                f"{solution.status}, J {solution.objective:.4f}")
-        if solution.success:
-            solution.diagnostics["multistart_start"] = asdict(tasks[r["start"]])
-            refined.append((solution.objective, r["start"], r, solution))
-    return [(r, s) for _, _, r, s in sorted(refined, key=lambda t: (t[0], t[1]))]
+class _Refiner:
+    """Re-solves a start on the requested mesh, warm from its saved solution;
+    (row, solution or None), the row given its refined J (or status) and
+    iterations."""
+
+    def __init__(self, options, tasks, printer):
+        self.options, self.tasks, self.printer = options, tasks, printer
+        self.optimizer = Optimizer(print_every=0, printer=lambda s: None)
+
+    def __call__(self, row):
+        task = self.tasks[row["start"]]
+        solution = self.optimizer.solve(self.options, guess=Solution.load(task.path))
+        row["refined_J"] = solution.objective if solution.success else solution.status
+        row["refined_iterations"] = solution.iterations
+        self.printer(f"multistart: start {row['start']} refined on {self.options.nodes} "
+                     f"nodes: {solution.status} after {solution.iterations} iterations, "
+                     f"J {solution.objective:.4f} (J {row['J']:.4f} on {task.options['nodes']})")
+        if not solution.success:
+            return row, None
+        solution.diagnostics["multistart_start"] = asdict(task)
+        return row, solution
 
 
 def _passes_validation(solution: Solution, row: dict, printer) -> bool:
@@ -267,16 +296,21 @@ def _passes_validation(solution: Solution, row: dict, printer) -> bool:
     failed = [k for k, c in report["checks"].items() if not c["passed"]]
     row["validated"] = not failed
     if failed:
-        printer(f"multistart: start {row['start']} (J {row['J']:.4f}) fails validation "
-                f"({', '.join(failed)}): not taken")
+        printer(f"multistart: start {row['start']} (J {solution.objective:.4f}) fails "
+                f"validation ({', '.join(failed)}): not taken")
     return not failed
 
 
-def _summary(rows, seed, best, table) -> dict:
+def _summary(rows, seed, best, table, start_nodes) -> dict:
+    """The search in figures: the best start and its J (on the requested mesh),
+    the spread of J of the converged starts (on the start mesh)."""
     Js = [r["J"] for r in rows if r.get("success")]
     start = best.diagnostics.get("multistart_start", {}).get("index")
     return {"seed": seed, "starts": len(rows), "converged": len(Js),
-            "best_start": start, "J_min": min(Js), "J_median": float(np.median(Js)),
+            "start_nodes": start_nodes, "nodes": best.options["nodes"],
+            "refined": sum(r.get("refined_iterations") is not None for r in rows),
+            "best_start": start, "J": best.objective,
+            "J_min": min(Js), "J_median": float(np.median(Js)),
             "J_max": max(Js), "table": str(table)}
 
 

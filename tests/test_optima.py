@@ -161,6 +161,43 @@ def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
     assert again.best.objective == first.best.objective
 
 
+def test_coarse_start_multistart_refines_its_best_starts(tmp_path, monkeypatch):
+    """Starts on a coarser mesh: the `refine` best (by their coarse J) are
+    re-solved on the requested mesh, the lowest refined J is returned (a solution
+    on options.nodes), and the table has both Js.  With `validated`, when none
+    of those passes, the next ranked starts are refined until one does."""
+    options = SolveOptions(nodes=40)
+    result = multistart(options, starts=3, seed=0, refine=2, start_nodes=30,
+                        folder=tmp_path, references=(), workers=2, printer=lambda s: None)
+    best = result.best
+    assert best is not None and best.success
+    assert best.n_nodes == 41 and best.options["nodes"] == 40
+    converged = sorted((r for r in result.rows if r["success"]), key=lambda r: r["J"])
+    assert len(converged) >= 2
+    refined = [r for r in result.rows if r.get("refined_iterations") is not None]
+    assert [r["start"] for r in refined] == sorted(r["start"] for r in converged[:2])
+    assert best.objective == min(r["refined_J"] for r in refined
+                                 if isinstance(r["refined_J"], float))
+    with open(result.table) as f:
+        table = list(csv.DictReader(f))
+    assert all(r["nodes"] == "30" for r in table)
+    mark = {int(r["start"]): r for r in table}
+    assert all(mark[r["start"]]["refined_J"] != "" for r in refined)
+    assert mark[best.diagnostics["multistart"]["best_start"]]["best"] == "True"
+    summary = best.diagnostics["multistart"]
+    assert (summary["start_nodes"], summary["nodes"], summary["J"]) == (30, 40, best.objective)
+
+    import optimize.multistart as ms
+    last = converged[-1]["start"]                 # only the worst converged start "passes"
+    monkeypatch.setattr(ms, "_passes_validation",
+                        lambda solution, row, printer: row["start"] == last)
+    again = multistart(options, starts=3, seed=0, refine=1, start_nodes=30, folder=tmp_path,
+                       references=(), workers=2, validated=True, printer=lambda s: None)
+    assert again.best is not None and again.best.n_nodes == 41
+    assert again.best.diagnostics["multistart"]["best_start"] == last
+    assert all(r.get("refined_iterations") is not None for r in again.rows if r["success"])
+
+
 def test_cli_multistart_writes_the_table_beside_the_output(tmp_path):
     out = tmp_path / "ms.npz"
     result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--starts", "2",

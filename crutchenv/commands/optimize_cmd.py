@@ -220,7 +220,10 @@ def _multistart(options, output: Path, args):
                         printer=lambda m: print(m, file=sys.stderr, flush=True))
     if result.best is not None:
         ms = result.best.diagnostics["multistart"]
-        print(f"multistart: best of {ms['converged']} converged starts (of {ms['starts']}): "
-              f"start {ms['best_start']}, J {ms['J_min']:.4f} (median {ms['J_median']:.4f}, "
-              f"max {ms['J_max']:.4f}); table {result.table}")
+        mesh = (f"on {ms['start_nodes']} nodes, {ms['refined']} refined on {ms['nodes']}"
+                if ms["start_nodes"] != ms["nodes"] else f"on {ms['nodes']} nodes")
+        print(f"multistart: best of {ms['converged']} converged starts (of {ms['starts']}, "
+              f"{mesh}): start {ms['best_start']}, J {ms['J']:.4f} (starts: J "
+              f"{ms['J_min']:.4f}-{ms['J_max']:.4f}, median {ms['J_median']:.4f}); "
+              f"table {result.table}")
     return result.best
