@@ -1,7 +1,7 @@
 """Multistart: the best gait of many diverse starts, with the table of all of them.
 
     result = multistart(SolveOptions(Body(sci="low")), starts=16, seed=0, folder="ms")
-    result.best            # the Solution with the lowest J that converged
+    result.best            # the converged Solution with the lowest J (on options.nodes)
     result.rows            # one dict per start (J, status, iterations, ...)
 
 A gait optimum is local: IPOPT converges to the optimum nearest its start, and
@@ -14,7 +14,11 @@ severalfold).  A reported optimum is therefore the best of a documented search:
    cold solve (feasibility stage, then the cost), plus every shipped reference
    gait of the same phase sequence as a warm start (``references``);
 2. run in parallel on :func:`optimize.executor.map_tasks` (a local process
-   pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``;
+   pool, or Dask with ``scheduler``), each on the mesh of ``start_nodes``
+   (default :data:`START_NODES` = 40 intervals, or ``options.nodes`` when that
+   is coarser: a start costs a fraction there, and in the measured case the
+   search found as good an optimum; ``start_nodes=options.nodes`` is the
+   all-fine search);
 3. when ``start_nodes`` differs from ``options.nodes``: the ``refine`` best
    converged starts (by their J on the start mesh) re-solved on the requested
    mesh, warm from their start solutions, so the gait returned is an optimum
@@ -56,6 +60,12 @@ from .phases import sequence
 from .solve import Optimizer, SolveOptions
 
 START_MAX_ITER = 1000    # IPOPT iterations per stage of a start
+# The default mesh of the starts (the requested mesh when that is coarser).
+# Measured on low SCI at 0.5 m/s, 16 key-pose starts + 3 shipped gaits, 100
+# requested nodes, 2 workers (README "Benchmarks"): 40 nodes found the best
+# optimum of the all-fine search (J 0.0666) with seeds 0 and 1 in about a third
+# of its time; 50 (seed 0) and 30 (seed 1) missed it (J 0.0700, 0.0780).
+START_NODES = 40
 TABLE_COLUMNS = ("start", "kind", "nodes", "status", "success", "J", "iterations",
                  "cycle_time", "crutch_stance_fraction", "refined_J", "refined_iterations",
                  "validated", "best", "shares", "cycle_scale", "trunk_lean_deg", "noise",
@@ -199,7 +209,9 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         refine: how many of the best starts are refined on ``options.nodes``
             when ``start_nodes`` is another mesh (more when none of them gives
             a converged, or with ``validated`` a validated, gait there).
-        start_nodes: mesh of the starts (None: ``options.nodes``).
+        start_nodes: mesh of the starts (None: ``min(options.nodes,
+            START_NODES)``; ``options.nodes``: every start on the requested
+            mesh, nothing to refine).
         references: shipped reference gaits also used as (warm) starts.
         folder: where the starts are saved (resumable).
         table: the table's CSV path (default ``<folder>/starts.csv``; a JSON
@@ -214,7 +226,9 @@ def multistart(options: SolveOptions, starts: int = 16, seed: int = 0, refine: i
         raise ValueError(f"refine must be >= 1, got {refine}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    coarse = options.replace(nodes=start_nodes or options.nodes,
+    if start_nodes is None:
+        start_nodes = min(options.nodes, START_NODES)
+    coarse = options.replace(nodes=start_nodes,
                              max_iter=min(options.max_iter, START_MAX_ITER))
     tasks = _tasks(coarse, starts, seed, references, folder)
     rows: list[dict | None] = [_done(t) for t in tasks]

@@ -152,6 +152,8 @@ def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
         table = list(csv.DictReader(f))
     assert [int(r["start"]) for r in table] == [0, 1, 2, 3]
     assert sum(r["best"] == "True" for r in table) == 1
+    # 40 nodes is no finer than the default start mesh: every start on it, none refined
+    assert all(r["nodes"] == "40" and r["refined_J"] == "" for r in table)
     np.testing.assert_array_equal(first.best.x, second.best.x)
     assert [r["status"] for r in first.rows] == [r["status"] for r in second.rows]
     lines = []
@@ -162,13 +164,16 @@ def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
 
 
 def test_coarse_start_multistart_refines_its_best_starts(tmp_path, monkeypatch):
-    """Starts on a coarser mesh: the `refine` best (by their coarse J) are
-    re-solved on the requested mesh, the lowest refined J is returned (a solution
-    on options.nodes), and the table has both Js.  With `validated`, when none
-    of those passes, the next ranked starts are refined until one does."""
+    """Starts on a coarser mesh (the default when options.nodes is finer than
+    START_NODES): the `refine` best (by their coarse J) are re-solved on the
+    requested mesh, the lowest refined J is returned (a solution on
+    options.nodes), and the table has both Js.  With `validated`, when none of
+    those passes, the next ranked starts are refined until one does."""
+    import optimize.multistart as ms
+    monkeypatch.setattr(ms, "START_NODES", 30)    # the default start mesh, CI-sized
     options = SolveOptions(nodes=40)
-    result = multistart(options, starts=3, seed=0, refine=2, start_nodes=30,
-                        folder=tmp_path, references=(), workers=2, printer=lambda s: None)
+    result = multistart(options, starts=3, seed=0, refine=2, folder=tmp_path,
+                        references=(), workers=2, printer=lambda s: None)
     best = result.best
     assert best is not None and best.success
     assert best.n_nodes == 41 and best.options["nodes"] == 40
@@ -187,7 +192,6 @@ def test_coarse_start_multistart_refines_its_best_starts(tmp_path, monkeypatch):
     summary = best.diagnostics["multistart"]
     assert (summary["start_nodes"], summary["nodes"], summary["J"]) == (30, 40, best.objective)
 
-    import optimize.multistart as ms
     last = converged[-1]["start"]                 # only the worst converged start "passes"
     monkeypatch.setattr(ms, "_passes_validation",
                         lambda solution, row, printer: row["start"] == last)

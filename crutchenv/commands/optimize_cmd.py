@@ -79,8 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "<output>.starts.csv, the starts to <output>.starts/ (resumable)")
     s.add_argument("--seed", type=int, default=0, help="multistart seed (default 0)")
     s.add_argument("--start-nodes", type=int, default=None, metavar="N",
-                   help="multistart: mesh of the starts (default --nodes); the best 3 are "
-                        "refined on --nodes")
+                   help="multistart: mesh of the starts (default 40, or --nodes if that is "
+                        "fewer); the best 3 are refined on --nodes and the best refined one "
+                        "kept; N = --nodes is the all-fine search (every start on --nodes)")
     s.add_argument("--validated", action="store_true",
                    help="multistart: keep the best start that also passes validation's "
                         "open-loop checks (its mesh resolves its dynamics)")
