@@ -12,9 +12,12 @@ primal-dual points):
 4. low SCI cold from the key-pose guess (feasibility stage, then effort);
 5. Hermite-Simpson warm-started from the shipped low-SCI gait;
 6. with ``--multistart``: ``multistart`` of 16 starts (+ the shipped gaits) on
-   2 workers.
+   2 workers, its default search (the starts on a coarse mesh, the best few
+   refined on the 100 nodes; ``iters`` is the whole search's IPOPT iterations);
+   with ``--all-fine`` also the search with every start on 100 nodes, for
+   comparison (4-9 minutes more).
 
-    python benchmarks/bench_optimize.py [--multistart] [--verbose]
+    python benchmarks/bench_optimize.py [--multistart [--all-fine]] [--verbose]
 """
 
 from __future__ import annotations
@@ -71,9 +74,30 @@ def _path_command(tmp: Path):
     return Solution.load(out if out.exists() else out.with_name("low10.failed.npz")), seconds
 
 
+def _multistart_row(start_nodes, target=TARGETS["multistart"]) -> dict:
+    """16 key-pose starts + the shipped gaits on 2 workers (start mesh: multistart's
+    default, or `start_nodes`); iters counts every start and refinement."""
+    from optimize.multistart import multistart
+    with tempfile.TemporaryDirectory() as tmp:
+        res, t = _timed(multistart, SolveOptions(Body(sci="low")), starts=16, seed=0,
+                        start_nodes=start_nodes, folder=tmp, workers=2, printer=lambda s: None)
+    ms = res.best.diagnostics["multistart"]
+    iters = sum((r.get("iterations") or 0) + (r.get("refined_iterations") or 0)
+                for r in res.rows)
+    mesh = (f"starts on {ms['start_nodes']} nodes, {ms['refined']} refined on {ms['nodes']}"
+            if ms["start_nodes"] != ms["nodes"] else f"all starts on {ms['nodes']} nodes")
+    row = _row("multistart, 16 starts + shipped, 2 workers", res.best, t,
+               target, f"{mesh}; {ms['converged']}/{ms['starts']} converged, "
+               f"J {ms['J_min']:.4f}..{ms['J_max']:.4f} on {ms['start_nodes']} nodes")
+    row["iters"] = iters
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--multistart", action="store_true", help="also time a 16-start multistart")
+    ap.add_argument("--all-fine", action="store_true", help="with --multistart: also time "
+                    "the search with every start on the 100 nodes (start_nodes=100)")
     ap.add_argument("--verbose", action="store_true", help="IPOPT progress on stderr")
     args = ap.parse_args()
     printer = None if args.verbose else (lambda s: None)
@@ -111,14 +135,11 @@ def main() -> None:
     rows.append(_row("hermite-simpson, warm from low.npz", hs, t))
     _print(rows[-1:])
     if args.multistart:
-        from optimize.multistart import multistart
-        with tempfile.TemporaryDirectory() as tmp:
-            res, t = _timed(multistart, SolveOptions(Body(sci="low")), starts=16, seed=0,
-                            folder=tmp, workers=2, printer=lambda s: None)
-        ms = res.best.diagnostics["multistart"]
-        rows.append(_row("multistart, 16 starts + shipped, 2 workers", res.best, t,
-                         TARGETS["multistart"], f"{ms['converged']}/{ms['starts']} converged, "
-                         f"J {ms['J_min']:.4f}..{ms['J_max']:.4f}"))
+        rows.append(_multistart_row(None))
+        _print(rows[-1:])
+        if args.all_fine:
+            rows.append(_multistart_row(100, target=None))     # for comparison
+            _print(rows[-1:])
     print()
     _print(rows)
 
