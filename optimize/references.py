@@ -6,8 +6,10 @@
 
 Each case (``crutchenv.references.SETTINGS``) is the best of a multistart
 (:func:`optimize.multistart.multistart`): ``--starts`` variants of the
-key-pose guess plus the shipped gaits (of both cases) as warm starts, at the
-reference mesh; the best converged start that passes validation's open-loop
+key-pose guess plus the shipped gaits (of both cases) as warm starts, every
+start at the reference mesh (the all-fine search the shipped gaits and tables
+were made with; ``crutchgait optimize --starts`` screens on a coarser mesh by
+default); the best converged start that passes validation's open-loop
 checks (its mesh resolves its dynamics: a per-interval error <= 1 mm ...).  The table of the starts is written beside the gait
 (``crutchenv/data/<name>.starts.csv``); the starts themselves go to a scratch
 folder (``--work``, default ``reference-starts/``) so an interrupted run
@@ -35,7 +37,8 @@ def regenerate(names=NAMES, starts: int = 16, seed: int = 0, work: str | Path =
         options = SolveOptions.from_dict(SETTINGS[name], strict=True)
         path = reference_path(name)
         printer(f"{name}: multistart of {starts} starts at {options.speed} m/s")
-        result = multistart(options, starts=starts, seed=seed, folder=Path(work) / name,
+        result = multistart(options, starts=starts, seed=seed, start_nodes=options.nodes,
+                            folder=Path(work) / name,
                             table=path.with_suffix(".starts.csv"), workers=workers,
                             validated=True, printer=printer)
         if result.best is None:

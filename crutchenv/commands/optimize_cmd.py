@@ -79,8 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "<output>.starts.csv, the starts to <output>.starts/ (resumable)")
     s.add_argument("--seed", type=int, default=0, help="multistart seed (default 0)")
     s.add_argument("--start-nodes", type=int, default=None, metavar="N",
-                   help="multistart: mesh of the starts (default --nodes); the best 3 are "
-                        "refined on --nodes")
+                   help="multistart: mesh of the starts (default 40, or --nodes if that is "
+                        "fewer); the best 3 are refined on --nodes and the best refined one "
+                        "kept; N = --nodes is the all-fine search (every start on --nodes)")
     s.add_argument("--validated", action="store_true",
                    help="multistart: keep the best start that also passes validation's "
                         "open-loop checks (its mesh resolves its dynamics)")
@@ -220,7 +221,10 @@ def _multistart(options, output: Path, args):
                         printer=lambda m: print(m, file=sys.stderr, flush=True))
     if result.best is not None:
         ms = result.best.diagnostics["multistart"]
-        print(f"multistart: best of {ms['converged']} converged starts (of {ms['starts']}): "
-              f"start {ms['best_start']}, J {ms['J_min']:.4f} (median {ms['J_median']:.4f}, "
-              f"max {ms['J_max']:.4f}); table {result.table}")
+        mesh = (f"on {ms['start_nodes']} nodes, {ms['refined']} refined on {ms['nodes']}"
+                if ms["start_nodes"] != ms["nodes"] else f"on {ms['nodes']} nodes")
+        print(f"multistart: best of {ms['converged']} converged starts (of {ms['starts']}, "
+              f"{mesh}): start {ms['best_start']}, J {ms['J']:.4f} (starts: J "
+              f"{ms['J_min']:.4f}-{ms['J_max']:.4f}, median {ms['J_median']:.4f}); "
+              f"table {result.table}")
     return result.best
