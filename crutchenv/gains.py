@@ -52,7 +52,16 @@ is measured by benchmarks/bench_controller.py):
    ``1 / height_scale^2`` towards the reference height plus ``clearance *
    sin(pi tau)`` (``tau`` the fraction of the phase), and where the linear
    closed loop's periodic orbit still passes below half that target the
-   weight is raised (x3, up to ``clearance_iterations`` times).
+   weight is raised (x3, up to ``clearance_iterations`` times) -- while the
+   actuators can deliver it: a pass whose bounded orbit has the bounds cut off
+   more of the LQR's excitations than the pass before (the *unmet demand*,
+   ``Gains.info["unmet_demand"]``, grown by over 10% + 0.005 per knot) is
+   dropped and the continuation stops (``info["clearance_stop"]``).  On the
+   high-SCI gaits (shoulders only, the flexor at 1 through mid crutch stance,
+   where the swinging foot passes the ground) the weight otherwise ran to
+   3^10 for 1 mm more height and made the gains 4x and ``k_ff`` 40x larger
+   (up to 44 excitations), which the bounds cut off; the low-SCI gaits keep
+   every pass (unmet demand 0 and 0.002).
 5. The periodic Riccati recursion for ``sum e'Qe - 2q'e + v'Rv`` runs backward
    over the cycle, wrapping at its end, until the gains of two successive
    sweeps agree to ``tol`` (a few sweeps: ``Gains.sweeps``); the affine part
@@ -107,6 +116,10 @@ DEFAULT_HEIGHT_SCALE = 0.005      # m, height error of a swinging contact consid
 DEFAULT_CLEARANCE = (0.01, 0.01)  # m, extra mid-swing clearance of (foot, crutch tip)
 DEFAULT_COCONTRACTION = 0.05      # least excitation of the nominal (balanced by antagonists)
 SWING_SITES = ("foot", "crutch_tip")
+# the clearance continuation keeps a re-weighting pass only while the bounded
+# linear loop's unmet demand (excitation per knot cut off by the bounds) grows by
+# at most this factor plus this slack
+UNMET_GROWTH, UNMET_SLACK = 1.1, 0.005
 
 _CACHE: dict[str, "Gains"] = {}
 
@@ -291,19 +304,25 @@ def _stage_costs(Q0: np.ndarray, swing, H, C, H_target, W):
     return Qs, q
 
 
-def _periodic_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3) -> np.ndarray:
-    """Errors (n, 15) on the last of ``cycles`` cycles of the linear closed loop
-    from e = 0 with the excitations kept in 0..1 as the controller keeps them
-    (:func:`box_qp`): the steady orbit the LQR walks."""
+def _periodic_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3):
+    """The steady orbit the LQR walks: errors (n, 15) on the last of ``cycles``
+    cycles of the linear closed loop from e = 0 with the excitations kept in
+    0..1 as the controller keeps them (:func:`box_qp`), and the unmet demand on
+    that cycle: the mean over the knots of ``sum |v* - v|``, what the bounds cut
+    off the LQR's excitation change ``v*`` (0 when no bound binds)."""
     n = len(A)
     e = np.zeros(NS)
     E = np.zeros((n, NS))
+    unmet = 0.0
     for _ in range(cycles):
+        unmet = 0.0
         for k in range(n):
             E[k] = e
-            v = box_qp(S[k], k_ff[k] - K[k] @ e, -u_ff[k], 1.0 - u_ff[k])
+            want = k_ff[k] - K[k] @ e
+            v = box_qp(S[k], want, -u_ff[k], 1.0 - u_ff[k])
+            unmet += float(np.abs(want - v).sum())
             e = A[k] @ e + B[k] @ v + c[k]
-    return E
+    return E, unmet / n
 
 
 def _joint_torques_per_activation(dyn: _Dynamics, s: np.ndarray) -> np.ndarray:
@@ -565,7 +584,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                 "height_scale": float(height_scale), "clearance": cl.tolist(),
                 "cocontraction": float(cocontraction),
                 "substeps": substeps, "clearance_iterations": int(clearance_iterations),
-                "version": 5}
+                "version": 6}
     key = _fingerprint(reference, m, settings)
     if key in _CACHE:
         return _CACHE[key]
@@ -605,21 +624,34 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     R = np.diag(1.0 / rs ** 2)
     swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref, cl)
     W = np.where(swing, 1.0 / height_scale ** 2, 0.0)
+    passes, stop = 1, "clearance reached"
     for it in range(1, clearance_iterations + 2):
         Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
         K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
-        E = _periodic_orbit(A, B, c, K, k_ff, S, u_ff)
+        E, unmet = _periodic_orbit(A, B, c, K, k_ff, S, u_ff)
         heights = H + np.einsum("kjs,ks->kj", C, E)
         short = swing & (heights < 0.5 * H_target)
         if it == 1:
-            first = (K, k_ff, S, sweeps, heights)
+            first, first_unmet = (K, k_ff, S, sweeps, heights), unmet
         if not np.all(np.abs(E[:, :NQ - 1]) < 0.5):
             # the bounded linear loop does not settle on an orbit near the
             # reference (the excitations saturate): weighing clearance more
             # would not help; keep the plain design
             K, k_ff, S, sweeps, heights = first
+            passes, stop, last_unmet = 1, "orbit far from the reference", first_unmet
             break
+        if it > 1 and unmet > UNMET_GROWTH * last_unmet + UNMET_SLACK:
+            # the re-weighting is bought with saturation: the bounds cut off more
+            # of the LQR's excitations than before (the actuators that could lift
+            # the contact are at their bounds there), and the design it gives is
+            # more aggressive but not clearer; keep the previous pass
+            K, k_ff, S, sweeps, heights = last
+            stop = "saturation grew"
+            break
+        last, last_unmet, passes = (K, k_ff, S, sweeps, heights), unmet, it
         if not short.any() or it > clearance_iterations:
+            if short.any():
+                stop = "iterations used up"
             break
         W[short] *= 3.0      # penalty continuation: weigh the short knots more
     rho_open, rho_closed = _monodromy_rho(A, B, K)
@@ -628,7 +660,8 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                   defect=c, swing_heights=orbit_heights, closed_loop_rho=rho_closed,
                   open_loop_rho=rho_open, sweeps=sweeps,
                   compute_time=time.perf_counter() - t_start, key=key,
-                  info=dict(settings, knots=n, clearance_passes=it,
+                  info=dict(settings, knots=n, clearance_passes=passes,
+                            clearance_stop=stop, unmet_demand=float(last_unmet),
                             min_swing_height=[float(np.nanmin(orbit_heights[:, j]))
                                               if swing[:, j].any() else None
                                               for j in range(len(SWING_SITES))]))
