@@ -21,6 +21,13 @@ reference:
   control step up to the end or the fall;
 - ``closed_loop_rms_deg`` / ``closed_loop_max_deg``: the same for the trunk,
   hip and shoulder angles (deg);
+- ``closed_loop_orbit_max_deg`` / ``closed_loop_orbit_max_mm``: the largest
+  deviation of the angles (deg) and of root_z (mm) from the reference at the
+  *controller's* clock, the environment's re-timed by the controller
+  (``closed_loop_clock_offset_s``: its final, smallest and largest correction,
+  s; negative = the body behind its clock): how closely the walk follows the
+  gait's orbit, whatever its phase lag against the clock (the re-timing lets a
+  walker that fell behind stay behind, by up to its limit);
 - ``feedback_share``: RMS of the feedback part of the excitations (what the
   controller sent minus its feedforward part, the nominal excitations plus the
   LQR's ``k_ff``) over the RMS of the feedforward part, over all six
@@ -116,6 +123,8 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
     ctrl.reset()
     env.reset(seed=0)
     dev = np.zeros((n_steps, 5))
+    orbit = np.zeros((n_steps, 4))        # root_z and the angles at the controller's clock
+    offsets = np.zeros(n_steps)
     ff = np.zeros((n_steps, 6))
     fb = np.zeros((n_steps, 6))
     sat = np.zeros((n_steps, 6), dtype=bool)
@@ -130,12 +139,16 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
         done = i + 1
         ref = env.reference_state(env.gait_time)
         dev[i] = env.data.qpos - ref[QPOS]
+        offsets[i] = ctrl.clock_offset
+        ref = env.reference_state(env.gait_time + offsets[i])
+        orbit[i] = (env.data.qpos - ref[QPOS])[1:]
         if x_last_cycle_start is None and done >= (cycles - 1) * steps_per_cycle:
             x_last_cycle_start = info["x_position"]
         if terminated:
             break
     env.close()
     dev, ff, fb, sat = dev[:done], ff[:done], fb[:done], sat[:done]
+    orbit, offsets = orbit[:done], offsets[:done]
     mm = np.abs(dev[:, _TRANSLATIONS]) * 1000.0
     deg = np.degrees(np.abs(dev[:, _ANGLES]))
     t_end = float(env.gait_time)
@@ -177,6 +190,11 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
             name: float(v) for name, v in zip(
                 ("root_x_mm", "root_z_mm", "trunk_deg", "hip_deg", "shoulder_deg"),
                 np.concatenate([mm.max(axis=0), deg.max(axis=0)]))},
+        "closed_loop_orbit_max_mm": float(np.abs(orbit[:, 0]).max() * 1000.0),
+        "closed_loop_orbit_max_deg": float(np.degrees(np.abs(orbit[:, 1:]).max())),
+        "closed_loop_clock_offset_s": {"final": float(offsets[-1]),
+                                       "min": float(offsets.min()),
+                                       "max": float(offsets.max())},
         "feedback_share": float(np.sqrt(np.mean(fb ** 2))) / rms_ff if rms_ff > 0 else None,
         "closed_loop_saturated_fraction": float(sat.mean()),
         "closed_loop_per_cycle": per_cycle,

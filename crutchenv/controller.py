@@ -206,6 +206,13 @@ class GaitController:
         self._prepare()
 
     @property
+    def clock_offset(self) -> float:
+        """The re-timing's current clock correction (s): the controller's gait
+        time minus the environment's (negative: the body behind its clock);
+        0 without re-timing or after a reset."""
+        return float(self._offset)
+
+    @property
     def cycle_time(self) -> float:
         """The reference's cycle time (s)."""
         return self.gains.period

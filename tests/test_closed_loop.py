@@ -57,6 +57,11 @@ def test_every_shipped_gait_walks_a_few_cycles(path):
     assert r["last_cycle_progress_m"] > 0.5 * Solution.load(path).stride_length
     assert [c["cycle"] for c in r["closed_loop_per_cycle"]] == list(range(1, cycles + 1))
     assert r["physics"] == {"timestep": 1e-3, "integrator": "implicitfast"}
+    # the re-timed clock stays within the controller's limit (0.15 s), and over
+    # these few cycles the walk stays near the gait's orbit (at that clock)
+    offset = r["closed_loop_clock_offset_s"]
+    assert -0.15 - 1e-9 <= offset["min"] <= offset["final"] <= offset["max"] <= 0.15 + 1e-9
+    assert 0 <= r["closed_loop_orbit_max_deg"] < 30.0 and 0 <= r["closed_loop_orbit_max_mm"]
 
 
 @pytest.mark.slow
@@ -66,10 +71,14 @@ def test_every_shipped_gait_walks_20_cycles(path):
     r = closed_loop(path, cycles=cycles)
     assert r["passed"], f"{path.name}: {r['reason']}"
     assert r["closed_loop_cycles"] == cycles
-    # it keeps the gait: trunk, hip and shoulder stay near the reference (the high
-    # gait, walking on a saturated controller, strays 49 deg before it falls)
+    # it keeps the gait: trunk, hip and shoulder stay near the reference's orbit,
+    # compared at the controller's re-timed clock (measured: low 9.6 deg, low_fast
+    # 3.2, high at 200 nodes 4.1; against the environment's clock 19-31 deg, as a
+    # walker lagging its clock by up to the re-timing limit is compared with a
+    # reference up to 0.15 s ahead)
     if path.stem not in WALKS:
-        assert r["closed_loop_max_deg"] < 30.0
+        assert r["closed_loop_orbit_max_deg"] < 15.0
+        assert r["closed_loop_max_deg"] < 45.0
 
 
 def test_feedforward_only_falls_and_says_so(first_gait):
