@@ -19,7 +19,8 @@ carries the gait phase, and an optional reward term tracks it.  By default
 :data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low.npz``
 (so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
 gait at 0.5 m/s, its stance contacts planted, which the controller stabilizes)
-and ``crutchenv/data/high.npz``.  Where that file is not shipped (a package
+and ``crutchenv/data/high_200.npz`` (high SCI on a 200-node mesh, which the
+controller walks; ``high.npz``, the 100-node gait, falls).  Where that file is not shipped (a package
 being regenerated), the episode starts from the MJCF keyframe ``stand``
 instead, with no phase in the observation.  :func:`default_reference_path`
 tells which.
@@ -215,7 +216,7 @@ _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 def default_reference_path(sci: str = "low") -> Path | None:
     """The packaged default reference gait for an SCI level if it is shipped
-    (``crutchenv/data/low.npz``, ``high.npz``: ``ENV_REFERENCES``); None
+    (``crutchenv/data/low.npz``, ``high_200.npz``: ``ENV_REFERENCES``); None
     if that file does not exist or ``sci`` is not a reference case
     (``load_model`` then reports the bad ``sci``)."""
     if sci not in _references.ENV_REFERENCES:

@@ -4,7 +4,11 @@ Converged solutions of the two reference cases at the solver's default options
 (100 trapezoidal nodes, effort cost, planted contacts: ``max_slide`` 5 mm;
 75 kg, 1.80 m, 1.42 m crutches): ``"low"`` (all hip muscles) and ``"high"``
 (no hip muscle control), both at ``REFERENCE_SPEED``, the fastest speed of the
-README's speed map at which both cases have a gait that does not skate.  Each
+README's speed map at which both cases have a gait that does not skate;
+``"low_fast"`` is low SCI at 1.0 m/s, and ``"high_200"`` the high-SCI case on a
+200-node mesh, the environment's high-SCI gait (``ENV_REFERENCES``): the
+controller walks it, while the 100-node gait, whose mesh leaves the foot
+strike unresolved, falls within 3 cycles (README "Controller").  Each
 is the best of a documented multistart (``python -m optimize.references``:
 16 variants of the key-pose guess and the other shipped gaits as starts); the
 table of its starts is shipped beside it (``<name>.starts.csv``), so a reader
@@ -22,15 +26,20 @@ from pathlib import Path
 from .solution import Solution
 
 REFERENCE_SPEED = 0.5   # m/s
-NAMES = ("low", "high", "low_fast")
+NAMES = ("low", "high", "low_fast", "high_200")
 SETTINGS = {"low": {"sci": "low", "speed": REFERENCE_SPEED},
             "high": {"sci": "high", "speed": REFERENCE_SPEED},
             # at 1.0 m/s the foot's long stance slides 11 mm per cycle within the
             # default 5 mm bound (more than the 1 cm that counts as skating); 3 mm
             # keeps it to 8 mm (README "Shipped reference gaits")
-            "low_fast": {"sci": "low", "speed": 1.0, "max_slide": 0.003}}
-# The Gymnasium environment's default reference gait per SCI level.
-ENV_REFERENCES = {"low": "low", "high": "high"}
+            "low_fast": {"sci": "low", "speed": 1.0, "max_slide": 0.003},
+            # high SCI on a 200-node mesh: the 100-node mesh leaves the foot strike's
+            # transient unresolved, and that gait is not walked for long under the
+            # controller (README "Controller")
+            "high_200": {"sci": "high", "speed": REFERENCE_SPEED, "nodes": 200}}
+# The Gymnasium environment's default reference gait per SCI level: for high SCI the
+# 200-node gait, which the controller walks (the 100-node one falls within 3 cycles).
+ENV_REFERENCES = {"low": "low", "high": "high_200"}
 
 
 def data_dir() -> Path:

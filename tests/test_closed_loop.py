@@ -42,7 +42,8 @@ def first_gait():
 # for 20 of every gait; the 100-node high-SCI gait falls at cycle 2.79 (its mesh
 # leaves the foot strike unresolved: the controller's designed orbit starts at
 # the edge of what the bounded excitations can hold, README "Controller"), so for
-# it this is a regression bound of what it does today, not the goal.
+# it this is a regression bound of what it does today, not the goal; the same
+# case on a 200-node mesh, high_200, the environment's high-SCI gait, walks 20.
 WALKS = {"high": 2}
 
 
