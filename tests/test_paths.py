@@ -56,6 +56,18 @@ def test_high_sci_converges_on_the_default_path(optimizer):
         assert crutchenv.model.actuator_parameters(model, muscle)["strength"] == 0.0
 
 
+def test_the_path_starts_from_the_shipped_gait_on_the_requested_mesh(optimizer):
+    """Two shipped high-SCI gaits tie in case, speed and contact bounds: the one on
+    the requested mesh is the start, so --nodes 200 re-solves high_200 in place
+    (and the demo's high case, on its environment gait's mesh, is that re-solve)."""
+    from crutchenv.commands.demo import case_nodes
+    assert (case_nodes("low"), case_nodes("high")) == (100, 200)
+    solution = solve_default(SolveOptions(Body(sci="high"), nodes=200), optimizer=optimizer)
+    assert "shipped reference high_200" in solution.diagnostics["path"][0]
+    assert solution.success and solution.iterations == 0
+    assert solution.objective == pytest.approx(load_reference("high_200").objective, rel=1e-9)
+
+
 def test_high_sci_converges_cold_from_the_key_pose_guess(optimizer):
     """No shipped gait at all: the key-pose guess, a feasibility stage, the effort cost."""
     solution = solve_default(SolveOptions(Body(sci="high"), nodes=NODES), optimizer=optimizer,

@@ -1,8 +1,11 @@
 """The whole pipeline on the two reference cases: solve, validate, render, compare.
 
 For low SCI (all hip muscles) and high SCI (no hip muscle control) at one
-speed, by default the reference speed of the shipped gaits (0.5 m/s), with the
-default 100 trapezoidal nodes, effort cost and planted contacts:
+speed, by default the reference speed of the shipped gaits (0.5 m/s), on the
+mesh of each case's environment gait (``crutchenv.references.ENV_REFERENCES``:
+100 trapezoidal nodes for low SCI, 200 for high SCI, whose 100-node gait the
+controller does not walk for long; see the README's "Controller"), with effort
+cost and planted contacts:
 
 1. solve into solutions/<case>.npz along the default path (optimize/paths.py):
    at the reference speed a re-solve of the shipped gait, the best of a
@@ -45,8 +48,9 @@ def add_arguments(parser) -> None:
                         help="solve each case cold from the key-pose guess (one local optimum) "
                              "instead of the default path")
     parser.add_argument("--nodes", type=int, default=None,
-                        help="mesh intervals of the solves (default: the solver's 100; "
-                             "fewer for a quick, coarser run, e.g. 40)")
+                        help="mesh intervals of both solves (default: each case's environment "
+                             "gait's, 100 low and 200 high; fewer for a quick, coarser run, "
+                             "e.g. 40)")
     parser.add_argument("--solutions", type=Path, default=Path("solutions"),
                         help="folder for solution files (default solutions/)")
     parser.add_argument("--videos", type=Path, default=Path("videos"),
@@ -77,6 +81,13 @@ def _existing(path: Path, options, params):
     return solution if solution.success and same else None
 
 
+def case_nodes(case: str) -> int:
+    """The mesh of a case's environment gait (its shipped file's settings)."""
+    from crutchenv.references import ENV_REFERENCES, SETTINGS
+    from optimize.solve import SolveOptions
+    return SETTINGS[ENV_REFERENCES[case]].get("nodes", SolveOptions.nodes)
+
+
 def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
            nodes: int | None = None, cold: bool = False):
     from crutchenv.body import Body
@@ -84,11 +95,9 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
     from optimize.paths import solve_default
     from optimize.solve import SolveOptions
 
-    options = SolveOptions(Body(sci=case))
+    options = SolveOptions(Body(sci=case), nodes=nodes or case_nodes(case))
     if speed is not None:
         options = options.replace(speed=speed)
-    if nodes is not None:
-        options = options.replace(nodes=nodes)
     path = folder / f"{case}.npz"
     params = model_parameters(load_model(options.body))
     solution = None if force else _existing(path, options, params)
