@@ -16,7 +16,7 @@ CPU ms/frame (all threads, ffmpeg included) is printed beside the wall-clock
 rate: it varies less when other work shares the machine.
 
 Usage:  python benchmarks/bench_render.py [--solution FILE] [--frames 120]
-            [--width 640 --height 480] [--repeats 3]
+            [--size 640x480] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 
 import crutchenv
 from crutchenv import render
+from crutchenv.commands.video import parse_size
 from crutchenv.solution import Solution
 
 PHASES = ["double_support_1", "crutch_stance", "double_support_2", "foot_stance"]
@@ -73,8 +74,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--solution", type=Path, default=None)
     ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--size", type=parse_size, default=(640, 480), metavar="WxH",
+                    help="frame size, pixels (as crutchgait video's --size)")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
@@ -82,7 +83,7 @@ def main() -> None:
     model = crutchenv.model.load_model(sol.body)
     fps = 30.0
     cycles = args.frames / (fps * sol.cycle_time)
-    w, h = args.width, args.height
+    w, h = args.size
     play = render.solution_frames(sol, model, fps, cycles)
     caps = render.solution_caption(sol, play)
     n = len(play)

@@ -17,7 +17,7 @@ import argparse
 from pathlib import Path
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str) -> tuple[int, int]:
     """``WxH`` (pixels) as (width, height)."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -36,7 +36,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--cycles", type=float, default=2.0,
                         help="gait cycles to show (default 2; fractions allowed)")
     parser.add_argument("--fps", type=float, default=30.0, help="frames per second (30)")
-    parser.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+    parser.add_argument("--size", type=parse_size, default=(640, 480), metavar="WxH",
                         help="frame size, pixels (default 640x480)")
     parser.add_argument("--slowmo", type=float, default=1.0,
                         help="slow-motion factor, e.g. 2 = half speed (default 1)")
