@@ -110,7 +110,8 @@ class GaitProblem:
 
     def __init__(self, functions, phases: tuple[Phase, ...], intervals: list[int],
                  method: str = "trapezoidal", p: int = 2, bounds: Bounds | None = None,
-                 max_slip: float | None = None, max_slide: float | None = None):
+                 max_slip: float | None = None, max_slide: float | None = None,
+                 min_clearance: float | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if len(intervals) != len(phases):
@@ -123,6 +124,7 @@ class GaitProblem:
         self.bounds = bounds or Bounds()
         self.max_slip = max_slip
         self.max_slide = max_slide
+        self.min_clearance = min_clearance
         self.N = sum(intervals)
         weight = float(np.sum(functions.model.body_mass)) * float(
             np.linalg.norm(functions.model.opt.gravity))
@@ -194,6 +196,8 @@ class GaitProblem:
             self._add_no_slip(add, X, self._node_rules())
         if self.max_slide is not None:
             self._add_no_slide(add, X, self._node_rules())
+        if self.min_clearance is not None:
+            self._add_clearance(add, heights)
         if hs:
             mid_heights = self.f.contact_heights.map(N)(Xm[:5, :]) / SCALE_HEIGHT
             for i, phase in enumerate(self._interval_phase()):
@@ -257,6 +261,24 @@ class GaitProblem:
                     x = pos[row, 2 * (k % N)] + (stride if k >= N else 0)
                     add((x - anchor) / SCALE_HEIGHT, -self.max_slide / SCALE_HEIGHT,
                         self.max_slide / SCALE_HEIGHT, f"{point} slide")
+
+    def _add_clearance(self, add, heights) -> None:
+        """Swing clearance: through each phase in which a contact point is off the
+        ground, its height at the phase's interior nodes is at least
+        ``min_clearance * 4 s (1 - s)`` (m), s = 0..1 the node's place in the
+        phase: 0 at lift-off and strike, the full clearance mid-swing (the
+        published problem only asks for height >= 0, and its optima scrape the
+        ground mid-swing).  Scaled by SCALE_HEIGHT like the heights."""
+        starts = self.phase_start_nodes()
+        for k, phase in enumerate(self.phases):
+            n0, n1 = int(starts[k]), int(starts[k + 1])
+            for row, point, on in ((0, "foot", phase.foot_on), (1, "tip", phase.tip_on)):
+                if on:
+                    continue
+                for node in range(n0 + 1, n1):
+                    s = (node - n0) / (n1 - n0)
+                    add(heights[row, node], self.min_clearance * 4 * s * (1 - s) / SCALE_HEIGHT,
+                        np.inf, f"{point} clearance")
 
     def _var(self, name, shape, scale) -> None:
         """Declare a scaled decision variable block."""

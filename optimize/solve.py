@@ -55,6 +55,9 @@ class SolveOptions:
     friction law alone resist sliding, which lets a loaded point skate),
     ``max_slip`` (m/s, the largest horizontal speed of a contact point in stance;
     None, the default, sets no such bound),
+    ``min_clearance`` (m: a swinging contact point clears the ground by at least
+    this mid-swing, ``4 s (1 - s)`` of it at the place s = 0..1 in its swing
+    phase; None, the default, asks only for height >= 0, as published),
     ``max_step`` (s, the longest mesh interval; None for no limit),
     ``activation_ceiling`` (a control reserve: every excitation and activation
     at most this, in (0, 1]; None: 1).
@@ -71,6 +74,7 @@ class SolveOptions:
     phases: str = "swing-through"
     max_slip: float | None = None
     max_slide: float | None = 0.005
+    min_clearance: float | None = None
     max_step: float | None = 0.1
     activation_ceiling: float | None = None
     tol: float = 1e-6
@@ -99,6 +103,9 @@ class SolveOptions:
             raise ValueError(f"max_slip must be > 0 (m/s) or None, got {self.max_slip!r}")
         if self.max_slide is not None and not self.max_slide > 0:
             raise ValueError(f"max_slide must be > 0 (m) or None, got {self.max_slide!r}")
+        if self.min_clearance is not None and not 0 < self.min_clearance <= 0.2:
+            raise ValueError(f"min_clearance must be in (0, 0.2] m or None, got "
+                             f"{self.min_clearance!r}")
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError(f"max_step must be > 0 (s) or None, got {self.max_step!r}")
         if self.activation_ceiling is not None and not 0 < self.activation_ceiling <= 1:
@@ -235,7 +242,7 @@ class Optimizer:
         model = model if model is not None else load_model(options.body)
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
-               options.max_slip, options.max_slide, options.max_step,
+               options.max_slip, options.max_slide, options.min_clearance, options.max_step,
                options.activation_ceiling)
         if key != self._cache_key:
             t0 = time.perf_counter()
@@ -246,7 +253,8 @@ class Optimizer:
                                   bounds=Bounds(max_step=options.max_step,
                                                 activation_ceiling=options.activation_ceiling),
                                   max_slip=options.max_slip,
-                                  max_slide=options.max_slide)
+                                  max_slide=options.max_slide,
+                                  min_clearance=options.min_clearance)
             problem.build_time = time.perf_counter() - t0
             problem.model_params = params
             self._problem, self._cache_key, self._solvers = problem, key, {}

@@ -384,3 +384,30 @@ def test_paper_two_phase_sequence():
     assert sol.phase_names == ["crutch_stance", "foot_stance"]
     assert sol.phase_contacts == [(True, False), (False, True)]
     assert np.max(np.abs(switch_heights(sol))) <= HEIGHT_TOL
+
+
+def test_min_clearance_lifts_the_swinging_points(low_solution_40):
+    """--min-clearance C: through each swing phase the swinging point's height at the
+    nodes is at least C * 4 s (1 - s) (the contact plugin's own heights, in MuJoCo),
+    the optimum costs more than without it, and the option is recorded."""
+    from crutchenv.contacts import contact_outputs
+    c = 0.02
+    sol = quiet_optimizer().solve(SolveOptions(nodes=40, min_clearance=c),
+                                  guess=low_solution_40)
+    assert sol.success, sol.status
+    assert sol.options["min_clearance"] == c
+    assert sol.objective > low_solution_40.objective
+    heights = contact_outputs(load_model(sol.body), sol.x, sol.u)
+    mids = 0
+    for k, (tip_on, foot_on) in enumerate(sol.phase_contacts):
+        n0, n1 = int(sol.phase_start_nodes[k]), int(sol.phase_start_nodes[k + 1])
+        for key, on in (("height_foot", foot_on), ("height_crutch_tip", tip_on)):
+            if on:
+                continue
+            for node in range(n0 + 1, n1):
+                s = (node - n0) / (n1 - n0)
+                assert heights[key][node] >= c * 4 * s * (1 - s) - 1e-6, (key, node)
+                mids += abs(s - 0.5) < 0.1
+    assert mids >= 2                   # both points swing, and the middle was checked
+    with pytest.raises(ValueError, match="min_clearance"):
+        SolveOptions(min_clearance=-0.01)

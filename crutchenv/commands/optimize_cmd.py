@@ -61,6 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="planted contacts: through each stance a contact point stays within "
                         f"D m of where it struck the ground (default {SLIDE_DEFAULT}); 'none' "
                         "leaves sliding to the published friction law alone")
+    g.add_argument("--min-clearance", type=float, default=None, metavar="C",
+                   help="swing clearance: a swinging foot or crutch tip clears the ground by "
+                        "at least C m mid-swing (a parabola from lift-off to strike; default "
+                        "none: height >= 0 as published, whose optima scrape mid-swing)")
     g.add_argument("--max-step", type=_slip, default=0.1, metavar="S",
                    help="longest mesh interval, s, or 'none' (default 0.1: keeps the stance "
                         "contact dynamics resolved on coarse meshes)")
@@ -111,7 +115,8 @@ def options_from_args(args):
     speed = {} if args.speed is None else {"speed": args.speed}
     return SolveOptions(body_from_args(args), **speed, p=args.p, nodes=args.nodes,
                         method=args.method, phases=args.phases, max_slip=args.max_slip,
-                        max_slide=args.max_slide, max_step=args.max_step,
+                        max_slide=args.max_slide, min_clearance=args.min_clearance,
+                        max_step=args.max_step,
                         activation_ceiling=args.activation_ceiling, tol=args.tol,
                         max_iter=args.max_iter)
 
