@@ -8,6 +8,7 @@ on 2 cores.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -325,17 +326,23 @@ def test_corrupt_case_file_is_solved_again(pool_run, tmp_path):
     _assert_intact(out)
 
 
-def _start_cli_sweep(spec_path: Path, workers: int) -> tuple[subprocess.Popen, str]:
-    """A CLI sweep in its own session, once it holds the folder's lock (its first
-    progress line is printed after taking it)."""
+@contextlib.contextmanager
+def _cli_sweep(spec_path: Path, workers: int):
+    """A CLI sweep in its own session, yielded once it holds the folder's lock (its
+    first progress line is printed after taking it); killed with its workers on
+    the way out if it is still running."""
     proc = subprocess.Popen([sys.executable, "-m", "crutchenv.cli", "sweep", str(spec_path),
                              "--workers", str(workers)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    first = proc.stderr.readline()
-    if not first.startswith("sweep: "):
-        proc.kill()
-        raise AssertionError(f"the sweep did not start: {first}{proc.stderr.read()}")
-    return proc, first
+    try:
+        first = proc.stderr.readline()
+        if not first.startswith("sweep: "):
+            raise AssertionError(f"the sweep did not start: {first}{proc.stderr.read()}")
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def test_folder_lock_and_ctrl_c(tmp_path, capsys):
@@ -349,18 +356,13 @@ def test_folder_lock_and_ctrl_c(tmp_path, capsys):
     out = tmp_path / "out"
     spec_path = tmp_path / "spec.toml"
     spec_path.write_text(f'output = "{out}"\n' + SUB_TOML)
-    proc, _ = _start_cli_sweep(spec_path, workers=1)
-    try:
+    with _cli_sweep(spec_path, workers=1) as proc:
         assert main(["sweep", str(spec_path), "--workers", "1"]) == 2
         assert "another sweep is running" in capsys.readouterr().err
         with pytest.raises(RuntimeError, match="another sweep is running"):
             run_sweep(load_spec(spec_path), workers=1, printer=_quiet)
         os.kill(proc.pid, signal.SIGINT)                # Ctrl-C, mid-solve
         _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 130, err
     assert "crutchgait: interrupted" in err and "Traceback" not in err
     assert not list(out.glob("*.failed.npz")), err
@@ -406,8 +408,7 @@ def test_sweep_command_exit_codes(pool_run, tmp_path, capsys):
     out = tmp_path / "killed"
     spec_path = tmp_path / "killed.toml"
     spec_path.write_text(f'output = "{out}"\n' + SUB_TOML)
-    proc, _ = _start_cli_sweep(spec_path, workers=2)
-    try:
+    with _cli_sweep(spec_path, workers=2) as proc:
         worker = None
         for _ in range(600):                            # up to 30 s for the pool to start
             workers = [c for c in _children(proc.pid) if "spawn_main" in c[1]]
@@ -418,10 +419,6 @@ def test_sweep_command_exit_codes(pool_run, tmp_path, capsys):
         assert worker is not None, "no pool worker appeared"
         os.kill(worker, signal.SIGKILL)
         stdout, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 1, err
     assert "a worker process died" in err and "unfinished" in stdout
     _assert_intact(out)
