@@ -141,7 +141,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | Parameter                  | Type          | Default      | Description |
 |----------------------------|---------------|--------------|-------------|
 | `body`                     | Body/mapping  | `None`       | the `crutchenv.Body` (SCI level or hip strengths, mass kg, height m, crutch length m, ground, contact), a mapping of its fields (`{"sci": "high"}`), or `None`: `Body()`, low SCI, 75 kg, 1.80 m, flat ground, plugin contact |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low.npz` or `high.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low.npz` or `high_200.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |

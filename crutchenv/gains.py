@@ -625,6 +625,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref, cl)
     W = np.where(swing, 1.0 / height_scale ** 2, 0.0)
     passes, stop = 1, "clearance reached"
+    last, last_unmet = None, None          # the previous pass's design (set by pass 1)
     for it in range(1, clearance_iterations + 2):
         Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
         K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
