@@ -156,11 +156,19 @@ def test_state_at_is_periodic_with_the_stride_shift(gait):
     assert np.allclose(gait.control_at(mid + 3 * T), 0.5 * (gait.u[10] + gait.u[11]))
 
 
-def test_environment_reference_is_the_solutions_clock(gait):
+def test_environment_reference_is_the_gait_on_its_clock(gait):
+    """The environment's reference at gait time t: the gait's nodes interpolated
+    with np.interp at t modulo the cycle, root_x one stride further per cycle
+    (computed here independently of crutchenv.state)."""
     env = CrutchGaitEnv(reference=gait)
-    for t in (0.0, 0.123, gait.cycle_time * 2.7):
-        assert np.array_equal(env.reference_state(t), gait.state_at(t))
-        assert np.array_equal(env.reference_control(t), gait.control_at(t))
+    T, L = gait.cycle_time, gait.stride_length
+    for t in (0.0, 0.123, T * 2.7, T * 5 + 0.5 * (gait.t[40] + gait.t[41])):
+        n, tc = divmod(t, T)
+        x = np.array([np.interp(tc, gait.t, gait.x[:, j]) for j in range(16)])
+        x[0] += n * L
+        u = np.array([np.interp(tc, gait.t, gait.u[:, j]) for j in range(6)])
+        assert np.allclose(env.reference_state(t), x, atol=1e-9), t
+        assert np.allclose(env.reference_control(t), u, atol=1e-12), t
     env.close()
 
 
