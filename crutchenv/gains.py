@@ -304,25 +304,26 @@ def _stage_costs(Q0: np.ndarray, swing, H, C, H_target, W):
     return Qs, q
 
 
-def _periodic_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3):
-    """The steady orbit the LQR walks: errors (n, 15) on the last of ``cycles``
-    cycles of the linear closed loop from e = 0 with the excitations kept in
-    0..1 as the controller keeps them (:func:`box_qp`), and the unmet demand on
-    that cycle: the mean over the knots of ``sum |v* - v|``, what the bounds cut
-    off the LQR's excitation change ``v*`` (0 when no bound binds)."""
+def _bounded_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3):
+    """The steady orbit the LQR walks: errors (n, 15) and excitation changes
+    (n, 6) on the last of ``cycles`` cycles of the linear closed loop from e = 0
+    with the excitations kept in 0..1 as the controller keeps them
+    (:func:`box_qp`), and the unmet demand on that cycle: the mean over the
+    knots of ``sum |v* - v|``, what the bounds cut off the LQR's excitation
+    change ``v*`` (0 when no bound binds)."""
     n = len(A)
     e = np.zeros(NS)
-    E = np.zeros((n, NS))
+    E, V = np.zeros((n, NS)), np.zeros((n, NU))
     unmet = 0.0
     for _ in range(cycles):
         unmet = 0.0
         for k in range(n):
             E[k] = e
             want = k_ff[k] - K[k] @ e
-            v = box_qp(S[k], want, -u_ff[k], 1.0 - u_ff[k])
-            unmet += float(np.abs(want - v).sum())
-            e = A[k] @ e + B[k] @ v + c[k]
-    return E, unmet / n
+            V[k] = box_qp(S[k], want, -u_ff[k], 1.0 - u_ff[k])
+            unmet += float(np.abs(want - V[k]).sum())
+            e = A[k] @ e + B[k] @ V[k] + c[k]
+    return E, V, unmet / n
 
 
 def _joint_torques_per_activation(dyn: _Dynamics, s: np.ndarray) -> np.ndarray:
@@ -629,7 +630,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     for it in range(1, clearance_iterations + 2):
         Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
         K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
-        E, unmet = _periodic_orbit(A, B, c, K, k_ff, S, u_ff)
+        E, _, unmet = _bounded_orbit(A, B, c, K, k_ff, S, u_ff)
         heights = H + np.einsum("kjs,ks->kj", C, E)
         short = swing & (heights < 0.5 * H_target)
         if it == 1:
