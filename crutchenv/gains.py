@@ -39,6 +39,21 @@ is measured by benchmarks/bench_controller.py):
    (the simulated contact point chatters, the step map has no useful
    derivative); the exponential damps it as the true dynamics do.  (How each
    integrator and step walks: README, "Physics step".)
+   The nominal is first moved onto the model's own physics
+   (``projection_iterations``, default 8; :func:`_project_nominal`): a
+   collocation gait is a trajectory of the model only to its per-interval
+   error, and at 100 nodes it misses most where the contacts strike (the
+   high-SCI gait's foot force goes 2000 -> 4 -> 2200 N in 0.1 s), so an LQR
+   linearized along it is built for states the physics cannot visit.
+   Gauss-Newton steps on the periodic tracking problem -- knot states and
+   held excitations whose control steps under ``mj_step`` (the model's
+   timestep and integrator) join up over the cycle, as near the reference as
+   the LQR weights ask -- shrink those joins 280-1900-fold on the shipped
+   gaits (to 1e-4-1.3e-3 of ``state_scale``), the knots moving 1.2-3.3 mm and
+   0.1-0.4 deg (``Gains.info["projection_*"]``); the gains are
+   then linearized along the stepped nominal.  Without it the 100-node
+   high-SCI gait falls within 3 cycles whatever the controller settings
+   (README, "Controller").
 3. Co-contraction (``cocontraction``, default 0.05): for much of the cycle the
    optimized excitations are 0, where feedback could only raise them.  The
    nominal raises every actuator to at least ``cocontraction`` and balances
@@ -120,6 +135,10 @@ SWING_SITES = ("foot", "crutch_tip")
 # linear loop's unmet demand (excitation per knot cut off by the bounds) grows by
 # at most this factor plus this slack
 UNMET_GROWTH, UNMET_SLACK = 1.1, 0.005
+# the nominal's projection onto the model's physics: most Gauss-Newton steps, and the
+# largest knot-to-knot defect (in units of state_scale) at which it stops
+DEFAULT_PROJECTION_ITERATIONS = 8
+PROJECTION_TOL = 1e-4
 
 _CACHE: dict[str, "Gains"] = {}
 
@@ -302,6 +321,116 @@ def _stage_costs(Q0: np.ndarray, swing, H, C, H_target, W):
         Qs[k] += W[k, j] * np.outer(C[k, j], C[k, j])
         q[k] += W[k, j] * (H_target[k, j] - H[k, j]) * C[k, j]
     return Qs, q
+
+
+class _Stepper:
+    """One control step of the model's own physics (``mj_step`` at its timestep
+    and integrator, the excitations held) from a controlled state."""
+
+    def __init__(self, m: mujoco.MjModel, dt: float):
+        self.m, self.d = m, mujoco.MjData(m)
+        self.steps = max(1, int(round(dt / m.opt.timestep)))
+
+    def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The states (steps, 15) after each ``mj_step`` of the control step."""
+        m, d = self.m, self.d
+        mujoco.mj_resetData(m, d)
+        d.qpos[1:] = s[:NQ - 1]
+        d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
+        d.act[:] = s[NQ - 1 + NV:]
+        d.ctrl[:NU] = u
+        out = np.empty((self.steps, NS))
+        for i in range(self.steps):
+            mujoco.mj_step(m, d)
+            out[i, :NQ - 1] = d.qpos[1:]
+            out[i, NQ - 1:NQ - 1 + NV] = d.qvel
+            out[i, NQ - 1 + NV:] = d.act
+        return out
+
+
+def _stepped(stepper: _Stepper, dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
+             substeps: int):
+    """Step every knot: the knot-to-knot defects (n, 15) of the nominal under the
+    model's physics, and the stepped states in the middle of each of the
+    ``substeps`` linearization intervals (n, substeps, 15) with their rates of
+    change ``f(s, u)`` (n, substeps, 15)."""
+    n = len(s)
+    defect = np.empty_like(s)
+    s_sub = np.empty((n, substeps, NS))
+    sdot_sub = np.empty((n, substeps, NS))
+    t_steps = (np.arange(stepper.steps) + 1.0) / stepper.steps     # fractions of the step
+    t_mid = (np.arange(substeps) + 0.5) / substeps
+    for k in range(n):
+        path = stepper(s[k], u[k])
+        defect[k] = path[-1] - s[(k + 1) % n]
+        frac = np.concatenate([[0.0], t_steps])
+        states = np.vstack([s[k], path])
+        for j, tm in enumerate(t_mid):       # the stepped state nearest each midpoint
+            s_sub[k, j] = states[int(np.argmin(np.abs(frac - tm)))]
+            sdot_sub[k, j] = dyn(s_sub[k, j], u[k])
+    return defect, s_sub, sdot_sub
+
+
+def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
+                     u: np.ndarray, dt: float, substeps: int, Q0: np.ndarray,
+                     R: np.ndarray, iterations: int, tol: float, scale: np.ndarray):
+    """The periodic trajectory of the model's own physics nearest the reference.
+
+    A collocation gait is a trajectory of the model only up to its per-interval
+    error (at 100 nodes the foot strike is not resolved), and a controller
+    linearized along it chases states the physics cannot visit.  This finds
+    knot states ``s`` and held excitations ``u`` (in 0..1) whose control steps
+    under ``mj_step`` join up over the cycle (defect below ``tol`` in units of
+    ``scale``) while staying near ``s_target``: Gauss-Newton on the periodic
+    tracking problem ``min sum (s - s_target)'Q0(s - s_target) + du'R du``
+    (``du`` the step's excitation change), each step the affine periodic LQR
+    of the linearization along the current nominal, walked to its bounded
+    orbit, with a backtracking line search on the largest defect.  At most
+    ``iterations`` steps (work capped in iterations: the same result on any
+    machine).
+
+    Returns ``(s, u, defect, s_sub, sdot_sub, info)``: the nominal, its knot
+    defects, the linearization points along its steps, and a record (steps
+    taken, defect before and after, largest deviation from ``s_target``).
+    """
+    stepper = _Stepper(m, dt)
+    n = len(s_target)
+    h = dt / substeps
+    s = s_target.copy()
+    defect, s_sub, sdot_sub = _stepped(stepper, dyn, s, u, substeps)
+    size = float(np.abs(defect / scale).max())
+    first, steps = size, 0
+    kept = (size, s, u, defect, s_sub, sdot_sub)
+    Qs = np.repeat(Q0[None], n, axis=0)
+    while size > tol and steps < iterations:
+        steps += 1
+        A = np.empty((n, NS, NS))
+        B = np.empty((n, NS, NU))
+        for k in range(n):
+            A[k], B[k], _ = linearize_step(m, s_sub[k], sdot_sub[k], u[k], h, dyn)
+        q = (s_target - s) @ Q0
+        K, k_ff, S, _ = _periodic_riccati(A, B, defect, Qs, q, R, 1e-6, 200)
+        E, V, _ = _bounded_orbit(A, B, defect, K, k_ff, S, u, cycles=4)
+        best = None
+        for alpha in (1.0, 0.5, 0.25, 0.125):
+            trial_s, trial_u = s + alpha * E, np.clip(u + alpha * V, 0.0, 1.0)
+            trial = _stepped(stepper, dyn, trial_s, trial_u, substeps)
+            trial_size = float(np.abs(trial[0] / scale).max())
+            if best is None or trial_size < best[0]:
+                best = (trial_size, trial_s, trial_u, trial)
+            if trial_size < size:
+                break
+        size, s, u, (defect, s_sub, sdot_sub) = best
+        if size < kept[0]:
+            kept = (size, s, u, defect, s_sub, sdot_sub)
+    size, s, u, defect, s_sub, sdot_sub = kept       # the iterate that joins up best
+    info = {"projection_steps": steps, "projection_defect_before": first,
+            "projection_defect": size,
+            "projection_deviation": float(np.abs((s - s_target)[:, :NQ - 1] /
+                                                 scale[:NQ - 1]).max()),
+            "projection_root_z_mm": float(np.abs(s - s_target)[:, 0].max() * 1000.0),
+            "projection_angle_deg": float(np.degrees(np.abs(s - s_target)[:, 1:NQ - 1]).max())}
+    return s, u, defect, s_sub, sdot_sub, info
 
 
 def _bounded_orbit(A, B, c, K, k_ff, S, u_ff, cycles: int = 3):
@@ -543,6 +672,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                   height_scale: float = DEFAULT_HEIGHT_SCALE, clearance=DEFAULT_CLEARANCE,
                   cocontraction: float = DEFAULT_COCONTRACTION,
                   substeps: int = 5, clearance_iterations: int = 10,
+                  projection_iterations: int = DEFAULT_PROJECTION_ITERATIONS,
                   cache_dir: str | os.PathLike | None = None,
                   tol: float = 1e-6, max_sweeps: int = 100) -> Gains:
     """Periodic LQR gains for a reference gait (see the module docstring).
@@ -560,6 +690,10 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
             balanced by its antagonists (0: the reference's own excitations).
         substeps: Jacobian evaluations per control step (along the reference).
         clearance_iterations: most re-weightings of the swing heights.
+        projection_iterations: most Gauss-Newton steps that move the nominal
+            onto a periodic trajectory of ``m``'s own physics (its timestep and
+            integrator; step 2 of the module docstring); 0 linearizes along
+            the reference itself.
         cache_dir: folder of an on-disk cache (``gains_<key>.npz``), or None.
         tol: convergence tolerance of the gains between Riccati sweeps.
         max_sweeps: most backward sweeps over the cycle.
@@ -585,7 +719,10 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                 "height_scale": float(height_scale), "clearance": cl.tolist(),
                 "cocontraction": float(cocontraction),
                 "substeps": substeps, "clearance_iterations": int(clearance_iterations),
-                "version": 6}
+                "projection_iterations": int(projection_iterations), "version": 7}
+    if projection_iterations > 0:      # the nominal then depends on the model's physics
+        settings["physics"] = {"timestep": float(m.opt.timestep),
+                               "integrator": int(m.opt.integrator)}
     key = _fingerprint(reference, m, settings)
     if key in _CACHE:
         return _CACHE[key]
@@ -616,13 +753,20 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
         frac = ((np.arange(substeps) + 0.5) / substeps)[None, :, None]
         s_sub[:, :, acts] += (1.0 - frac) * da[:, None, :] + frac * da_next[:, None, :]
         sdot_sub[:, :, acts] += ((da_next - da) / (T / n))[:, None, :]
+    Q0 = np.diag(1.0 / qs ** 2)
+    R = np.diag(1.0 / rs ** 2)
+    projection = {}
+    if projection_iterations > 0:
+        s_ref, u_ff, defect, s_sub, sdot_sub, projection = _project_nominal(
+            m, dyn, s_ref, u_ff, dt, substeps, Q0, R, int(projection_iterations),
+            PROJECTION_TOL, qs)
     A = np.empty((n, NS, NS))
     B = np.empty((n, NS, NU))
     c = np.empty((n, NS))
     for k in range(n):
         A[k], B[k], c[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
-    Q0 = np.diag(1.0 / qs ** 2)
-    R = np.diag(1.0 / rs ** 2)
+    if projection_iterations > 0:
+        c = defect        # along the stepped nominal f = ds/dt; what is left are its joins
     swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref, cl)
     W = np.where(swing, 1.0 / height_scale ** 2, 0.0)
     passes, stop = 1, "clearance reached"
@@ -664,6 +808,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                   compute_time=time.perf_counter() - t_start, key=key,
                   info=dict(settings, knots=n, clearance_passes=passes,
                             clearance_stop=stop, unmet_demand=float(last_unmet),
+                            **projection,
                             min_swing_height=[float(np.nanmin(orbit_heights[:, j]))
                                               if swing[:, j].any() else None
                                               for j in range(len(SWING_SITES))]))

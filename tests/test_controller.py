@@ -15,6 +15,7 @@ import math
 import pickle
 import time
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -29,6 +30,7 @@ from crutchenv.battery import (BATTERY_CYCLES, BATTERY_HIP_STRENGTHS, BATTERY_IM
 from crutchenv.perturb import Push
 from crutchenv.references import load_reference
 from crutchenv.solution import Solution
+from crutchenv.state import set_state
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
@@ -103,6 +105,44 @@ def test_gains_stable_and_cached(reference, tmp_path):
     # other settings, another key
     other = compute_gains(reference, cocontraction=0.0, clearance_iterations=0)
     assert other.key != gains.key
+
+
+def test_the_nominal_is_a_periodic_trajectory_of_the_physics(reference):
+    """The controller's nominal (the reference projected onto the model's own
+    physics, gains step 2): each knot stepped with mj_step at the model's
+    timestep and integrator for one control step, its excitations held, lands on
+    the next knot (the last on the first), to far less than the reference's own
+    joins, while the knots stay within millimetres of the reference."""
+    gains = compute_gains(reference)
+    m = load_model(reference.body)
+    d = mujoco.MjData(m)
+    scale = np.asarray(gains.info["state_scale"])
+    n = len(gains.t)
+    steps = int(round(gains.dt / m.opt.timestep))
+
+    def joins(s_nom, u_nom):
+        out = np.empty((n, NS))
+        for k in range(n):
+            mujoco.mj_resetData(m, d)
+            set_state(d, np.concatenate([[0.0], s_nom[k]]))
+            d.ctrl[:6] = u_nom[k]
+            for _ in range(steps):
+                mujoco.mj_step(m, d)
+            out[k] = np.concatenate([d.qpos[1:], d.qvel, d.act]) - s_nom[(k + 1) % n]
+        return np.abs(out / scale).max()
+
+    plain = compute_gains(reference, projection_iterations=0)
+    assert plain.key != gains.key and "projection_steps" not in plain.info
+    before, after = joins(plain.s_ref, plain.u_ff), joins(gains.s_ref, gains.u_ff)
+    info = gains.info
+    assert info["projection_defect_before"] == pytest.approx(before, rel=1e-6)
+    assert info["projection_defect"] == pytest.approx(after, rel=1e-6)
+    assert after < 0.01 * before and after < 1e-3
+    assert 1 <= info["projection_steps"] <= info["projection_iterations"]
+    assert np.all((gains.u_ff >= 0.0) & (gains.u_ff <= 1.0))
+    assert np.abs(gains.s_ref[:, 0] - plain.s_ref[:, 0]).max() < 0.005           # m
+    assert np.abs(gains.s_ref[:, 1:4] - plain.s_ref[:, 1:4]).max() < np.radians(1.0)
+    assert np.abs(gains.defect / scale).max() == pytest.approx(after, rel=1e-6)
 
 
 def test_the_controllers_model_is_the_solved_body(reference):
