@@ -14,12 +14,18 @@ At each control step:
    over the box (:func:`~crutchenv.gains.box_qp`, a few active-set steps), so
    an actuator at a bound is made up for by the others.
 2. Re-timing (``retime``, on by default): the controller's clock starts at
-   the environment's gait time and moves, by whole knots, to the reference
+   the environment's gait time and drifts towards the time of the reference
    state nearest to the body's (positions, and velocities at 0.3 weight, in
-   the LQR metric) within 0.05 s per step and 0.15 s in all: a push that
-   slows or hurries the body shifts where in the cycle it is, and tracking
-   the orbit rather than the clock keeps the controller from fighting that.
-   ``retime=False`` indexes the reference by the gait time alone.
+   the LQR metric; searched within 0.05 s of the clock, between knots by a
+   parabola through the three nearest), by at most 3 ms per 10 ms step and
+   0.15 s in all: a push that slows or hurries the body shifts where in the
+   cycle it is, and tracking the orbit rather than the clock keeps the
+   controller from fighting that.  The clock is a feedback loop of its own
+   that the gains do not model, so it is kept slow and continuous: the
+   former rule, jumping by whole knots up to 5 per step, kicked the
+   shoulder-only high-SCI gait off its orbit (measured: README,
+   "Controller").  ``retime=False`` indexes the reference by the gait time
+   alone.
 3. :meth:`GaitController.act` feeds back the hip height above the ground the
    body stands on (the ground under the foot and the crutch tip, weighted by
    their normal forces): on a step or a slope the body follows the ground.
@@ -81,7 +87,10 @@ class GaitController:
         retime: correct the controller's clock towards the nearest reference
             state (see :meth:`_gait_clock`; default True); False indexes the
             reference by the environment's gait time alone.
-        retime_window: largest clock correction per control step (s).
+        retime_window: how far from the running clock (s, either way) the
+            nearest reference state is searched.
+        retime_rate: largest change of the clock correction per control
+            step (s; default 0.003, i.e. the clock runs at 0.7-1.3x).
         retime_velocity_weight: weight of the velocities in that search,
             relative to the LQR's.
         retime_limit: largest total clock correction (s), either way.
@@ -103,7 +112,8 @@ class GaitController:
 
     def __init__(self, reference, model: mujoco.MjModel | None = None, dt: float = 0.01,
                  use_feedforward: bool = True, allocate: bool = True, retime: bool = True,
-                 retime_window: float = 0.05, retime_velocity_weight: float = 0.3,
+                 retime_window: float = 0.05, retime_rate: float = 0.003,
+                 retime_velocity_weight: float = 0.3,
                  retime_limit: float = 0.15, gain_scale: float = 1.0, **settings):
         if not isinstance(reference, Solution):
             reference = Solution.load(reference)
@@ -114,6 +124,10 @@ class GaitController:
         if not (math.isfinite(gain_scale) and gain_scale >= 0):
             raise ValueError(f"gain_scale must be a finite number >= 0 (0 = feedforward "
                              f"only, 1 = the LQR gains), got {gain_scale!r}")
+        if not (math.isfinite(float(retime_rate)) and retime_rate >= 0):
+            raise ValueError(f"retime_rate must be a finite number of seconds >= 0 "
+                             f"(the clock's largest correction per control step), "
+                             f"got {retime_rate!r}")
         self.reference = reference
         self.gains = compute_gains(reference, model, dt, **settings)
         self.gain_scale = gain_scale
@@ -121,6 +135,7 @@ class GaitController:
         self.allocate = bool(allocate)
         self.retime = bool(retime) and gain_scale > 0   # re-timing is feedback too
         self.retime_window = float(retime_window)
+        self.retime_rate = float(retime_rate)
         self.retime_velocity_weight = float(retime_velocity_weight)
         self.retime_limit = float(retime_limit)
         self._prepare()
@@ -167,40 +182,47 @@ class GaitController:
         """The controller's gait time for the environment's ``env_time`` (s).
 
         Without re-timing it is ``env_time``.  With it, the clock offset moves
-        by whole knots to the reference state nearest to ``s`` (positions, and
-        velocities weighted by ``retime_velocity_weight``, in the LQR metric)
-        within ``retime_window`` s of the running clock, up to a total of
-        ``retime_limit`` s either way: after a push the
-        controller follows the body's own progress through the cycle instead
-        of forcing the clock's (orbital, not temporal, tracking).  The offset
-        restarts at 0 whenever the environment's clock does not advance by one
-        control step (a reset)."""
+        towards the time of the reference state nearest to ``s`` (positions,
+        and velocities weighted by ``retime_velocity_weight``, in the LQR
+        metric), searched within ``retime_window`` s of the running clock
+        (at the knots, refined by a parabola through the nearest three), by at
+        most ``retime_rate`` s per control step and up to ``retime_limit`` s
+        in all, either way: after a push the controller follows the body's
+        own progress through the cycle instead of forcing the clock's
+        (orbital, not temporal, tracking).  The offset restarts at 0 whenever
+        the environment's clock does not advance by one control step (a
+        reset)."""
         step = self.gains.dt
         if self._last_time is None or abs(env_time - self._last_time - step) > 0.5 * step:
             self._offset = 0.0
         self._last_time = env_time
         if not self.retime or self._window == 0:
             return env_time
-        t = env_time + self._offset
-        k0 = int(round((t % self.gains.period) / self._h)) % self._n
+        x = ((env_time + self._offset) % self.gains.period) / self._h
+        k0 = int(round(x))
         ks = (k0 + np.arange(-self._window, self._window + 1)) % self._n
         dist = ((self._s_ref[ks] - s) ** 2 * self._metric).sum(axis=1)
-        dk = int(np.argmin(dist)) - self._window
-        limit = self.retime_limit
-        if dk and abs(self._offset + dk * self._h) <= limit + 1e-12:
-            self._offset += dk * self._h
-            t += dk * self._h
-        return t
+        j = int(np.argmin(dist))
+        shift = j - self._window + (k0 - x)          # knots from the clock to the nearest
+        if 0 < j < len(ks) - 1:
+            curvature = dist[j - 1] - 2.0 * dist[j] + dist[j + 1]
+            if curvature > 0:
+                shift += 0.5 * (dist[j - 1] - dist[j + 1]) / curvature
+        move = min(max(shift * self._h, -self.retime_rate), self.retime_rate)
+        self._offset = min(max(self._offset + move, -self.retime_limit), self.retime_limit)
+        return env_time + self._offset
 
     def __getstate__(self):
         return {"reference": self.reference, "gains": self.gains,
                 "use_feedforward": self.use_feedforward, "allocate": self.allocate,
                 "retime": self.retime, "retime_window": self.retime_window,
+                "retime_rate": self.retime_rate,
                 "retime_velocity_weight": self.retime_velocity_weight,
                 "retime_limit": self.retime_limit, "gain_scale": self.gain_scale}
 
     def __setstate__(self, state):
         state.setdefault("gain_scale", 1.0)
+        state.setdefault("retime_rate", 0.003)
         self.__dict__.update(state)
         cache_gains(self.gains)
         self._prepare()

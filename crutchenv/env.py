@@ -19,8 +19,9 @@ carries the gait phase, and an optional reward term tracks it.  By default
 :data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low.npz``
 (so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
 gait at 0.5 m/s, its stance contacts planted, which the controller stabilizes)
-and ``crutchenv/data/high_200.npz`` (high SCI on a 200-node mesh, which the
-controller walks; ``high.npz``, the 100-node gait, falls).  Where that file is not shipped (a package
+and ``crutchenv/data/high_200.npz`` (high SCI on a 200-node mesh, which resolves
+the foot strike that the 100-node ``high.npz`` does not; the controller walks
+both).  Where that file is not shipped (a package
 being regenerated), the episode starts from the MJCF keyframe ``stand``
 instead, with no phase in the observation.  :func:`default_reference_path`
 tells which.

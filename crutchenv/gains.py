@@ -51,8 +51,8 @@ is measured by benchmarks/bench_controller.py):
    the LQR weights ask -- shrink those joins 280-1900-fold on the shipped
    gaits (to 1e-4-1.3e-3 of ``state_scale``), the knots moving 1.2-3.3 mm and
    0.1-0.4 deg (``Gains.info["projection_*"]``); the gains are
-   then linearized along the stepped nominal.  Without it the 100-node
-   high-SCI gait falls within 3 cycles whatever the controller settings
+   then linearized along the stepped nominal.  Without it no controller
+   setting tried walked the 100-node high-SCI gait for more than 11 cycles
    (README, "Controller").
 3. Co-contraction (``cocontraction``, default 0.05): for much of the cycle the
    optimized excitations are 0, where feedback could only raise them.  The

@@ -6,9 +6,9 @@ Converged solutions of the two reference cases at the solver's default options
 (no hip muscle control), both at ``REFERENCE_SPEED``, the fastest speed of the
 README's speed map at which both cases have a gait that does not skate;
 ``"low_fast"`` is low SCI at 1.0 m/s, and ``"high_200"`` the high-SCI case on a
-200-node mesh, the environment's high-SCI gait (``ENV_REFERENCES``): the
-controller walks it, while the 100-node gait, whose mesh leaves the foot
-strike unresolved, falls within 3 cycles (README "Controller").  Each
+200-node mesh, the environment's high-SCI gait (``ENV_REFERENCES``): its mesh
+resolves the foot strike that the 100-node gait's leaves unresolved (per-interval
+error 7x smaller, J 1.2% lower; the controller walks both, README "Controller").  Each
 is the best of a documented multistart (``python -m optimize.references``:
 16 variants of the key-pose guess and the other shipped gaits as starts); the
 table of its starts is shipped beside it (``<name>.starts.csv``), so a reader
@@ -34,11 +34,10 @@ SETTINGS = {"low": {"sci": "low", "speed": REFERENCE_SPEED},
             # keeps it to 8 mm (README "Shipped reference gaits")
             "low_fast": {"sci": "low", "speed": 1.0, "max_slide": 0.003},
             # high SCI on a 200-node mesh: the 100-node mesh leaves the foot strike's
-            # transient unresolved, and that gait is not walked for long under the
-            # controller (README "Controller")
+            # transient unresolved (README "Controller")
             "high_200": {"sci": "high", "speed": REFERENCE_SPEED, "nodes": 200}}
 # The Gymnasium environment's default reference gait per SCI level: for high SCI the
-# 200-node gait, which the controller walks (the 100-node one falls within 3 cycles).
+# 200-node gait, whose mesh resolves the foot strike (the controller walks both).
 ENV_REFERENCES = {"low": "low", "high": "high_200"}
 
 

@@ -38,18 +38,9 @@ def first_gait():
     return default_reference_path("low")
 
 
-# Cycles each shipped gait walks unperturbed under the controller.  Issue 14 asks
-# for 20 of every gait; the 100-node high-SCI gait falls at cycle 2.79 (its mesh
-# leaves the foot strike unresolved: the controller's designed orbit starts at
-# the edge of what the bounded excitations can hold, README "Controller"), so for
-# it this is a regression bound of what it does today, not the goal; the same
-# case on a 200-node mesh, high_200, the environment's high-SCI gait, walks 20.
-WALKS = {"high": 2}
-
-
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_shipped_gait_walks_a_few_cycles(path):
-    cycles = min(3, WALKS.get(path.stem, 3))
+    cycles = 3
     r = closed_loop(path, cycles=cycles)
     assert r["passed"], f"{path.name}: {r['reason']}"
     assert r["closed_loop_cycles"] == cycles and not r["fell"]
@@ -68,18 +59,17 @@ def test_every_shipped_gait_walks_a_few_cycles(path):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_shipped_gait_walks_20_cycles(path):
-    cycles = WALKS.get(path.stem, 20)
-    r = closed_loop(path, cycles=cycles)
+    r = closed_loop(path, cycles=20)
     assert r["passed"], f"{path.name}: {r['reason']}"
-    assert r["closed_loop_cycles"] == cycles
-    # it keeps the gait: trunk, hip and shoulder stay near the reference's orbit,
-    # compared at the controller's re-timed clock (measured: low 9.6 deg, low_fast
-    # 3.2, high at 200 nodes 4.1; against the environment's clock 19-31 deg, as a
-    # walker lagging its clock by up to the re-timing limit is compared with a
-    # reference up to 0.15 s ahead)
-    if path.stem not in WALKS:
-        assert r["closed_loop_orbit_max_deg"] < 15.0
-        assert r["closed_loop_max_deg"] < 45.0
+    assert r["closed_loop_cycles"] == 20
+    # it keeps the gait: root_z, trunk, hip and shoulder stay near the reference's
+    # orbit, compared at the controller's re-timed clock (measured: 4-8 mm, 1.8-4.2
+    # deg); against the environment's clock 21-31 deg, as a walker lagging its
+    # clock by up to the re-timing limit is compared with a reference up to 0.15 s
+    # ahead
+    assert r["closed_loop_orbit_max_mm"] < 20.0
+    assert r["closed_loop_orbit_max_deg"] < 8.0
+    assert r["closed_loop_max_deg"] < 45.0
 
 
 def test_feedforward_only_falls_and_says_so(first_gait):

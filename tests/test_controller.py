@@ -145,6 +145,27 @@ def test_the_nominal_is_a_periodic_trajectory_of_the_physics(reference):
     assert np.abs(gains.defect / scale).max() == pytest.approx(after, rel=1e-6)
 
 
+def test_retiming_moves_the_clock_slowly_and_within_its_limit(reference):
+    """The re-timed clock drifts towards the nearest reference state by at most
+    retime_rate per control step and retime_limit in all, and a body exactly
+    on the nominal leaves the clock where it is (to within the parabola's
+    between-knot estimate, under a millisecond)."""
+    ctrl = GaitController(reference, retime_rate=0.002, retime_limit=0.01)
+    g = ctrl.gains
+    ctrl.reset()
+    assert abs(ctrl._gait_clock(0.0, g.s_ref[0])) < 1e-3
+    # the body walks the nominal 4 knots (0.04 s) ahead of the environment's clock
+    offsets = [ctrl._gait_clock(k * g.dt, g.s_ref[k + 4]) - k * g.dt for k in range(1, 12)]
+    steps = np.diff([0.0, *offsets])
+    assert np.all(steps >= 0) and np.all(steps <= 0.002 + 1e-12) and steps[1:4].min() == pytest.approx(0.002)
+    assert offsets[-1] == pytest.approx(0.01)            # held at the limit
+    assert ctrl.clock_offset == pytest.approx(0.01)
+    ctrl.reset()
+    assert ctrl.clock_offset == 0.0
+    with pytest.raises(ValueError, match="retime_rate"):
+        GaitController(reference, retime_rate=-1.0)
+
+
 def test_the_controllers_model_is_the_solved_body(reference):
     reference.check_model(model_parameters(load_model(reference.body)))   # no raise
     weak = load_model(reference.body, hip_strength=0.5)
