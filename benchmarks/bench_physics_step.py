@@ -19,7 +19,10 @@ friction mode, eigenvalue about -6e4 /s, is beyond explicit Euler's stability
 there, and the tip's friction chatters).  Errors: hip position (root_x,
 root_z) in mm, angles (trunk, hip, shoulder) in deg, ground forces as % of the
 reference's peak |force| over the window, friction (Fx) and normal force (Fy)
-apart.
+apart: open loop the friction each coarse step applied (with the implicit
+correction, ``crutchenv.contacts.StepFriction``) against the reference's mean
+friction over that step, and the normal force at the samples; closed loop the
+environment's ``info`` forces (the same) at the control steps.
 
     python benchmarks/bench_physics_step.py [--window 0.3] [--gaits low high]
 """
@@ -29,12 +32,13 @@ from __future__ import annotations
 import argparse
 import time
 
+import mujoco
 import numpy as np
 
-from crutchenv import references
+from crutchenv import load_model, references
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
-from crutchenv.replay import replay
+from crutchenv.replay import reference_step_forces, replay, step_forces
 from crutchenv.solution import Solution
 
 SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
@@ -50,15 +54,18 @@ def _interp(t, t_ref, values):
 
 def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window: float):
     """Largest errors of a replay against the converged one ``ref`` over ``window`` s:
-    (mm, deg, Fx %, Fy %)."""
+    (mm, deg, Fx %, Fy %); the friction each coarse step applied against the
+    reference's mean over that step, the normal force at the samples
+    (``crutchenv.replay.step_forces``)."""
     rep = replay(solution, dt=dt, integrator=integrator, stop_on_fall=False)
-    keep = rep.t <= window + 1e-12
-    t = rep.t[keep]
-    dq = np.abs(rep.qpos[keep] - _interp(t, ref.t, ref.qpos)) * SCALE
-    forces = np.hstack([rep.grf_foot, rep.grf_tip])[keep]
+    n = int(np.sum(rep.t <= window + 1e-12))
+    t = rep.t[:n]
+    dq = np.abs(rep.qpos[:n] - _interp(t, ref.t, ref.qpos)) * SCALE
+    m = load_model(solution.body)
+    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
     ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
     peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
-    df = np.abs(forces - _interp(t, ref.t, ref_forces)) / peak * 100
+    df = np.abs(step_forces(rep, m, samples=n) - reference_step_forces(ref, t)) / peak * 100
     return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max()
 
 

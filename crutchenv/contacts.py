@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as _rollout
 
-from .model import CONTACT_INSTANCE, SITES, contact_parameters, full_controls
+from .model import CONTACT_INSTANCE, CONTACT_NSTATE, SITES, contact_parameters, full_controls
 from .state import NU, NX, set_state
 
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -48,7 +48,8 @@ class ContactReader:
 
     def read(self, m, d, grf: np.ndarray, heights: np.ndarray) -> None:
         """Fill ``grf`` (nsite, 2) [Fx, Fy] and ``heights`` (nsite,) from ``d``."""
-        state = d.plugin_state[self.adr:self.adr + 3 * self.nsite].reshape(self.nsite, 3)
+        state = d.plugin_state[self.adr:self.adr + CONTACT_NSTATE * self.nsite].reshape(
+            self.nsite, CONTACT_NSTATE)
         heights[:] = state[:, 2]
         grf[:] = state[:, :2]
         if self.native:
@@ -62,6 +63,80 @@ class ContactReader:
                             world = -world
                         grf[s, 0] += world[0]
                         grf[s, 1] += world[2]
+
+
+class StepFriction:
+    """The ground friction the last ``mj_step`` applied, as the contact plugin
+    records it (``plugin_state``: ``step_friction_<site>`` of
+    :func:`crutchenv.model.plugin_state_layout`).
+
+    At a state the friction ``-mu Fy tanh(v / 2 v0)`` is ill-conditioned under
+    load: its slope is ~5e4 N s/m, so a tip velocity off by 0.1 mm/s changes
+    it by 5 N.  An implicit step applies the friction at its start state plus
+    the slope times the step's change of the contact point's velocity
+    (``implicitfast`` gets the slope from the plugin's helper actuators, README
+    "Physics step"), and that is the force that moved the body.  Evaluated
+    again at the step's end state instead, the friction carries a spurious
+    ``slope * dt * (dJ/dt) qvel`` (the contact point's velocity measured with
+    the new configuration's Jacobian): 15 N of 72 at the loaded crutch tip of
+    the ``low`` gait at 1 ms, first order in the step, a force no step
+    applies.  The plugin's advance callback records the applied friction after
+    every step (``crutchenv/plugins/contact.c``); ``mj_forward`` leaves it
+    alone.  Under Euler it is the start state's friction; under RK4 that of
+    its last stage.  (The normal force is well conditioned: at a state it is
+    what the next step applies.)
+
+    :meth:`read` gives it per contact site (foot, crutch tip), Fx in N on the
+    body, forward +.
+    """
+
+    def __init__(self, m: mujoco.MjModel):
+        self.reader = ContactReader(m)
+        self._index = self.reader.adr + CONTACT_NSTATE * np.arange(self.reader.nsite) + 3
+
+    def read(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+        """Friction Fx per site (nsite,) that the last ``mj_step`` applied."""
+        return d.plugin_state[self._index]
+
+
+def step_friction(model: mujoco.MjModel, x, u) -> dict[str, np.ndarray]:
+    """The friction each step of a simulated run applied, from its states.
+
+    ``x`` (M, 16): the run's states, one per step of ``model``'s integrator
+    (of any lengths); ``u`` (M - 1, 6): the excitations held from ``x[k]`` to
+    ``x[k + 1]``.  Returns ``{site: (M - 1,)}`` for the foot and the crutch
+    tip: Fx (N) at ``x[k]`` plus the slope the plugin hands the integrator
+    there times ``Jx(x[k]) (qvel[k + 1] - qvel[k])``, what the plugin records
+    after each step (:class:`StepFriction`; written again here, in Python,
+    for runs whose steps are gone, e.g. a replay), to be compared with a
+    converged simulation's mean friction over the same interval.
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    u = np.atleast_2d(np.asarray(u, dtype=float))
+    if len(u) != len(x) - 1:
+        raise ValueError(f"u must hold one excitation row per step, {len(x) - 1}, "
+                         f"got {len(u)}")
+    reader = ContactReader(model)
+    sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in SITES]
+    slopes = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"friction_dv_{s}")
+              for s in SITES]
+    d = mujoco.MjData(model)
+    jac = np.zeros((3, model.nv))
+    grf, heights = np.zeros((reader.nsite, 2)), np.zeros(reader.nsite)
+    out = np.zeros((len(u), reader.nsite))
+    nq, nv = model.nq, model.nv
+    for k in range(len(u)):
+        set_state(d, x[k])
+        d.ctrl[:NU] = u[k]
+        mujoco.mj_forward(model, d)       # the step's start: kinematics, forces, slopes
+        reader.read(model, d, grf, heights)
+        dv = x[k + 1, nq:nq + nv] - x[k, nq:nq + nv]
+        for s, (site, slope) in enumerate(zip(sites, slopes)):
+            out[k, s] = grf[s, 0]
+            if slope >= 0:
+                mujoco.mj_jacSite(model, d, jac, None, site)
+                out[k, s] += d.ctrl[slope] * (jac[0] @ dv)
+    return {site: out[:, s] for s, site in enumerate(SITES)}
 
 
 def _plugin_offset(m: mujoco.MjModel) -> int:
@@ -98,7 +173,8 @@ def contact_outputs(model: mujoco.MjModel, x, u=None) -> dict[str, np.ndarray]:
         out, _ = _rollout.rollout(m, mujoco.MjData(m), init,
                                   full_controls(m, u)[:, None, :], nstep=1)
         adr = _plugin_offset(m) + reader.adr
-        ps = out[:, 0, adr:adr + 3 * reader.nsite].reshape(M, reader.nsite, 3)
+        ps = out[:, 0, adr:adr + CONTACT_NSTATE * reader.nsite].reshape(M, reader.nsite,
+                                                                         CONTACT_NSTATE)
         grf, heights = ps[:, :, :2].copy(), ps[:, :, 2].copy()
     elif M:
         d = mujoco.MjData(model)

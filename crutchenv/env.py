@@ -166,7 +166,10 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 ``x_position`` (m), ``x_velocity`` (m/s), ``hip_height`` (m above the
 ground), ``trunk_angle`` (rad), the reward terms, ``grf_foot`` and
 ``grf_crutch_tip`` ([Fx, Fz] ground reaction force on the body, N, from the
-contact plugin: zero with ``contact="native"`` or ``"none"``),
+contact plugin: zero with ``contact="native"`` or ``"none"``; Fz at the
+returned state; Fx, after a step, the friction the last physics step applied,
+with the implicit integrator's correction, which at a state is
+ill-conditioned: :class:`crutchenv.contacts.StepFriction`),
 ``height_foot`` and ``height_crutch_tip`` (contact heights above the ground,
 m, negative in contact), ``activations`` (6), ``time`` (s since reset),
 ``phase`` (gait phase 0..1, None without a reference) and ``finite`` (False
@@ -394,7 +397,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         contact = _model.contact_parameters(m)
         layout = _model.plugin_state_layout(m)
         self._contact_layout = tuple((f"grf_{s}", layout[f"grf_{s}"], f"height_{s}",
-                                      layout[f"height_{s}"]) for s in contact["sites"])
+                                      layout[f"height_{s}"], layout[f"step_friction_{s}"])
+                                     for s in contact["sites"])
+        self._stepped = False          # a physics step since the reset
         self.ground_x = np.asarray(contact["ground_x"], dtype=float)
         self.ground_z = np.asarray(contact["ground_z"], dtype=float)
         self._flat_ground = float(self.ground_z[0]) if self.ground_x.size == 0 else None
@@ -525,6 +530,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                 mujoco.mj_step(m, d, nstep=b - a)
             d.xfrc_applied[:] = 0.0
         self._substep = k1
+        self._stepped = True
         mujoco.mj_forward(m, d)
 
     def _state_is_finite(self, obs: np.ndarray | None = None) -> bool:
@@ -572,7 +578,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         the foot and the crutch tip at the current state (as ``plugin_outputs``)."""
         st = self.data.plugin_state
         out: dict = {}
-        for grf, sl, height, i in self._contact_layout:
+        for grf, sl, height, i, _ in self._contact_layout:
             out[grf] = st[sl].copy()
             out[height] = float(st[i])
         return out
@@ -617,7 +623,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                 "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
                 "time": float(d.time), "phase": self.phase,
                 "activations": d.act.copy(), "finite": finite}
-        info.update(self.contact_outputs())
+        st = d.plugin_state
+        for grf, sl, height, i, step_fx in self._contact_layout:
+            info[grf] = st[sl].copy()            # at the returned state, as contact_outputs
+            info[height] = float(st[i])
+            if self._stepped:                    # after a step: the friction it applied
+                info[grf][0] = st[step_fx]
         return info
 
     def step(self, action):
@@ -693,6 +704,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                              f"'pushes', 'phase', 'state'")
         mujoco.mj_resetData(self.model, self.data)
         self._substep = 0
+        self._stepped = False
         self._set_full_state(self._start_state(options))
         self.set_pushes(options.get("pushes", self._default_pushes))
         obs = self._get_obs()

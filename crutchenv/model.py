@@ -35,6 +35,7 @@ SHOULDER_ACTUATORS = ("shoulder_flexors", "shoulder_extensors")
 ACTUATORS = MUSCLES + SHOULDER_ACTUATORS
 SITES = ("foot", "crutch_tip")
 CONTACT_INSTANCE = "ground_contact"
+CONTACT_NSTATE = 4      # plugin_state per contact site: Fx, Fy, height, step friction
 PASSIVE_INSTANCE = "joint_passive"
 
 
@@ -379,8 +380,10 @@ def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
 
     Returns ``{name: index}`` with the names of :func:`plugin_outputs`:
     ``grf_<site>`` -> a slice of 2 ([Fx, Fy] on the body, N), ``height_<site>``
-    -> an int (m above the ground, negative in contact), ``passive_<joint>``
-    -> an int (N m).  ``data.plugin_state[layout["grf_foot"]]`` is then a view,
+    -> an int (m above the ground, negative in contact), ``step_friction_<site>``
+    -> an int (the friction Fx the last ``mj_step`` applied, N:
+    :class:`crutchenv.contacts.StepFriction`), ``passive_<joint>`` -> an int
+    (N m).  ``data.plugin_state[layout["grf_foot"]]`` is then a view,
     ``float(data.plugin_state[layout["height_foot"]])`` a number.  Computed
     once per compiled model and cached (weakly: it goes with the model), so
     it costs a dictionary look-up per call.
@@ -391,8 +394,10 @@ def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
         inst = _instance_by_name(model, CONTACT_INSTANCE)
         adr = int(model.plugin_stateadr[inst])
         for k, site in enumerate(contact_parameters(model)["sites"]):
-            layout[f"grf_{site}"] = slice(adr + 3 * k, adr + 3 * k + 2)
-            layout[f"height_{site}"] = adr + 3 * k + 2
+            base = adr + CONTACT_NSTATE * k
+            layout[f"grf_{site}"] = slice(base, base + 2)
+            layout[f"height_{site}"] = base + 2
+            layout[f"step_friction_{site}"] = base + 3
         inst = _instance_by_name(model, PASSIVE_INSTANCE)
         adr = int(model.plugin_stateadr[inst])
         for k, joint in enumerate(joint_passive_parameters(model)["joints"]):
@@ -404,7 +409,8 @@ def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
 def plugin_outputs(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
     """What the passive plugins computed at the last evaluation (call
     ``mj_forward`` first): ``grf_<site>`` = [Fx, Fy] (N) and ``height_<site>``
-    (m) per contact site, and ``passive_<joint>`` moments (N m); copies.
+    (m) per contact site, ``step_friction_<site>`` (N, the friction the last
+    ``mj_step`` applied), and ``passive_<joint>`` moments (N m); copies.
     The addresses come from :func:`plugin_state_layout`."""
     state = data.plugin_state
     return {name: np.array(state[idx]) for name, idx in plugin_state_layout(model).items()}

@@ -52,7 +52,7 @@ from mujoco import rollout as _rollout
 
 from .model import CONTACT_MODES, full_controls, load_model, model_parameters
 from .solution import Solution, SolutionError, compare_params
-from .contacts import contact_outputs
+from .contacts import contact_outputs, step_friction
 from .state import NX, QPOS, QVEL, set_state, split
 
 INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
@@ -394,6 +394,39 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
                   fall_reason=reason, model_differences=diffs,
                   wall_time=_time.perf_counter() - wall0,
                   cycle_node_sample=sched.node_sample.copy(), steps_per_cycle=n_steps)
+
+
+def step_forces(rep: Replay, model: mujoco.MjModel, samples: int | None = None) -> np.ndarray:
+    """The ground forces of a replay's steps, (S - 1, 4) [foot Fx, Fy, crutch
+    tip Fx, Fy] (N) over its first ``samples`` samples (default all): the
+    friction each step applied (:func:`crutchenv.contacts.step_friction`, for
+    ``model`` stepping with the replay's integrator) and the normal force at
+    the step's end sample.  At an implicit step this friction, not the one at
+    the samples, is what a converged simulation's mean friction over the step
+    (:func:`reference_step_forces`) is to be compared with (README "Physics step")."""
+    n = len(rep.t) if samples is None else int(samples)
+    x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]
+    fx = step_friction(model, x, rep.ctrl[:n - 1])
+    return np.column_stack([fx["foot"], rep.grf_foot[1:n, 1],
+                            fx["crutch_tip"], rep.grf_tip[1:n, 1]])
+
+
+def reference_step_forces(ref: Replay, t: np.ndarray) -> np.ndarray:
+    """What :func:`step_forces` of a coarse run sampled at ``t`` is to be
+    compared with, from a finely sampled (converged) replay ``ref``: per
+    interval ``(t[k], t[k + 1]]`` the mean friction over it and the normal
+    force at its end, (len(t) - 1, 4) [foot Fx, Fy, crutch tip Fx, Fy] (N)."""
+    forces = np.hstack([ref.grf_foot, ref.grf_tip])
+    out = np.empty((len(t) - 1, 4))
+    for k in range(len(t) - 1):
+        inside = (ref.t > t[k] + 1e-9) & (ref.t <= t[k + 1] + 1e-9)
+        if not inside.any():
+            raise ValueError(f"no sample of the reference in ({t[k]}, {t[k + 1]}] s: "
+                             f"it must be sampled more finely than t")
+        out[k, ::2] = forces[inside, ::2].mean(axis=0)
+    for j in (1, 3):
+        out[:, j] = np.interp(t[1:], ref.t, forces[:, j])
+    return out
 
 
 def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,

@@ -8,16 +8,20 @@ converged reference is semi-implicit Euler at 0.01 ms.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
 import mujoco
 
 import crutchenv
-from crutchenv import references
+from crutchenv import load_model, references
+from crutchenv.contacts import StepFriction, contact_outputs, step_friction
+from crutchenv.state import set_state
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.model import friction_helpers, full_controls, n_excitations
-from crutchenv.replay import replay
+from crutchenv.replay import reference_step_forces, replay, step_forces
 from crutchenv.solution import Solution
 
 SHIPPED = sorted(p.stem for p in references.data_dir().glob("*.npz"))
@@ -190,37 +194,98 @@ def test_env_acts_on_the_excitations_only():
     assert np.all(env.data.ctrl[6:] != 123.0)
 
 
+def test_step_friction_is_what_each_step_applied(gait):
+    """The friction the plugin records after each mj_step (C, its advance
+    callback) equals step_friction's, computed in Python from the run's states
+    (two implementations of the applied friction, checked against each other);
+    under Euler (no friction slope) it is the friction at
+    the step's start state; at the default implicit step it differs from the
+    friction re-evaluated at the step's end state (the spurious slope * dt *
+    (dJ/dt) qvel term), and mj_forward leaves it alone."""
+    m = crutchenv.load_model(gait.body)
+    for integrator in ("implicitfast", "Euler"):
+        m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+        d = mujoco.MjData(m)
+        set_state(d, gait.x[0])
+        reader = StepFriction(m)
+        xs, us, recorded = [np.concatenate([d.qpos, d.qvel, d.act])], [], []
+        for k in range(60):
+            d.ctrl[:6] = gait.u[k // 30]
+            us.append(d.ctrl[:6].copy())
+            mujoco.mj_step(m, d)
+            recorded.append(reader.read(m, d).copy())
+            mujoco.mj_forward(m, d)
+            np.testing.assert_array_equal(reader.read(m, d), recorded[-1])
+            xs.append(np.concatenate([d.qpos, d.qvel, d.act]))
+        xs, us, recorded = np.array(xs), np.array(us), np.array(recorded)
+        rebuilt = step_friction(m, xs, us)
+        np.testing.assert_allclose(rebuilt["foot"], recorded[:, 0], rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(rebuilt["crutch_tip"], recorded[:, 1], rtol=1e-9, atol=1e-7)
+        at_start = contact_outputs(m, xs[:-1], us)["grf_crutch_tip"][:, 0]
+        at_end = contact_outputs(m, xs[1:], us)["grf_crutch_tip"][:, 0]
+        if integrator == "Euler":
+            np.testing.assert_allclose(recorded[:, 1], at_start, rtol=1e-12, atol=1e-9)
+        else:
+            assert np.abs(recorded[:, 1] - at_end).max() > 1.0       # N
+    with pytest.raises(ValueError, match="one excitation row per step"):
+        step_friction(m, xs, us[:-2])
+
+
+def test_env_reports_the_friction_its_last_step_applied():
+    """The environment's info: Fx of each contact as its last physics step
+    applied it (rebuilt here from the substeps), Fz at the returned state."""
+    env = CrutchGaitEnv(reset_noise_scale=0.0)
+    env.reset(seed=0)
+    m, d = env.model, env.data
+    for _ in range(3):
+        u = np.full(6, 0.2)
+        twin = copy.deepcopy(d)
+        twin.ctrl[:6] = u
+        mujoco.mj_step(m, twin, nstep=env.frame_skip - 1)
+        x_start = np.concatenate([twin.qpos, twin.qvel, twin.act])
+        _, _, _, _, info = env.step(u)
+        x_end = np.concatenate([d.qpos, d.qvel, d.act])
+        fx = step_friction(m, np.array([x_start, x_end]), u[None])
+        for site in ("foot", "crutch_tip"):
+            assert info[f"grf_{site}"][0] == pytest.approx(fx[site][0], rel=1e-9, abs=1e-9)
+            assert info[f"grf_{site}"][1] == env.contact_outputs()[f"grf_{site}"][1]
+
+
 # ----------------------------------------------------------------------------- faithfulness
 
 def _open_loop(sol, window, dt, integrator, ref):
+    """Largest errors over ``window`` s: (mm, deg, Fx, Fy), the forces as a
+    fraction of the reference's peak |force|: the friction each coarse step
+    applied against the reference's mean friction over the step, the normal
+    force at the samples (:func:`crutchenv.replay.step_forces`)."""
     rep = replay(sol, dt=dt, integrator=integrator, stop_on_fall=False)
-    keep = rep.t <= window + 1e-12
-    t = rep.t[keep]
-
-    def at(values):
-        return np.column_stack([np.interp(t, ref.t, values[:, j])
-                                for j in range(values.shape[1])])
-    dq = np.abs(rep.qpos[keep] - at(ref.qpos)) * SCALE
-    forces = np.hstack([rep.grf_foot, rep.grf_tip])[keep]
+    n = int(np.sum(rep.t <= window + 1e-12))
+    t = rep.t[:n]
+    at = np.column_stack([np.interp(t, ref.t, ref.qpos[:, j]) for j in range(5)])
+    dq = np.abs(rep.qpos[:n] - at) * SCALE
+    m = load_model(sol.body)
+    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+    forces = step_forces(rep, m, samples=n)
+    mean = reference_step_forces(ref, t)
     ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
     peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
-    df = np.abs(forces - at(ref_forces)) / peak
-    return dq[:, :2].max(), dq[:, 2:].max(), df[:, 0].max(), df[:, 1::2].max()
+    df = np.abs(forces - mean) / peak
+    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max()
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_default_step_is_faithful_open_loop(name):
     """0.3 s open loop from the crutch strike at the default step (1 ms
-    implicitfast) vs 0.01 ms Euler: within 3 mm, 0.2 deg, normal forces and the
-    foot's friction within 2% of the peak force.  (The crutch tip's friction at
-    its slip-to-stick transition after the strike is ~20% off for one sample in
-    low and high: README "Physics step".)"""
+    implicitfast) vs 0.01 ms Euler: within 3 mm, 0.2 deg, and the ground forces
+    each step applied within 2% of the peak force of the reference's mean over
+    that step (friction 2.5% for the high-SCI gaits: their crutch strike
+    transient, shorter than a step; README "Physics step")."""
     sol = Solution.load(references.reference_path(name))
     window = 0.3
     ref = replay(sol, dt=1e-5, integrator="Euler", stop_on_fall=False)
-    mm, deg, foot_fx, fy = _open_loop(sol, window, 1e-3, "implicitfast", ref)
+    mm, deg, fx, fy = _open_loop(sol, window, 1e-3, "implicitfast", ref)
     assert mm < 3.0 and deg < 0.2
-    assert fy < 0.02 and foot_fx < 0.02
+    assert fy < 0.02 and fx < (0.025 if sol.body.sci == "high" else 0.02)
 
 
 def test_default_step_walks_a_closed_loop_cycle(gait):

@@ -9,7 +9,8 @@
 // added to qfrc_passive.  The ground is piecewise linear: `ground_z` heights
 // at `ground_x` breakpoints (constant beyond the ends), or one flat height
 // when `ground_x` is empty.  y is measured vertically; yd = vz - slope*vx.
-// plugin_state holds, per site, [Fx, Fy, y] of the last evaluation.
+// plugin_state holds, per site, [Fx, Fy, y] of the last evaluation and Fxs, the
+// friction the last step applied (see "The friction a step applied" below).
 //
 // Implicit friction (config `friction_actuators`, optional).  The friction is
 // a very stiff viscous law (dFx/dvx = -mu Fy / (2 v0) at rest: -3.5e4 N s/m
@@ -41,6 +42,18 @@
 // tests/test_physics_step.py).  Any ctrl a user writes to these actuators is
 // overwritten; the names come in pairs (slope actuator, compensating motor) per
 // site.  With `friction_actuators` empty the friction is purely explicit.
+//
+// The friction a step applied (plugin_state Fxs, written by the advance callback,
+// which MuJoCo calls once a step has written the new qpos and qvel and before
+// anything recomputes the kinematics).  At a state the loaded friction is
+// ill-conditioned (|g| ~ 5e4 N s/m: 0.1 mm/s of tip velocity is 5 N).  An
+// implicit step applies Fx(start) + g * (Jx(start) qvel(end) - vx(start)); Fx
+// evaluated again at the step's end state instead carries a spurious
+// g * h * (dJx/dt) qvel (the velocity measured with the new configuration's
+// Jacobian): 15 N of 72 at the loaded crutch tip of the low-SCI gait at 1 ms,
+// a force no step applies.  Fxs is the former (Fx(start) itself where g = 0:
+// explicit Euler, or the contact off the ground); with RK4 it is the Fx of the
+// last stage.  The evaluation at a state (mj_forward) leaves it alone.
 #include <stdio.h>
 
 #include "common.h"
@@ -49,6 +62,7 @@
 #define CONTACT_MAXSITES 8
 #define CONTACT_MAXGROUND 64
 #define CONTACT_MAXNAME 64
+#define CONTACT_NSTATE 4      // per site: Fx, Fy, y, Fxs
 
 typedef struct {
   int nsite;
@@ -75,7 +89,7 @@ static int contact_site_names(const mjModel* m, int instance, char names[][64], 
 
 static int contact_nstate(const mjModel* m, int instance) {
   char names[CONTACT_MAXSITES][64];
-  return 3 * contact_site_names(m, instance, names, CONTACT_MAXSITES);
+  return CONTACT_NSTATE * contact_site_names(m, instance, names, CONTACT_MAXSITES);
 }
 
 // Read one value per site for key (a single value is broadcast to all sites).
@@ -235,7 +249,7 @@ static void contact_destroy(mjData* d, int instance) {
 static void contact_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
                           int instance) {
   const Contact* p = (const Contact*)plugin_data;
-  if (p) mju_zero(plugin_state, 3 * p->nsite);
+  if (p) mju_zero(plugin_state, CONTACT_NSTATE * p->nsite);
 }
 
 // Ground height (m) and slope dz/dx at horizontal position x.
@@ -302,9 +316,31 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
     mjtNum force[3] = {fx, 0, fy};
     mjtNum torque[3] = {0, 0, 0};
     mj_applyFT(m, d, force, torque, pos, m->site_bodyid[site], d->qfrc_passive);
-    state[3 * s + 0] = fx;
-    state[3 * s + 1] = fy;
-    state[3 * s + 2] = y;
+    state[CONTACT_NSTATE * s + 0] = fx;
+    state[CONTACT_NSTATE * s + 1] = fy;
+    state[CONTACT_NSTATE * s + 2] = y;
+  }
+  mj_freeStack(d);
+}
+
+// After a step: Fxs, the friction it applied (see the header).  The kinematics,
+// the helpers' ctrl (the slope g) and actuator_velocity (vx) are still those of
+// the step's start, qvel is the new one.
+static void contact_advance(const mjModel* m, mjData* d, int instance) {
+  const Contact* p = (const Contact*)d->plugin_data[instance];
+  if (!p) return;
+  mjtNum* state = d->plugin_state + m->plugin_stateadr[instance];
+  mj_markStack(d);
+  mjtNum* jacp = mj_stackAllocNum(d, 3 * m->nv);
+  for (int s = 0; s < p->nsite; s++) {
+    mjtNum fx = state[CONTACT_NSTATE * s];
+    mjtNum g = p->implicit ? d->ctrl[p->ctrl_gain[s]] : 0;
+    if (g != 0) {
+      mj_jacSite(m, d, jacp, NULL, p->site[s]);
+      mjtNum vx_end = mju_dot(jacp, d->qvel, m->nv);     // row x, start configuration
+      fx += g * (vx_end - d->actuator_velocity[p->act_gain[s]]);
+    }
+    state[CONTACT_NSTATE * s + 3] = fx;
   }
   mj_freeStack(d);
 }
@@ -321,5 +357,6 @@ void crutchgait_register_contact(void) {
   plugin.destroy = contact_destroy;
   plugin.reset = contact_reset;
   plugin.compute = contact_compute;
+  plugin.advance = contact_advance;
   mjp_registerPlugin(&plugin);
 }
