@@ -387,7 +387,9 @@ def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
     of the linearization along the current nominal, walked to its bounded
     orbit, with a backtracking line search on the largest defect.  At most
     ``iterations`` steps (work capped in iterations: the same result on any
-    machine).
+    machine); it stops early, keeping the best iterate (at worst the
+    reference itself), where the linearized problem has no periodic LQR
+    solution or every trial step diverges (``info["projection_stop"]``).
 
     Returns ``(s, u, defect, s_sub, sdot_sub, info)``: the nominal, its knot
     defects, the linearization points along its steps, and a record (steps
@@ -402,6 +404,7 @@ def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
     first, steps = size, 0
     kept = (size, s, u, defect, s_sub, sdot_sub)
     Qs = np.repeat(Q0[None], n, axis=0)
+    stop = "joined up" if size <= tol else "steps used up"
     while size > tol and steps < iterations:
         steps += 1
         A = np.empty((n, NS, NS))
@@ -409,22 +412,36 @@ def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
         for k in range(n):
             A[k], B[k], _ = linearize_step(m, s_sub[k], sdot_sub[k], u[k], h, dyn)
         q = (s_target - s) @ Q0
-        K, k_ff, S, _ = _periodic_riccati(A, B, defect, Qs, q, R, 1e-6, 200)
+        try:
+            K, k_ff, S, _ = _periodic_riccati(A, B, defect, Qs, q, R, 1e-6, 200)
+        except RuntimeError:
+            stop = "no periodic LQR along the iterate"
+            break
         E, V, _ = _bounded_orbit(A, B, defect, K, k_ff, S, u, cycles=4)
         best = None
         for alpha in (1.0, 0.5, 0.25, 0.125):
             trial_s, trial_u = s + alpha * E, np.clip(u + alpha * V, 0.0, 1.0)
+            if not np.all(np.isfinite(trial_s)):
+                continue
             trial = _stepped(stepper, dyn, trial_s, trial_u, substeps)
             trial_size = float(np.abs(trial[0] / scale).max())
+            if not math.isfinite(trial_size):
+                continue                 # the step diverged from this trial
             if best is None or trial_size < best[0]:
                 best = (trial_size, trial_s, trial_u, trial)
             if trial_size < size:
                 break
+        if best is None:
+            stop = "every trial step diverged"
+            break
         size, s, u, (defect, s_sub, sdot_sub) = best
         if size < kept[0]:
             kept = (size, s, u, defect, s_sub, sdot_sub)
+        if size <= tol:
+            stop = "joined up"
     size, s, u, defect, s_sub, sdot_sub = kept       # the iterate that joins up best
-    info = {"projection_steps": steps, "projection_defect_before": first,
+    info = {"projection_steps": steps, "projection_stop": stop,
+            "projection_defect_before": first,
             "projection_defect": size,
             "projection_deviation": float(np.abs((s - s_target)[:, :NQ - 1] /
                                                  scale[:NQ - 1]).max()),

@@ -139,6 +139,7 @@ def test_the_nominal_is_a_periodic_trajectory_of_the_physics(reference):
     assert info["projection_defect"] == pytest.approx(after, rel=1e-6)
     assert after < 0.01 * before and after < 1e-3
     assert 1 <= info["projection_steps"] <= info["projection_iterations"]
+    assert info["projection_stop"] in ("joined up", "steps used up")
     assert np.all((gains.u_ff >= 0.0) & (gains.u_ff <= 1.0))
     assert np.abs(gains.s_ref[:, 0] - plain.s_ref[:, 0]).max() < 0.005           # m
     assert np.abs(gains.s_ref[:, 1:4] - plain.s_ref[:, 1:4]).max() < np.radians(1.0)
