@@ -290,10 +290,10 @@ def test_default_step_is_faithful_open_loop(name):
 
 def test_default_step_walks_a_closed_loop_cycle(gait):
     """The controller walks a whole cycle of the shipped low gait at the default
-    step as at the converged one (1 ms: 13.0 mm / 1.84 deg apart after the 2.5 s
-    cycle of the planted 0.5 m/s gait; 7.9 mm / 0.39 deg on the former 0.6 m/s
-    gait): a regression bound, not the issue's 3 mm / 0.2 deg, which the closed
-    loop misses (README)."""
+    step as at the converged one (1 ms: 5.5 mm / 1.48 deg apart after the 2.5 s
+    cycle of the planted 0.5 m/s gait; 13.0 mm / 1.84 deg with the former
+    whole-knot clock): a regression bound, not the issue's 3 mm / 0.2 deg, which
+    the closed loop misses (README, "Physics step")."""
     from crutchenv.controller import GaitController
     ctrl = GaitController(gait, dt=0.01)
     runs = []
@@ -308,4 +308,4 @@ def test_default_step_walks_a_closed_loop_cycle(gait):
             q.append(env.data.qpos.copy())
         runs.append(np.array(q))
     dq = np.abs(runs[1] - runs[0]) * SCALE
-    assert dq[:, :2].max() < 20.0 and dq[:, 2:].max() < 2.5
+    assert dq[:, :2].max() < 10.0 and dq[:, 2:].max() < 2.5
