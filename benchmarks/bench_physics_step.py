@@ -32,13 +32,12 @@ from __future__ import annotations
 import argparse
 import time
 
-import mujoco
 import numpy as np
 
 from crutchenv import load_model, references
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
-from crutchenv.replay import reference_step_forces, replay, step_forces
+from crutchenv.replay import replay, replay_errors
 from crutchenv.solution import Solution
 
 SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
@@ -48,25 +47,12 @@ SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
 SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
 
 
-def _interp(t, t_ref, values):
-    return np.column_stack([np.interp(t, t_ref, values[:, j]) for j in range(values.shape[1])])
-
-
 def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window: float):
     """Largest errors of a replay against the converged one ``ref`` over ``window`` s:
-    (mm, deg, Fx %, Fy %); the friction each coarse step applied against the
-    reference's mean over that step, the normal force at the samples
-    (``crutchenv.replay.step_forces``)."""
+    (mm, deg, Fx %, Fy %) (``crutchenv.replay.replay_errors``)."""
     rep = replay(solution, dt=dt, integrator=integrator, stop_on_fall=False)
-    n = int(np.sum(rep.t <= window + 1e-12))
-    t = rep.t[:n]
-    dq = np.abs(rep.qpos[:n] - _interp(t, ref.t, ref.qpos)) * SCALE
-    m = load_model(solution.body)
-    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
-    ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
-    peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
-    df = np.abs(step_forces(rep, m, samples=n) - reference_step_forces(ref, t)) / peak * 100
-    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max()
+    mm, deg, fx, fy = replay_errors(rep, ref, load_model(solution.body), window)
+    return mm, deg, 100 * fx, 100 * fy
 
 
 def closed_loop(solution: Solution, controller: GaitController, physics: dict):

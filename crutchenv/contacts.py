@@ -17,7 +17,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as _rollout
 
-from .model import CONTACT_INSTANCE, CONTACT_NSTATE, SITES, contact_parameters, full_controls
+from .model import (CONTACT_INSTANCE, CONTACT_NSTATE, SITES, contact_parameters,
+                    full_controls, plugin_state_layout)
 from .state import NU, NX, set_state
 
 _FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -92,7 +93,8 @@ class StepFriction:
 
     def __init__(self, m: mujoco.MjModel):
         self.reader = ContactReader(m)
-        self._index = self.reader.adr + CONTACT_NSTATE * np.arange(self.reader.nsite) + 3
+        layout = plugin_state_layout(m)
+        self._index = np.array([layout[f"step_friction_{site}"] for site in SITES])
 
     def read(self, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
         """Friction Fx per site (nsite,) that the last ``mj_step`` applied."""
@@ -116,23 +118,22 @@ def step_friction(model: mujoco.MjModel, x, u) -> dict[str, np.ndarray]:
     if len(u) != len(x) - 1:
         raise ValueError(f"u must hold one excitation row per step, {len(x) - 1}, "
                          f"got {len(u)}")
-    reader = ContactReader(model)
+    layout = plugin_state_layout(model)
+    fx = [layout[f"grf_{site}"].start for site in SITES]      # the plugin's Fx at a state
     sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in SITES]
     slopes = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"friction_dv_{s}")
               for s in SITES]
     d = mujoco.MjData(model)
     jac = np.zeros((3, model.nv))
-    grf, heights = np.zeros((reader.nsite, 2)), np.zeros(reader.nsite)
-    out = np.zeros((len(u), reader.nsite))
+    out = np.zeros((len(u), len(sites)))
     nq, nv = model.nq, model.nv
     for k in range(len(u)):
         set_state(d, x[k])
         d.ctrl[:NU] = u[k]
         mujoco.mj_forward(model, d)       # the step's start: kinematics, forces, slopes
-        reader.read(model, d, grf, heights)
         dv = x[k + 1, nq:nq + nv] - x[k, nq:nq + nv]
         for s, (site, slope) in enumerate(zip(sites, slopes)):
-            out[k, s] = grf[s, 0]
+            out[k, s] = d.plugin_state[fx[s]]
             if slope >= 0:
                 mujoco.mj_jacSite(model, d, jac, None, site)
                 out[k, s] += d.ctrl[slope] * (jac[0] @ dv)

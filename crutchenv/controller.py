@@ -66,6 +66,8 @@ from .solution import Solution
 
 __all__ = ["GaitController"]
 
+DEFAULT_RETIME_RATE = 0.003     # s of clock correction per control step at most
+
 
 class GaitController:
     """Periodic LQR tracking of a reference gait (see the module docstring).
@@ -112,7 +114,7 @@ class GaitController:
 
     def __init__(self, reference, model: mujoco.MjModel | None = None, dt: float = 0.01,
                  use_feedforward: bool = True, allocate: bool = True, retime: bool = True,
-                 retime_window: float = 0.05, retime_rate: float = 0.003,
+                 retime_window: float = 0.05, retime_rate: float = DEFAULT_RETIME_RATE,
                  retime_velocity_weight: float = 0.3,
                  retime_limit: float = 0.15, gain_scale: float = 1.0, **settings):
         if not isinstance(reference, Solution):
@@ -222,7 +224,7 @@ class GaitController:
 
     def __setstate__(self, state):
         state.setdefault("gain_scale", 1.0)
-        state.setdefault("retime_rate", 0.003)
+        state.setdefault("retime_rate", DEFAULT_RETIME_RATE)
         self.__dict__.update(state)
         cache_gains(self.gains)
         self._prepare()

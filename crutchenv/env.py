@@ -623,12 +623,10 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                 "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
                 "time": float(d.time), "phase": self.phase,
                 "activations": d.act.copy(), "finite": finite}
-        st = d.plugin_state
-        for grf, sl, height, i, step_fx in self._contact_layout:
-            info[grf] = st[sl].copy()            # at the returned state, as contact_outputs
-            info[height] = float(st[i])
-            if self._stepped:                    # after a step: the friction it applied
-                info[grf][0] = st[step_fx]
+        info.update(self.contact_outputs())
+        if self._stepped:                    # after a step: the friction it applied
+            for grf, *_, step_fx in self._contact_layout:
+                info[grf][0] = d.plugin_state[step_fx]
         return info
 
     def step(self, action):

@@ -188,6 +188,16 @@ def expm(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _write(d: mujoco.MjData, s: np.ndarray, u: np.ndarray) -> None:
+    """Write the controlled state ``s`` (root_x at 0) and the excitations ``u``
+    into ``d`` (the contact plugin sets the friction helpers' ctrl[NU:])."""
+    d.qpos[0] = 0.0
+    d.qpos[1:] = s[:NQ - 1]
+    d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
+    d.act[:] = s[NQ - 1 + NV:]
+    d.ctrl[:NU] = u
+
+
 class _Dynamics:
     """ds/dt = f(s, u) of the controlled state through ``mj_forward`` (root_x
     held at 0), and the contact heights (m) of the last evaluation."""
@@ -198,13 +208,8 @@ class _Dynamics:
         self._heights = [layout[f"height_{site}"] for site in SWING_SITES]
 
     def set(self, s: np.ndarray, u: np.ndarray) -> None:
-        d = self.d
-        d.qpos[0] = 0.0
-        d.qpos[1:] = s[:NQ - 1]
-        d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
-        d.act[:] = s[NQ - 1 + NV:]
-        d.ctrl[:NU] = u          # the excitations; the contact plugin sets ctrl[NU:]
-        mujoco.mj_forward(self.m, d)
+        _write(self.d, s, u)
+        mujoco.mj_forward(self.m, self.d)
 
     def __call__(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         self.set(s, u)
@@ -335,10 +340,7 @@ class _Stepper:
         """The states (steps, 15) after each ``mj_step`` of the control step."""
         m, d = self.m, self.d
         mujoco.mj_resetData(m, d)
-        d.qpos[1:] = s[:NQ - 1]
-        d.qvel[:] = s[NQ - 1:NQ - 1 + NV]
-        d.act[:] = s[NQ - 1 + NV:]
-        d.ctrl[:NU] = u
+        _write(d, s, u)
         out = np.empty((self.steps, NS))
         for i in range(self.steps):
             mujoco.mj_step(m, d)
@@ -358,15 +360,15 @@ def _stepped(stepper: _Stepper, dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
     defect = np.empty_like(s)
     s_sub = np.empty((n, substeps, NS))
     sdot_sub = np.empty((n, substeps, NS))
-    t_steps = (np.arange(stepper.steps) + 1.0) / stepper.steps     # fractions of the step
+    frac = np.arange(stepper.steps + 1) / stepper.steps      # of the step, start included
     t_mid = (np.arange(substeps) + 0.5) / substeps
+    nearest = [int(np.argmin(np.abs(frac - tm))) for tm in t_mid]   # stepped state per midpoint
     for k in range(n):
         path = stepper(s[k], u[k])
         defect[k] = path[-1] - s[(k + 1) % n]
-        frac = np.concatenate([[0.0], t_steps])
         states = np.vstack([s[k], path])
-        for j, tm in enumerate(t_mid):       # the stepped state nearest each midpoint
-            s_sub[k, j] = states[int(np.argmin(np.abs(frac - tm)))]
+        for j, i in enumerate(nearest):
+            s_sub[k, j] = states[i]
             sdot_sub[k, j] = dyn(s_sub[k, j], u[k])
     return defect, s_sub, sdot_sub
 

@@ -399,14 +399,17 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
 def step_forces(rep: Replay, model: mujoco.MjModel, samples: int | None = None) -> np.ndarray:
     """The ground forces of a replay's steps, (S - 1, 4) [foot Fx, Fy, crutch
     tip Fx, Fy] (N) over its first ``samples`` samples (default all): the
-    friction each step applied (:func:`crutchenv.contacts.step_friction`, for
-    ``model`` stepping with the replay's integrator) and the normal force at
-    the step's end sample.  At an implicit step this friction, not the one at
-    the samples, is what a converged simulation's mean friction over the step
+    friction each step applied (:func:`crutchenv.contacts.step_friction`, with
+    ``model`` stepping as the replay did: its integrator is set to the
+    replay's, on a copy) and the normal force at the step's end sample.  At an
+    implicit step this friction, not the one at the samples, is what a
+    converged simulation's mean friction over the step
     (:func:`reference_step_forces`) is to be compared with (README "Physics step")."""
+    m = copy.deepcopy(model)
+    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{rep.integrator.upper()}")
     n = len(rep.t) if samples is None else int(samples)
     x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]
-    fx = step_friction(model, x, rep.ctrl[:n - 1])
+    fx = step_friction(m, x, rep.ctrl[:n - 1])
     return np.column_stack([fx["foot"], rep.grf_foot[1:n, 1],
                             fx["crutch_tip"], rep.grf_tip[1:n, 1]])
 
@@ -427,6 +430,25 @@ def reference_step_forces(ref: Replay, t: np.ndarray) -> np.ndarray:
     for j in (1, 3):
         out[:, j] = np.interp(t[1:], ref.t, forces[:, j])
     return out
+
+
+def replay_errors(rep: Replay, ref: Replay, model: mujoco.MjModel,
+                  window: float) -> tuple[float, float, float, float]:
+    """How far a replay lies from a converged one ``ref`` of the same gait over
+    its first ``window`` s: the largest errors (mm of root_x/root_z, deg of
+    the angles, and the friction and normal force as fractions of ``ref``'s
+    peak |force| over the window), the forces as :func:`step_forces` against
+    :func:`reference_step_forces`."""
+    n = int(np.sum(rep.t <= window + 1e-12))
+    t = rep.t[:n]
+    ref_q = np.column_stack([np.interp(t, ref.t, ref.qpos[:, j])
+                             for j in range(ref.qpos.shape[1])])
+    dq = np.abs(rep.qpos[:n] - ref_q)
+    ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
+    peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
+    df = np.abs(step_forces(rep, model, samples=n) - reference_step_forces(ref, t)) / peak
+    return (float(dq[:, :2].max() * 1e3), float(np.degrees(dq[:, 2:].max())),
+            float(df[:, ::2].max()), float(df[:, 1::2].max()))
 
 
 def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,

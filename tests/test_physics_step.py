@@ -21,7 +21,7 @@ from crutchenv.contacts import StepFriction, contact_outputs, step_friction
 from crutchenv.state import set_state
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.model import friction_helpers, full_controls, n_excitations
-from crutchenv.replay import reference_step_forces, replay, step_forces
+from crutchenv.replay import replay, replay_errors
 from crutchenv.solution import Solution
 
 SHIPPED = sorted(p.stem for p in references.data_dir().glob("*.npz"))
@@ -253,26 +253,6 @@ def test_env_reports_the_friction_its_last_step_applied():
 
 # ----------------------------------------------------------------------------- faithfulness
 
-def _open_loop(sol, window, dt, integrator, ref):
-    """Largest errors over ``window`` s: (mm, deg, Fx, Fy), the forces as a
-    fraction of the reference's peak |force|: the friction each coarse step
-    applied against the reference's mean friction over the step, the normal
-    force at the samples (:func:`crutchenv.replay.step_forces`)."""
-    rep = replay(sol, dt=dt, integrator=integrator, stop_on_fall=False)
-    n = int(np.sum(rep.t <= window + 1e-12))
-    t = rep.t[:n]
-    at = np.column_stack([np.interp(t, ref.t, ref.qpos[:, j]) for j in range(5)])
-    dq = np.abs(rep.qpos[:n] - at) * SCALE
-    m = load_model(sol.body)
-    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
-    forces = step_forces(rep, m, samples=n)
-    mean = reference_step_forces(ref, t)
-    ref_forces = np.hstack([ref.grf_foot, ref.grf_tip])
-    peak = np.abs(ref_forces[ref.t <= window + 1e-12]).max()
-    df = np.abs(forces - mean) / peak
-    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max()
-
-
 @pytest.mark.parametrize("name", SHIPPED)
 def test_default_step_is_faithful_open_loop(name):
     """0.3 s open loop from the crutch strike at the default step (1 ms
@@ -283,7 +263,8 @@ def test_default_step_is_faithful_open_loop(name):
     sol = Solution.load(references.reference_path(name))
     window = 0.3
     ref = replay(sol, dt=1e-5, integrator="Euler", stop_on_fall=False)
-    mm, deg, fx, fy = _open_loop(sol, window, 1e-3, "implicitfast", ref)
+    rep = replay(sol, dt=1e-3, integrator="implicitfast", stop_on_fall=False)
+    mm, deg, fx, fy = replay_errors(rep, ref, load_model(sol.body), window)
     assert mm < 3.0 and deg < 0.2
     assert fy < 0.02 and fx < (0.025 if sol.body.sci == "high" else 0.02)
 
