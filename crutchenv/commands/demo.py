@@ -3,8 +3,8 @@
 For low SCI (all hip muscles) and high SCI (no hip muscle control) at one
 speed, by default the reference speed of the shipped gaits (0.5 m/s), on the
 mesh of each case's environment gait (``crutchenv.references.ENV_REFERENCES``:
-100 trapezoidal nodes for low SCI, 200 for high SCI, whose 100-node gait the
-controller does not walk for long; see the README's "Controller"), with effort
+100 trapezoidal nodes for low SCI, 200 for high SCI, whose finer mesh resolves
+the foot strike that 100 nodes leave unresolved; see the README's "Controller"), with effort
 cost and planted contacts:
 
 1. solve into solutions/<case>.npz along the default path (optimize/paths.py):
