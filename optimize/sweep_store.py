@@ -33,6 +33,8 @@ from .sweep_spec import Case, SweepSpec
 INDEX_NAME = "index.csv"
 LOCK_NAME = ".sweep.lock"
 
+# validation_passed is validate()'s open-loop consistency verdict (dynamics residual,
+# per-interval error), not closed-loop walking, which a sweep does not check
 VALIDATION_KEYS = ("validation_passed", "rms_mm", "max_mm", "rms_deg", "max_deg",
                    "dynamics_residual", "time_to_fall_s")
 #: Columns of index.csv after ``case`` and the axes.  Units: s, m, m/s; activations
