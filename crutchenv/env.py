@@ -111,8 +111,13 @@ phase ``f`` of the cycle instead).  Without one: the MJCF keyframe ``stand``
 ``U(-reset_noise_scale, reset_noise_scale)`` noise is added to qpos and qvel
 (not to the activations), from the generator seeded by ``reset(seed=...)``.
 The hip height is raised by the ground height at the hip's x (a raised flat
-ground starts on it).  ``reset(options={"state": x})`` starts at the exact
-16-vector ``x = [qpos, qvel, act]``.
+ground starts on it).  MuJoCo's step keeps its velocities half a step behind
+the positions, so the velocity of this start state is moved half a step back
+(by ``timestep / 2`` x its acceleration, :func:`crutchenv.model.leapfrog_start`;
+a few mm/s on a gait's start): the run then follows the gait from its own
+start time, without a drift in the forward position.  ``reset(options={"state":
+x})`` starts at the exact 16-vector ``x = [qpos, qvel, act]``, as saved from a
+running environment's ``data`` (its velocity is a step's already).
 
 ## Episode End
 ### Termination
@@ -688,6 +693,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         """Reset to the start state with noise (see Starting State); the
         observation."""
         self._set_full_state(self._start_state({}))
+        _model.leapfrog_start(self.model, self.data)
         return self._get_obs()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -704,6 +710,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self._substep = 0
         self._stepped = False
         self._set_full_state(self._start_state(options))
+        if options.get("state") is None:      # a state of the continuous model
+            _model.leapfrog_start(self.model, self.data)
         self.set_pushes(options.get("pushes", self._default_pushes))
         obs = self._get_obs()
         info = self._get_reset_info()

@@ -414,3 +414,29 @@ def plugin_outputs(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.n
     The addresses come from :func:`plugin_state_layout`."""
     state = data.plugin_state
     return {name: np.array(state[idx]) for name, idx in plugin_state_layout(model).items()}
+
+
+def leapfrog_start(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Turn ``data``, a state of the continuous model (``qvel`` the velocity at
+    the time of ``qpos``, e.g. a gait's node), into the start of MuJoCo's
+    stepping at ``model.opt.timestep``; in place, ending with ``mj_forward``.
+
+    Euler, implicit and implicitfast update ``qvel`` first and then move
+    ``qpos`` with the new velocity: a leapfrog, whose velocities belong half a
+    step before the positions.  Started with the velocity at the positions'
+    time, a run carries an error of ``timestep / 2`` x the start's acceleration
+    in its velocities, and the forward position, which no force pulls back,
+    drifts with it (README, "Physics step").  Here ``qvel`` becomes ``v - (v1 -
+    v) / 2``, ``v1`` the velocity one step of the model's own integrator gives
+    from ``data`` (a scratch copy is stepped, so the stiff friction's implicit
+    part is the integrator's own).  RK4 keeps its velocities at the positions'
+    time: with it nothing changes.
+    """
+    if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+        return
+    scratch = mujoco.MjData(model)
+    mujoco.mj_copyData(scratch, model, data)
+    mujoco.mj_step(model, scratch)
+    v = data.qvel.copy()
+    data.qvel[:] = v - 0.5 * (scratch.qvel - v)
+    mujoco.mj_forward(model, data)

@@ -1,7 +1,9 @@
 """Open-loop replay of an optimized gait cycle in MuJoCo.
 
 :func:`replay` sets MuJoCo's full state at t = 0 from a :class:`Solution`
-(qpos, qvel *and* act), drives the six actuators with the solution's
+(qpos, qvel *and* act; for Euler, implicit and implicitfast the velocity is
+moved half a step back, as their leapfrog stepping needs:
+:func:`crutchenv.model.leapfrog_start`), drives the six actuators with the solution's
 excitations interpolated as its transcription defines them, and integrates
 with a fine step over one or more cycles (the controls repeat with the cycle
 time).  It records every step: states, the control applied, the ground
@@ -50,7 +52,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as _rollout
 
-from .model import CONTACT_MODES, full_controls, load_model, model_parameters
+from .model import (CONTACT_MODES, full_controls, leapfrog_start, load_model,
+                    model_parameters)
 from .solution import Solution, SolutionError, compare_params
 from .contacts import contact_outputs, step_friction
 from .state import NX, QPOS, QVEL, set_state, split
@@ -293,11 +296,16 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
     return m, diffs
 
 
-def _initial_state(m, d, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+def _initial_state(m, d, x0: np.ndarray, u0: np.ndarray, step: float) -> np.ndarray:
+    """MuJoCo's full state starting a run of steps of ``step`` s from the
+    gait state ``x0`` (its velocity moved half a step back for the Euler
+    family: :func:`crutchenv.model.leapfrog_start`)."""
     mujoco.mj_resetData(m, d)
     set_state(d, x0)
     d.ctrl[:len(u0)] = u0          # the excitations; the friction helpers' ctrl follow
+    m.opt.timestep = step
     mujoco.mj_forward(m, d)
+    leapfrog_start(m, d)
     state = np.empty(mujoco.mj_stateSize(m, _SPEC))
     mujoco.mj_getState(m, d, state, _SPEC)
     return state
@@ -313,7 +321,7 @@ def _simulate(m, x0, sched: ControlSchedule, cycles: int, fall: FallCriteria,
     end at that sample.
     """
     d = mujoco.MjData(m)
-    state = _initial_state(m, d, x0, sched.ctrl[0])
+    state = _initial_state(m, d, x0, sched.ctrl[0], sched.chunks[0][2])
     states, ctrls, done = [state[None, 1:1 + NX]], [], 0
     fall_i, reason = _fall_index(states[0][:, QPOS], states[0][:, QVEL], fall)
     for c in range(cycles):
@@ -473,7 +481,8 @@ def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,
     for key in dict.fromkeys(keys):
         ks = [k for k, kk in enumerate(keys) if kk == key]
         n, step = key
-        init = np.stack([_initial_state(m, d, solution.x[k], sched.ctrl[ns[k]]) for k in ks])
+        init = np.stack([_initial_state(m, d, solution.x[k], sched.ctrl[ns[k]], step)
+                         for k in ks])
         ctrl = np.stack([sched.ctrl[ns[k]:ns[k] + n] for k in ks])
         m.opt.timestep = step
         res, _ = _rollout.rollout(m, d, init, full_controls(m, ctrl))

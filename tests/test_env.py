@@ -289,9 +289,62 @@ def test_invalid_arguments_raise(tmp_path):
 
 # ----------------------------------------------------------------------------- reference
 
+def _half_step_shift(env, x) -> np.ndarray:
+    """-(v1 - v0) / 2: v0 the velocity of x, v1 the velocity after one mj_step
+    from exactly x (reset with options['state'] starts there unchanged)."""
+    env.reset(seed=0, options={"state": x})
+    np.testing.assert_array_equal(env.data.qvel, x[5:10])
+    mujoco.mj_step(env.model, env.data)
+    return -0.5 * (env.data.qvel - x[5:10])
+
+
+def test_start_velocity_is_half_a_step_back(reference):
+    """A gait start moves the velocity half a step back for MuJoCo's
+    leapfrog stepping (crutchenv.model.leapfrog_start), by the step's own
+    velocity change; qpos and act stay the gait's."""
+    env = CrutchGaitEnv(reference=reference, reset_noise_scale=0.0)
+    x0 = reference.x[0]
+    shift = _half_step_shift(env, x0)
+    assert np.abs(shift).max() > 1e-6        # this start has an acceleration
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.data.qvel, x0[5:10] + shift, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(env.data.qpos, x0[:5], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(env.data.act, x0[10:])
+
+
+def test_leapfrog_start_makes_a_constant_force_exact():
+    """Semi-implicit Euler started with the velocity half a step back is exact
+    for a body under a constant force (the leapfrog); started with the velocity
+    at the positions' time it drifts by g dt t / 2.  RK4 is left alone."""
+    xml = ('<mujoco><option timestep="0.01" integrator="{}"/><worldbody><body>'
+           '<joint type="slide" axis="0 0 1"/><geom size="0.1" mass="1"/>'
+           '</body></worldbody></mujoco>')
+    m = mujoco.MjModel.from_xml_string(xml.format("implicitfast"))
+    g, dt, n, v0 = 9.81, 0.01, 100, 2.0
+    for start, expected_error in ((True, 0.0), (False, 0.5 * g * dt * n * dt)):
+        d = mujoco.MjData(m)
+        d.qvel[0] = v0
+        mujoco.mj_forward(m, d)
+        if start:
+            crutchenv.model.leapfrog_start(m, d)
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+        t = n * dt
+        assert d.qpos[0] - (v0 * t - 0.5 * g * t ** 2) == pytest.approx(-expected_error,
+                                                                        abs=1e-9)
+    m = mujoco.MjModel.from_xml_string(xml.format("RK4"))
+    d = mujoco.MjData(m)
+    d.qvel[0] = v0
+    mujoco.mj_forward(m, d)
+    crutchenv.model.leapfrog_start(m, d)
+    assert d.qvel[0] == v0
+
+
 def test_reference_start_state_and_phase(reference, tmp_path):
     path = reference.save(tmp_path / "ref.npz")
-    env = CrutchGaitEnv(reference=str(path), reset_noise_scale=1e-3)
+    # RK4: the start velocity is the gait's (the Euler family moves it half a
+    # step back: test_start_velocity_is_half_a_step_back)
+    env = CrutchGaitEnv(reference=str(path), reset_noise_scale=1e-3, integrator="RK4")
     obs, info = env.reset(seed=0)
     x0 = reference.x[0]
     np.testing.assert_allclose(env.data.qpos, x0[:5], atol=1e-3)
