@@ -24,7 +24,11 @@ correction, ``crutchenv.contacts.StepFriction``) against the reference's mean
 friction over that step, and the normal force at the samples; closed loop the
 environment's ``info`` forces (the same) at the control steps.
 
-    python benchmarks/bench_physics_step.py [--window 0.3] [--gaits low high]
+Both runs start from the gait's state with its velocity moved half a step
+back (``crutchenv.model.leapfrog_start``, in the replay and the environment's
+reset).
+
+    python benchmarks/bench_physics_step.py [--window 0.3] [--gaits low high ...]
 """
 
 from __future__ import annotations
@@ -86,7 +90,8 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=0.3, help="open-loop window (s)")
     parser.add_argument("--reference-dt", type=float, default=1e-5,
                         help="step of the converged Euler reference (s)")
-    parser.add_argument("--gaits", nargs="*", default=["low", "high"])
+    parser.add_argument("--gaits", nargs="*", default=list(references.NAMES),
+                        help="shipped gaits (default: every one)")
     args = parser.parse_args()
     print(f"# reference: semi-implicit Euler at {args.reference_dt * 1e3:g} ms; open loop "
           f"{args.window:g} s from the crutch strike; closed loop one cycle, GaitController")

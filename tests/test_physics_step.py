@@ -269,17 +269,15 @@ def test_default_step_is_faithful_open_loop(name):
     assert fy < 0.02 and fx < (0.025 if sol.body.sci == "high" else 0.02)
 
 
-def test_default_step_walks_a_closed_loop_cycle(gait):
-    """The controller walks a whole cycle of the shipped low gait at the default
-    step as at the converged one (1 ms: 5.5 mm / 1.48 deg apart after the 2.5 s
-    cycle of the planted 0.5 m/s gait; 13.0 mm / 1.84 deg with the former
-    whole-knot clock): a regression bound, not the issue's 3 mm / 0.2 deg, which
-    the closed loop misses (README, "Physics step")."""
+def _closed_loop_deviation(gait: Solution) -> tuple[float, float]:
+    """Largest difference (mm of root_x/root_z, deg of the angles) over one
+    cycle under the gait's controller between the default step and 0.01 ms
+    Euler, compared at the control steps; fails if either run falls."""
     from crutchenv.controller import GaitController
     ctrl = GaitController(gait, dt=0.01)
     runs = []
     for physics in ({"timestep": 1e-5, "integrator": "Euler"}, {}):
-        env = CrutchGaitEnv(reference=gait, reset_noise_scale=0.0, **physics)
+        env = CrutchGaitEnv(gait.body, reference=gait, reset_noise_scale=0.0, **physics)
         env.reset(seed=0)
         ctrl.reset()
         q = []
@@ -289,4 +287,25 @@ def test_default_step_walks_a_closed_loop_cycle(gait):
             q.append(env.data.qpos.copy())
         runs.append(np.array(q))
     dq = np.abs(runs[1] - runs[0]) * SCALE
-    assert dq[:, :2].max() < 10.0 and dq[:, 2:].max() < 2.5
+    return float(dq[:, :2].max()), float(dq[:, 2:].max())
+
+
+def test_default_step_walks_a_closed_loop_cycle(gait):
+    """The controller walks a whole cycle of the shipped low gait at the default
+    step as at the converged one (1 ms: 3.6 mm / 1.42 deg apart after the 2.5 s
+    cycle of the planted 0.5 m/s gait; 5.5 mm / 1.48 deg before the gait's start
+    velocity was moved half a step back, 13.0 mm / 1.84 deg with the former
+    whole-knot clock): a regression bound, not the issue's 3 mm / 0.2 deg, which
+    this gait's closed loop misses (README, "Physics step")."""
+    mm, deg = _closed_loop_deviation(gait)
+    assert mm < 6.0 and deg < 2.5
+
+
+def test_default_step_meets_the_closed_loop_bound_on_low_fast():
+    """On the 1.0 m/s low-SCI gait a whole closed-loop cycle (1.17 s) at the
+    default step stays within the issue's 3 mm / 0.2 deg of the converged run
+    (measured 0.71 mm / 0.10 deg; 3.7 mm / 0.84 deg before the start velocity
+    was moved half a step back).  Positions only: its ground forces differ by
+    4.4% / 2.7% of the peak, above the issue's 2% (README, "Physics step")."""
+    mm, deg = _closed_loop_deviation(Solution.load(references.reference_path("low_fast")))
+    assert mm < 3.0 and deg < 0.2
