@@ -16,6 +16,10 @@ friction's velocity derivative to MuJoCo's implicit integrator (see
 ``crutchenv/plugins/contact.c``).  Set excitations with ``data.ctrl[:6] = u``
 (:func:`n_excitations`); whatever is written to ``ctrl[6:]`` is overwritten.
 :func:`model_parameters` leaves the helpers (and their world refsite) out.
+
+Starting a run.  A state of the continuous model (a gait's node) starts MuJoCo's
+semi-implicit stepping with its velocity moved half a step back
+(:func:`leapfrog_start`); the environment's reset and the replay do this.
 """
 
 from __future__ import annotations
