@@ -420,7 +420,8 @@ def plugin_outputs(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.n
     return {name: np.array(state[idx]) for name, idx in plugin_state_layout(model).items()}
 
 
-def leapfrog_start(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+def leapfrog_start(model: mujoco.MjModel, data: mujoco.MjData,
+                   scratch: mujoco.MjData | None = None) -> None:
     """Turn ``data``, a state of the continuous model (``qvel`` the velocity at
     the time of ``qpos``, e.g. a gait's node), into the start of MuJoCo's
     stepping at ``model.opt.timestep``; in place, ending with ``mj_forward``.
@@ -434,11 +435,14 @@ def leapfrog_start(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     v) / 2``, ``v1`` the velocity one step of the model's own integrator gives
     from ``data`` (a scratch copy is stepped, so the stiff friction's implicit
     part is the integrator's own).  RK4 keeps its velocities at the positions'
-    time: with it nothing changes.
+    time: with it nothing changes.  ``scratch``: an ``MjData`` of ``model`` to
+    step (overwritten; default a new one, which with the plugins costs about
+    0.5 ms: a caller that starts many runs keeps one).
     """
     if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
         return
-    scratch = mujoco.MjData(model)
+    if scratch is None:
+        scratch = mujoco.MjData(model)
     mujoco.mj_copyData(scratch, model, data)
     mujoco.mj_step(model, scratch)
     v = data.qvel.copy()
