@@ -102,6 +102,7 @@ def _set_contact_mode(spec: mujoco.MjSpec, mode: str) -> None:
     cfg["offground_stiffness"] = " ".join(["0"] * n)
     contact.config = cfg
     if mode == "native":
+        spec.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         for name in ("floor", "foot_geom", "tip_geom"):
             g = spec.geom(name)
             g.contype, g.conaffinity = 1, 1

@@ -35,8 +35,12 @@
        implicitly through the friction helper actuators below (the contact plugin hands
        them the friction's slope), and every other force explicitly.  Faithfulness against
        0.01 ms Euler: README "Physics step".  For the former explicit step:
-       timestep="0.00005" integrator="Euler" (crutchenv.env.ACCURATE_PHYSICS). -->
-  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81"/>
+       timestep="0.00005" integrator="Euler" (crutchenv.env.ACCURATE_PHYSICS).
+       MuJoCo's collision detection is disabled: no geom collides (contype 0), so it finds
+       nothing and costs 0.35 us of a 3.3 us step; contact="native" enables it again. -->
+  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81">
+    <flag contact="disable"/>
+  </option>
 
   <extension>
     <plugin plugin="crutchgait.muscle"/>
