@@ -3,9 +3,10 @@
 Random actions (the vector action space, seeded), autoreset by the vector env.
 Rows: one plain environment (``gymnasium.make``), then ``make_vec`` in "sync" mode
 (all sub-environments in this process: one core) and "async" mode (one worker
-process per sub-environment), for several ``num_envs``, at the model's faithful
-physics (0.05 ms semi-implicit Euler, 200 steps per 10 ms control step) and the
-fast one (2 ms RK4).  Printed: environment steps per second summed over the
+process per sub-environment), for several ``num_envs``, at the default physics
+(1 ms implicitfast, 10 steps per 10 ms control step), ``FAST_PHYSICS`` (2 ms
+implicitfast) and ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, 200 steps
+per control step, the former default).  Printed: environment steps per second summed over the
 sub-environments, and per core used (sync: 1; async: min(num_envs, cores)).
 The load average is printed too: on a shared machine the figures are noisy.
 
@@ -40,7 +41,8 @@ def steps_per_second(envs, seconds: float, vector: bool) -> float:
 
 
 def cases(num_envs: list[int]):
-    for physics_name, physics in (("faithful", ACCURATE_PHYSICS), ("fast", FAST_PHYSICS)):
+    for physics_name, physics in (("default", {}), ("fast", FAST_PHYSICS),
+                                  ("accurate", ACCURATE_PHYSICS)):
         yield physics_name, "make", 1, lambda p=physics: gym.make("CrutchGait-v0", **p)
         for mode in ("sync", "async"):
             for n in num_envs:
