@@ -309,3 +309,29 @@ def test_default_step_meets_the_closed_loop_bound_on_low_fast():
     4.4% / 2.7% of the peak, above the issue's 2% (README, "Physics step")."""
     mm, deg = _closed_loop_deviation(Solution.load(references.reference_path("low_fast")))
     assert mm < 3.0 and deg < 0.2
+
+
+def test_replay_starts_half_a_step_back_except_with_rk4(gait):
+    """The replay starts the Euler family with the gait's velocity moved half a
+    step back (crutchenv.model.leapfrog_start: by half the first step's own
+    velocity change) and RK4 with the gait's velocity; positions and
+    activations are the gait's either way."""
+    x0 = gait.x[0]
+    rk4 = replay(gait, dt=1e-4, integrator="RK4", stop_on_fall=False)
+    np.testing.assert_array_equal(rk4.qvel[0], x0[5:10])
+    rep = replay(gait, dt=1e-3, integrator="implicitfast", stop_on_fall=False)
+    np.testing.assert_allclose(rep.qpos[0], x0[:5], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(rep.act[0], x0[10:])
+    # the shift is minus half the velocity change of one step from the exact
+    # start, taken here on a model of its own
+    shift = rep.qvel[0] - x0[5:10]
+    assert np.abs(shift).max() > 1e-6
+    step = rep.t[1] - rep.t[0]
+    m = load_model(gait.body)
+    m.opt.integrator, m.opt.timestep = mujoco.mjtIntegrator.mjINT_IMPLICITFAST, step
+    d = mujoco.MjData(m)
+    set_state(d, x0)
+    d.ctrl[:n_excitations(m)] = rep.ctrl[0]
+    mujoco.mj_forward(m, d)
+    mujoco.mj_step(m, d)
+    np.testing.assert_allclose(shift, -0.5 * (d.qvel - x0[5:10]), rtol=0, atol=1e-12)
