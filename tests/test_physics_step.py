@@ -258,8 +258,9 @@ def test_default_step_is_faithful_open_loop(name):
     """0.3 s open loop from the crutch strike at the default step (1 ms
     implicitfast) vs 0.01 ms Euler: within 3 mm, 0.2 deg, and the ground forces
     each step applied within 2% of the peak force of the reference's mean over
-    that step (friction 2.5% for the high-SCI gaits: their crutch strike
-    transient, shorter than a step; README "Physics step")."""
+    that step (friction 2.5% for the high-SCI gaits: where the crutch tip,
+    sliding since its strike, sticks, the 1 ms step keeps it sliding a few
+    steps longer; README "Physics step")."""
     sol = Solution.load(references.reference_path(name))
     window = 0.3
     ref = replay(sol, dt=1e-5, integrator="Euler", stop_on_fall=False)
