@@ -92,7 +92,6 @@ class StepFriction:
     """
 
     def __init__(self, m: mujoco.MjModel):
-        self.reader = ContactReader(m)
         layout = plugin_state_layout(m)
         self._index = np.array([layout[f"step_friction_{site}"] for site in SITES])
 

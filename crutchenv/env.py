@@ -405,6 +405,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                                       layout[f"height_{s}"], layout[f"step_friction_{s}"])
                                      for s in contact["sites"])
         self._stepped = False          # a physics step since the reset
+        # scratch data for the half-step start of a reset (made once: with the
+        # plugins a new MjData costs about 0.5 ms, several resets' worth)
+        self._scratch = mujoco.MjData(m)
         self.ground_x = np.asarray(contact["ground_x"], dtype=float)
         self.ground_z = np.asarray(contact["ground_z"], dtype=float)
         self._flat_ground = float(self.ground_z[0]) if self.ground_x.size == 0 else None
@@ -682,13 +685,6 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         x[QVEL] += self.np_random.uniform(low=-s, high=s, size=NV)
         return x
 
-    def _scratch_data(self) -> mujoco.MjData:
-        """An ``MjData`` of the model for one-off steps (made once: with the
-        plugins a new one costs about 0.5 ms, several resets' worth)."""
-        if getattr(self, "_scratch", None) is None:
-            self._scratch = mujoco.MjData(self.model)
-        return self._scratch
-
     def _set_full_state(self, x: np.ndarray) -> None:
         """Set qpos, qvel and act (clipped to 0..1) and recompute (mj_forward)."""
         x = np.array(x, dtype=float)
@@ -700,7 +696,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         """Reset to the start state with noise (see Starting State); the
         observation."""
         self._set_full_state(self._start_state({}))
-        _model.leapfrog_start(self.model, self.data, self._scratch_data())
+        _model.leapfrog_start(self.model, self.data, self._scratch)
         return self._get_obs()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -718,7 +714,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self._stepped = False
         self._set_full_state(self._start_state(options))
         if options.get("state") is None:      # a state of the continuous model
-            _model.leapfrog_start(self.model, self.data, self._scratch_data())
+            _model.leapfrog_start(self.model, self.data, self._scratch)
         self.set_pushes(options.get("pushes", self._default_pushes))
         obs = self._get_obs()
         info = self._get_reset_info()

@@ -484,7 +484,7 @@ def replay_intervals(solution: Solution, model: mujoco.MjModel | None = None,
         init = np.stack([_initial_state(m, d, solution.x[k], sched.ctrl[ns[k]], step)
                          for k in ks])
         ctrl = np.stack([sched.ctrl[ns[k]:ns[k] + n] for k in ks])
-        m.opt.timestep = step
+        # m.opt.timestep is `step`: _initial_state set it
         res, _ = _rollout.rollout(m, d, init, full_controls(m, ctrl))
         out[ks] = res[:, -1, 1:1 + NX]
     return out
