@@ -53,7 +53,8 @@ def test_every_shipped_gait_walks_a_few_cycles(path):
     # these few cycles the walk stays near the gait's orbit (at that clock)
     offset = r["closed_loop_clock_offset_s"]
     assert -0.15 - 1e-9 <= offset["min"] <= offset["final"] <= offset["max"] <= 0.15 + 1e-9
-    assert 0 <= r["closed_loop_orbit_max_deg"] < 30.0 and 0 <= r["closed_loop_orbit_max_mm"]
+    assert 0 <= r["closed_loop_orbit_max_deg"] < 8.0      # 3 cycles: 1.7-3.7 deg
+    assert 0 <= r["closed_loop_orbit_max_mm"] < 20.0     # 3 cycles: 3.7-8.2 mm
 
 
 @pytest.mark.slow
