@@ -13,7 +13,8 @@ Constraints: collocation defects; the dynamics residual (force rows divided by
 body weight, moment rows by 0.5 m x body weight); contact heights by phase
 (divided by 0.01 m); crutch strike at node 0 (tip height 0, moving down or
 still); periodicity of every state but root_x and of u; root_x(0) = 0; the mean
-speed; bounds on states, u in [0, 1], durations in [0.02, 2] s.
+speed; bounds on states, u in [0, 1], durations in [0.02, 2] s; optionally
+the cycle time at most ``Bounds.max_cycle_time``.
 
 Cost: J = (1/tf) integral sum_i a_i^p dt (p = 2 effort, 3 fatigue) plus an
 optional small control-rate term.  Both weights are NLP parameters, so one
@@ -59,6 +60,11 @@ class Bounds:
     # a feedback controller tracking the gait has authority left everywhere.
     activation_ceiling: float | None = None
     duration: tuple[float, float] = (0.02, 2.0)
+    # Cadence: the cycle lasts at most this, s (None: no limit beyond the phases').
+    # The effort optimum at low speed is a slow cycle whose long single supports
+    # let a push grow; a shorter cycle costs effort and buys robustness (README,
+    # "Perturbation battery").
+    max_cycle_time: float | None = None
     # Longest mesh interval, s (None: no limit).  A phase of n intervals lasts at
     # most n * max_step: the stance contacts ring at a period of about 0.15 s,
     # which the trapezoidal rule resolves only on short intervals.  It binds on
@@ -212,6 +218,8 @@ class GaitProblem:
         add(U[:, N] - U[:, 0], 0, 0, "periodicity")
         tf = ca.sum1(T)
         add(X[0, N] - X[0, 0] - speed * tf, 0, 0, "speed")
+        if self.bounds.max_cycle_time is not None:
+            add(tf, -np.inf, self.bounds.max_cycle_time, "cycle time")
 
         # cost
         effort = ca.sum1(X[10:16, :] ** self.p)          # 1 x (N+1)

@@ -275,14 +275,17 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     return solution
 
 
-def _distance(name: str, nearest: str, options: SolveOptions) -> tuple[bool, float, bool]:
+def _distance(name: str, nearest: str, options: SolveOptions) -> tuple:
     """Sort key of the shipped references for a start: the nearest case first,
     then the nearest in speed, then the one with the requested contact bounds,
-    then the one on the requested mesh (a re-solve of it starts at its optimum)."""
+    then the one with the requested cadence and clearance bounds, then the one
+    on the requested mesh (a re-solve of it starts at its optimum)."""
     ref = SolveOptions.from_dict(SETTINGS[name], strict=True)
     case = "high" if ref.body.sci == "high" else "low"
     return (case != nearest, round(abs(ref.speed - options.speed), 6),
             (ref.max_slip, ref.max_slide) != (options.max_slip, options.max_slide),
+            (ref.max_cycle_time, ref.min_clearance)
+            != (options.max_cycle_time, options.min_clearance),
             ref.nodes != options.nodes)
 
 

@@ -60,7 +60,8 @@ class SolveOptions:
     phase; None, the default, asks only for height >= 0, as published),
     ``max_step`` (s, the longest mesh interval; None for no limit),
     ``activation_ceiling`` (a control reserve: every excitation and activation
-    at most this, in (0, 1]; None: 1).
+    at most this, in (0, 1]; None: 1), ``max_cycle_time`` (s, the longest
+    cycle: a cadence bound; None, the default, sets none).
     Solver: ``tol`` (IPOPT tolerance), ``max_iter`` (per stage), ``max_wall_time``
     (s per stage, None = unlimited), ``rate_weight``
     (control-rate term of the feasibility stage), ``final_rate_weight`` (of the
@@ -77,6 +78,7 @@ class SolveOptions:
     min_clearance: float | None = None
     max_step: float | None = 0.1
     activation_ceiling: float | None = None
+    max_cycle_time: float | None = None
     tol: float = 1e-6
     max_iter: int = 3000
     max_wall_time: float | None = None
@@ -111,6 +113,9 @@ class SolveOptions:
         if self.activation_ceiling is not None and not 0 < self.activation_ceiling <= 1:
             raise ValueError(f"activation_ceiling must be in (0, 1] or None, got "
                              f"{self.activation_ceiling!r}")
+        if self.max_cycle_time is not None and not self.max_cycle_time > 0:
+            raise ValueError(f"max_cycle_time must be > 0 (s) or None, got "
+                             f"{self.max_cycle_time!r}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 (s) or None, got {self.max_wall_time!r}")
         sequence(self.phases)
@@ -243,7 +248,7 @@ class Optimizer:
         params = model_parameters(model)
         key = (repr(params), options.phases, options.nodes, options.method, options.p,
                options.max_slip, options.max_slide, options.min_clearance, options.max_step,
-               options.activation_ceiling)
+               options.activation_ceiling, options.max_cycle_time)
         if key != self._cache_key:
             t0 = time.perf_counter()
             phases = sequence(options.phases)
@@ -251,7 +256,8 @@ class Optimizer:
                                   intervals_per_phase(phases, options.nodes),
                                   method=options.method, p=options.p,
                                   bounds=Bounds(max_step=options.max_step,
-                                                activation_ceiling=options.activation_ceiling),
+                                                activation_ceiling=options.activation_ceiling,
+                                                max_cycle_time=options.max_cycle_time),
                                   max_slip=options.max_slip,
                                   max_slide=options.max_slide,
                                   min_clearance=options.min_clearance)

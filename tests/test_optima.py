@@ -236,3 +236,21 @@ def test_activation_ceiling_leaves_a_control_reserve(optimizer):
     assert reserved.objective > ref.objective
     with pytest.raises(ValueError, match="activation_ceiling"):
         SolveOptions(activation_ceiling=1.5)
+
+
+def test_max_cycle_time_bounds_the_cadence(optimizer):
+    """From the shipped low gait (a 2.5 s cycle), a cadence bound of 2.0 s gives
+    a cycle of at most 2.0 s at the same speed and a higher effort; the bound is a
+    constraint group of its own and a bad bound is refused."""
+    ref = load_reference("low")
+    assert ref.cycle_time > 2.2
+    options = SolveOptions.from_dict(ref.options).replace(max_cycle_time=2.0)
+    brisk = optimizer.solve(options, guess=ref)
+    assert brisk.success, brisk.status
+    assert brisk.options["max_cycle_time"] == 2.0
+    assert brisk.cycle_time <= 2.0 + 1e-6
+    assert brisk.speed == pytest.approx(ref.speed, rel=1e-6)
+    assert brisk.objective > ref.objective
+    assert brisk.diagnostics["nlp_layout"]["groups"]["cycle time"] == 1
+    with pytest.raises(ValueError, match="max_cycle_time"):
+        SolveOptions(max_cycle_time=0.0)

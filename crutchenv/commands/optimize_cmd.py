@@ -71,6 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--activation-ceiling", type=float, default=None, metavar="C",
                    help="control reserve: every excitation and activation at most C in "
                         "(0, 1] (default none), so a tracking controller keeps authority")
+    g.add_argument("--max-cycle-time", type=float, default=None, metavar="T",
+                   help="cadence bound: the gait cycle lasts at most T s (default none). "
+                        "The effort optimum at a low speed is a slow cycle whose long "
+                        "single supports let a push grow; a shorter one costs effort and "
+                        "survives more of the perturbation battery")
     s = parser.add_argument_group("solver")
     s.add_argument("--guess", type=Path, default=None, metavar="NPZ",
                    help="warm-start from a saved solution (any speed, mesh or method)")
@@ -117,7 +122,8 @@ def options_from_args(args):
                         method=args.method, phases=args.phases, max_slip=args.max_slip,
                         max_slide=args.max_slide, min_clearance=args.min_clearance,
                         max_step=args.max_step,
-                        activation_ceiling=args.activation_ceiling, tol=args.tol,
+                        activation_ceiling=args.activation_ceiling,
+                        max_cycle_time=args.max_cycle_time, tol=args.tol,
                         max_iter=args.max_iter)
 
 
