@@ -16,9 +16,12 @@ An optimized gait (a :class:`crutchenv.solution.Solution`) can be the
 *reference*: the episode then starts at its crutch strike, the observation
 carries the gait phase, and an optional reward term tracks it.  By default
 (``reference=None``) it is the shipped gait of the SCI level named in
-:data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low.npz``
-(so ``gymnasium.make("CrutchGait-v0")`` starts walking the optimized low-SCI
-gait at 0.5 m/s, its stance contacts planted, which the controller stabilizes)
+:data:`crutchenv.references.ENV_REFERENCES`: ``crutchenv/data/low_brisk.npz``
+(so ``gymnasium.make("CrutchGait-v0")`` starts walking an optimized low-SCI
+gait at 0.5 m/s, its stance contacts planted, which the controller stabilizes:
+the effort optimum under a cadence bound, a 1.2 s cycle with 2 cm of swing
+clearance, which survives far more pushes than the unbounded optimum
+``low.npz``, a 2.5 s cycle at half its effort; README "Perturbation battery")
 and ``crutchenv/data/high_200.npz`` (high SCI on a 200-node mesh, which resolves
 the foot strike that the 100-node ``high.npz`` does not; the controller walks
 both).  Where that file is not shipped (a package
@@ -147,7 +150,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | Parameter                  | Type          | Default      | Description |
 |----------------------------|---------------|--------------|-------------|
 | `body`                     | Body/mapping  | `None`       | the `crutchenv.Body` (SCI level or hip strengths, mass kg, height m, crutch length m, ground, contact), a mapping of its fields (`{"sci": "high"}`), or `None`: `Body()`, low SCI, 75 kg, 1.80 m, flat ground, plugin contact |
-| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low.npz` or `high_200.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
+| `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low_brisk.npz` or `high_200.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
@@ -225,7 +228,7 @@ _BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 def default_reference_path(sci: str = "low") -> Path | None:
     """The packaged default reference gait for an SCI level if it is shipped
-    (``crutchenv/data/low.npz``, ``high_200.npz``: ``ENV_REFERENCES``); None
+    (``crutchenv/data/low_brisk.npz``, ``high_200.npz``: ``ENV_REFERENCES``); None
     if that file does not exist or ``sci`` is not a reference case
     (``load_model`` then reports the bad ``sci``)."""
     if sci not in _references.ENV_REFERENCES:

@@ -84,7 +84,9 @@ def test_gains_stable_and_cached(reference, tmp_path):
     gains = compute_gains(reference, cache_dir=tmp_path)     # computed, then saved
     n = int(round(reference.cycle_time / 0.01))
     assert gains.K.shape == (n, 6, NS) and gains.S.shape == (n, 6, 6)
-    assert gains.open_loop_rho > 1.0 > 0.1 > gains.closed_loop_rho   # unstable -> stable
+    # unstable -> stable: the linear closed loop shrinks errors >= 5-fold per cycle
+    # (measured 0.104 per 1.2 s cycle on low_brisk, 0.0017 per 2.5 s on low)
+    assert gains.open_loop_rho > 1.0 > 0.2 > gains.closed_loop_rho
     assert np.nanmin(gains.swing_heights[:, 0]) > 0.0   # the swinging foot clears the ground
     assert compute_gains(reference) is gains             # the in-memory cache
     files = list(tmp_path.glob("gains_*.npz"))
@@ -269,12 +271,14 @@ def test_battery_trials_and_largest_push(reference):
 
 def test_battery_step_and_weakness_trials(reference, controller):
     """The battery's ground steps and hip weakness, run as the battery runs them
-    (default physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on the shipped
-    planted low gait (0.5 m/s; README): hip strength 0.75 is walked through;
-    every step (+-2, +-5 cm) falls, at 1.64-1.68 cycles, after the feet first
-    meet it (1.44: the swinging foot clears the ground by millimetres); hip
-    strength 0.5 (after 1.38 cycles) and 0.25 (0.42) fall; the weaker the hips,
-    the sooner.  (The former low_noslip gait also walked the 2 cm step up.)"""
+    (default physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on the
+    environment's low-SCI gait, ``low_brisk`` (0.5 m/s, 1.2 s cycle, 2 cm swing
+    clearance; README): both steps down (2, 5 cm) and hip strengths 0.75 and 0.5
+    are walked through; both steps up fall (at 3.4 and 3.0 cycles), after the
+    feet first meet the edge; hip strength 0.25 falls (3.7 cycles).  (The
+    effort optimum ``low``, whose swinging foot clears the ground by
+    millimetres, fell on every step at 1.64-1.68 cycles and walked only hip
+    strength 0.75.)"""
     trials = {t.name: t for t in battery_trials(reference)
               if t.kind in ("step", "weakness")}
     res = {name: run_trial(reference, t, controller) for name, t in trials.items()}
@@ -290,7 +294,8 @@ def test_battery_step_and_weakness_trials(reference, controller):
             assert r["fell"] and r["cycles_walked"] < total, name
     steps = {r["step_height_m"]: r for r in res.values() if r["kind"] == "step"}
     assert set(steps) == set(BATTERY_STEPS)
-    assert not steps[0.05]["survived"] and not steps[-0.05]["survived"]
+    assert not steps[0.02]["survived"] and not steps[0.05]["survived"]
+    assert steps[-0.02]["survived"] and steps[-0.05]["survived"]
     # the edge is half a stride ahead of the crutch strike that starts cycle
     # SETTLE_CYCLES, so the feet first meet it at that cycle's foot strike; no
     # fall before (measured 1.97, 2.42, 3.97 cycles; with the edge one stride
@@ -303,8 +308,8 @@ def test_battery_step_and_weakness_trials(reference, controller):
     weak = sorted((r for r in res.values() if r["kind"] == "weakness"),
                   key=lambda r: -r["hip_strength"])
     assert [r["hip_strength"] for r in weak] == [0.75, 0.5, 0.25]
-    assert [r["survived"] for r in weak] == [True, False, False]
-    assert weak[1]["cycles_walked"] > weak[2]["cycles_walked"]       # weaker: sooner
+    assert [r["survived"] for r in weak] == [True, True, False]
+    assert weak[2]["fell"]
 
 
 def test_perturb_command_quick_writes_json(tmp_path, capsys):

@@ -107,9 +107,9 @@ def test_make_after_import_and_register_idempotent():
     env.close()
 
 
-def test_default_reference_is_the_shipped_low_gait():
+def test_default_reference_is_the_shipped_low_sci_gait():
     assert default_reference_path("low") == reference_path(ENV_REFERENCES["low"])
-    assert default_reference_path("low").is_file()     # crutchenv/data/low.npz
+    assert default_reference_path("low").is_file()     # crutchenv/data/low_brisk.npz
     env = gym.make(ENV_ID)
     obs, info = env.reset(seed=0)
     ref = env.unwrapped.reference
