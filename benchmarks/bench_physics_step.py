@@ -22,7 +22,9 @@ reference's peak |force| over the window, friction (Fx) and normal force (Fy)
 apart: open loop the friction each coarse step applied (with the implicit
 correction, ``crutchenv.contacts.StepFriction``) against the reference's mean
 friction over that step, and the normal force at the samples; closed loop the
-environment's ``info`` forces (the same) at the control steps.
+same, at the control steps: the environment's ``info`` friction (the one its last
+step applied) against the converged run's mean over that step, and the normal
+force at the samples.
 
 Both runs start from the gait's state with its velocity moved half a step
 back (``crutchenv.model.leapfrog_start``, in the replay and the environment's
@@ -36,9 +38,11 @@ from __future__ import annotations
 import argparse
 import time
 
+import mujoco
 import numpy as np
 
 from crutchenv import load_model, references
+from crutchenv.contacts import StepFriction
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.replay import replay, replay_errors
@@ -59,30 +63,73 @@ def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window
     return mm, deg, 100 * fx, 100 * fy
 
 
-def closed_loop(solution: Solution, controller: GaitController, physics: dict):
-    """One cycle under the controller: (qpos (K, 5), forces (K, 4), fell)."""
-    env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
-                        **physics)     # the body the gait was solved for (sci, ...)
+class _FrictionLog(CrutchGaitEnv):
+    """The environment, recording the friction (N, per contact site) that every
+    ``mj_step`` applied (``StepFriction``), so the converged run gives the mean
+    friction over any coarser step.  Its simulation step is the environment's
+    without pushes (none are scheduled here)."""
+
+    def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
+        m, d = self.model, self.data
+        if not hasattr(self, "log"):
+            self.log, self._reader = [], StepFriction(m)
+        d.ctrl[:6] = ctrl
+        for _ in range(n_frames):
+            mujoco.mj_step(m, d)
+            self.log.append(self._reader.read(m, d).copy())
+        self._substep += n_frames
+        self._stepped = True
+        mujoco.mj_forward(m, d)
+
+
+def closed_loop(solution: Solution, controller: GaitController, physics: dict,
+                env_class=CrutchGaitEnv):
+    """One cycle under the controller: (qpos (K, 5), forces (K, 4), fell, env).
+    The forces are the environment's ``info`` ones at the control steps: [Fx, Fy]
+    of the foot, then of the crutch tip; Fx is the friction the last step applied."""
+    env = env_class(solution.body, reference=solution, reset_noise_scale=0.0,
+                    **physics)     # the body the gait was solved for (sci, ...)
     env.reset(seed=0)
     controller.reset()
     q, f, info = [env.data.qpos.copy()], [], env._get_reset_info()
     f.append(np.r_[info["grf_foot"], info["grf_crutch_tip"]])
+    fell = False
     for _ in range(int(round(solution.cycle_time / env.dt))):
         _, _, terminated, _, info = env.step(controller.act(env))
         q.append(env.data.qpos.copy())
         f.append(np.r_[info["grf_foot"], info["grf_crutch_tip"]])
         if terminated:
-            return np.array(q), np.array(f), True
-    return np.array(q), np.array(f), False
+            fell = True
+            break
+    return np.array(q), np.array(f), fell, env
 
 
-def closed_loop_errors(run, ref):
-    """(mm, deg, Fx %, Fy %, fell) of a closed-loop run against the reference run."""
-    q, f, fell = run
+def mean_friction(ref, step: float) -> np.ndarray:
+    """The converged closed-loop run's friction (K, 2: foot, tip) at its control
+    samples, averaged over the ``step`` s before each sample (the interval of a
+    coarse run's last step, whose applied friction it is compared with); the
+    first sample, a reset, keeps its own value."""
+    _, f, _, env = ref
+    log = np.asarray(env.log)                     # (K - 1) * frame_skip rows
+    per = env.frame_skip
+    k = max(1, int(round(step / env.model.opt.timestep)))
+    ends = per * np.arange(1, len(f))
+    out = f[:, ::2].copy()
+    out[1:] = np.array([log[e - k:e].mean(axis=0) for e in ends if e <= len(log)])
+    return out
+
+
+def closed_loop_errors(run, ref, step: float):
+    """(mm, deg, Fx %, Fy %, fell) of a closed-loop run of physics step ``step`` (s)
+    against the converged run: positions at the control steps; friction against
+    the converged run's mean over the same step; normal force at the samples."""
+    q, f, fell, _ = run
     n = min(len(q), len(ref[0]))
     dq = np.abs(q[:n] - ref[0][:n]) * SCALE
-    df = np.abs(f[:n] - ref[1][:n]) / np.abs(ref[1]).max() * 100
-    return dq[:, :2].max(), dq[:, 2:].max(), df[:, ::2].max(), df[:, 1::2].max(), fell
+    peak = np.abs(ref[1]).max()
+    dfx = np.abs(f[:n, ::2] - mean_friction(ref, step)[:n]) / peak * 100
+    dfy = np.abs(f[:n, 1::2] - ref[1][:n, 1::2]) / peak * 100
+    return dq[:, :2].max(), dq[:, 2:].max(), dfx.max(), dfy.max(), fell
 
 
 def main() -> None:
@@ -103,14 +150,14 @@ def main() -> None:
         ref = replay(sol, dt=args.reference_dt, integrator="Euler", stop_on_fall=False)
         ctrl = GaitController(sol, dt=0.01)
         ref_closed = closed_loop(sol, ctrl, {"timestep": args.reference_dt,
-                                             "integrator": "Euler"})
+                                             "integrator": "Euler"}, _FrictionLog)
         if ref_closed[2]:
             print(f"{gait:<11} the controller does not walk a cycle at the reference step")
         for label, dt, integrator in SETTINGS:
             ol = open_loop_errors(sol, dt, integrator, ref, args.window)
             cl = closed_loop_errors(closed_loop(sol, ctrl, {"timestep": dt,
                                                             "integrator": integrator}),
-                                    ref_closed)
+                                    ref_closed, dt)
             fell = " (falls)" if cl[4] else ""
             print(f"{gait:<11} {label:<28} {ol[0]:>8.2f} {ol[1]:>6.2f} {ol[2]:>6.1f} "
                   f"{ol[3]:>6.1f} | {cl[0]:>10.2f} {cl[1]:>6.2f} {cl[2]:>6.1f} {cl[3]:>6.1f}"
