@@ -302,13 +302,17 @@ def test_default_step_walks_a_closed_loop_cycle(gait):
     assert mm < 6.0 and deg < 2.5
 
 
-def test_default_step_meets_the_closed_loop_bound_on_low_fast():
-    """On the 1.0 m/s low-SCI gait a whole closed-loop cycle (1.17 s) at the
+@pytest.mark.parametrize("name", ["low_fast", "low_brisk"])
+def test_default_step_meets_the_closed_loop_bound(name):
+    """On the 1.0 m/s low-SCI gait and on the environment's low-SCI gait
+    (``low_brisk``, 0.5 m/s in 1.2 s cycles) a whole closed-loop cycle at the
     default step stays within the issue's 3 mm / 0.2 deg of the converged run
-    (measured 0.71 mm / 0.10 deg; 3.7 mm / 0.84 deg before the start velocity
-    was moved half a step back).  Positions only: its ground forces differ by
-    4.4% / 2.7% of the peak, above the issue's 2% (README, "Physics step")."""
-    mm, deg = _closed_loop_deviation(Solution.load(references.reference_path("low_fast")))
+    (measured 0.71 mm / 0.10 deg and 0.59 mm / 0.15 deg; ``low_fast`` 3.7 mm /
+    0.84 deg before the start velocity was moved half a step back).  Positions
+    only: their ground forces differ by 2.3-4.1% (friction, against the
+    converged mean over the step) and 2.7-3.3% (normal force) of the peak,
+    above the issue's 2% (README, "Physics step")."""
+    mm, deg = _closed_loop_deviation(Solution.load(references.reference_path(name)))
     assert mm < 3.0 and deg < 0.2
 
 
