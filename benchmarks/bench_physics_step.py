@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import mujoco
 import numpy as np
 
 from crutchenv import load_model, references
@@ -66,20 +65,16 @@ def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window
 class _FrictionLog(CrutchGaitEnv):
     """The environment, recording the friction (N, per contact site) that every
     ``mj_step`` applied (``StepFriction``), so the converged run gives the mean
-    friction over any coarser step.  Its simulation step is the environment's
-    without pushes (none are scheduled here)."""
+    friction over any coarser step.  It runs the environment's own simulation
+    step one physics step at a time (the extra ``mj_forward`` after each leaves
+    the trajectory as it is)."""
 
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
-        m, d = self.model, self.data
         if not hasattr(self, "log"):
-            self.log, self._reader = [], StepFriction(m)
-        d.ctrl[:6] = ctrl
+            self.log, self._reader = [], StepFriction(self.model)
         for _ in range(n_frames):
-            mujoco.mj_step(m, d)
-            self.log.append(self._reader.read(m, d).copy())
-        self._substep += n_frames
-        self._stepped = True
-        mujoco.mj_forward(m, d)
+            super()._step_mujoco_simulation(ctrl, 1)
+            self.log.append(self._reader.read(self.model, self.data).copy())
 
 
 def closed_loop(solution: Solution, controller: GaitController, physics: dict,
@@ -115,7 +110,7 @@ def mean_friction(ref, step: float) -> np.ndarray:
     k = max(1, int(round(step / env.model.opt.timestep)))
     ends = per * np.arange(1, len(f))
     out = f[:, ::2].copy()
-    out[1:] = np.array([log[e - k:e].mean(axis=0) for e in ends if e <= len(log)])
+    out[1:] = np.array([log[e - k:e].mean(axis=0) for e in ends])
     return out
 
 
