@@ -6,7 +6,9 @@ primal-dual points):
 1. re-solve of each shipped gait at its own settings: ``first`` includes the
    model, the NLP build and the IPOPT solver creation, ``again`` reuses them
    (a built Optimizer, as in every continuation step);
-2. warm 0.05 m/s speed step from the shipped low-SCI gait (built Optimizer);
+2. warm 0.05 m/s speed step from the shipped low-SCI gait (built Optimizer), and
+   a warm hip-strength step 1 -> 0.9 from it, built and with a fresh Optimizer
+   (a hip strength above 0 is an NLP parameter: one build serves a strength path);
 3. the default path of low SCI to 1.0 m/s, the whole ``crutchgait optimize
    --speed 1.0`` command in a subprocess (target also: J <= 0.30);
 4. low SCI cold from the key-pose guess (feasibility stage, then effort);
@@ -32,6 +34,7 @@ from pathlib import Path
 from crutchenv.body import Body
 from crutchenv.references import NAMES, load_reference
 from crutchenv.solution import Solution
+from optimize.paths import with_strength
 from optimize.solve import Optimizer, SolveOptions
 
 TARGETS = {"resolve": 0.5, "step": 1.0, "path": 30.0, "cold": 10.0, "multistart": 180.0}
@@ -119,6 +122,13 @@ def main() -> None:
             step, t = _timed(opt.solve, options.replace(speed=v + 0.05), guess=ref)
             rows.append(_row(f"warm step {v:g} -> {v + 0.05:g} m/s (built)", step, t,
                              TARGETS["step"]))
+            _print(rows[-1:])
+            weaker = with_strength(options, 0.9)
+            step, t = _timed(opt.solve, weaker, guess=ref)
+            _, t_fresh = _timed(make().solve, weaker, guess=ref)
+            rows.append(_row("warm step hip strength 1 -> 0.9 (built)", step, t,
+                             TARGETS["step"], f"{t_fresh:.2f} s with a fresh Optimizer "
+                             f"(its NLP and solver build)"))
             _print(rows[-1:])
     with tempfile.TemporaryDirectory() as tmp:
         sol, t = _path_command(Path(tmp))

@@ -32,6 +32,12 @@ torque actuators (``crutchgait.shoulder``), the passive joint moments
 applied at each site as ``Jp(q)^T [Fx, 0, Fz]``), plus MuJoCo's own linear
 joint springs and dampers if the MJCF sets any.
 
+The actuators' ``strength`` factors (plugin config, 0..1; the body's SCI level
+and hip strength set them, and nothing else) enter the expressions as one
+symbol vector: every function below has the model's values put in, and
+``implicit_residual_with_strength`` keeps them an input, so that one NLP (and
+IPOPT's symbolic work on it) serves every hip strength above 0 of one body.
+
 State and control layout: ``x = [qpos (nq), qvel (nv), act (na)]``,
 ``u = ctrl (nu)``; ``xdot = [qvel, qacc, act_dot]``.  For the reference model
 qpos = [root_x, root_z, trunk, hip, shoulder] (m, m, rad, rad, rad), the
@@ -252,14 +258,22 @@ class ModelFunctions:
         self._act = ca.SX.sym("act", self.na)
         self._u = ca.SX.sym("u", self.nu)
         self._qdd = ca.SX.sym("qdd", self.nv)
+        self._strength = ca.SX.sym("strength", self.nu)
         self._x = ca.vertcat(self._q, self._qd, self._act)
         self._frames = _Frames(model, self._q)
         self._site_functions: dict[str, ca.Function] = {}
         self._actuators = [actuator_parameters(model, n) for n in self.actuator_names]
+        self.strength = actuator_strengths(model)
         self._contact = (contact_parameters(model) if self._has_instance(CONTACT_INSTANCE)
                          else None)
         self._passive = (joint_passive_parameters(model)
                          if self._has_instance(PASSIVE_INSTANCE) else None)
+
+    def _function(self, name, inputs, outputs, names_in, names_out) -> ca.Function:
+        """:func:`_function` with the model's actuator strengths put in."""
+        fixed = ca.DM(self.strength)
+        outputs = [ca.substitute(o, self._strength, fixed) for o in outputs]
+        return _function(name, inputs, outputs, names_in, names_out)
 
     def _has_instance(self, name: str) -> bool:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_PLUGIN, name) >= 0
@@ -346,6 +360,7 @@ class ModelFunctions:
             j = int(m.actuator_trnid[i, 0])
             qj, qdj = q[int(m.jnt_qposadr[j])], qd[int(m.jnt_dofadr[j])]
             a = act[int(m.actuator_actadr[i])]
+            p = dict(p, strength=self._strength[i])
             if p["plugin"] == _MUSCLE:
                 f = forces.muscle_force(qj, qdj, a, p)
             elif p["plugin"] == _SHOULDER:
@@ -437,69 +452,80 @@ class ModelFunctions:
     @cached_property
     def mass_matrix(self) -> ca.Function:
         """[q] -> [M (nv x nv)], the joint-space inertia matrix (kg, kg m, kg m^2)."""
-        return _function("mass_matrix", [self._q], [self._mass_matrix_expr],
-                           ["q"], ["M"])
+        return self._function("mass_matrix", [self._q], [self._mass_matrix_expr],
+                              ["q"], ["M"])
 
     @cached_property
     def bias(self) -> ca.Function:
         """[q, qd] -> [c]: Coriolis/centrifugal + gravity, MuJoCo's qfrc_bias
         (M qdd + c = tau)."""
-        return _function("bias", [self._q, self._qd], [self._bias_expr],
-                           ["q", "qd"], ["c"])
+        return self._function("bias", [self._q, self._qd], [self._bias_expr],
+                              ["q", "qd"], ["c"])
 
     @cached_property
     def generalized_forces(self) -> ca.Function:
         """[x, u] -> [tau]: qfrc_actuator + qfrc_passive (u is not used)."""
-        return _function("generalized_forces", [self._x, self._u], [self._tau_expr],
-                           ["x", "u"], ["tau"])
+        return self._function("generalized_forces", [self._x, self._u], [self._tau_expr],
+                              ["x", "u"], ["tau"])
 
     @cached_property
     def act_dot(self) -> ca.Function:
         """[act, u] -> [adot] (1/s), He et al. activation dynamics."""
-        return _function("act_dot", [self._act, self._u], [self._act_dot_expr],
-                           ["act", "u"], ["adot"])
+        return self._function("act_dot", [self._act, self._u], [self._act_dot_expr],
+                              ["act", "u"], ["adot"])
 
     @cached_property
     def act_dot_smooth(self) -> ca.Function:
         """act_dot without the clamp of u to [0, 1]: equal to it on [0, 1] and
         smooth at the bounds (what the collocation uses)."""
-        return _function("act_dot_smooth", [self._act, self._u], [self._act_dot(clamp=False)],
-                           ["act", "u"], ["adot"])
+        return self._function("act_dot_smooth", [self._act, self._u], [self._act_dot(clamp=False)],
+                              ["act", "u"], ["adot"])
 
     @cached_property
     def xdot(self) -> ca.Function:
         """[x, u] -> [xdot] = [qvel, qacc, act_dot], qacc = M^-1 (tau - c)."""
         qacc = ca.solve(self._mass_matrix_expr, self._tau_expr - self._bias_expr)
-        return _function("xdot", [self._x, self._u],
-                           [ca.vertcat(self._qd, qacc, self._act_dot_expr)],
-                           ["x", "u"], ["xdot"])
+        return self._function("xdot", [self._x, self._u],
+                              [ca.vertcat(self._qd, qacc, self._act_dot_expr)],
+                              ["x", "u"], ["xdot"])
 
     @cached_property
     def implicit_residual(self) -> ca.Function:
         """[x, qdd] -> [r] = M(q) qdd + c(q, qd) - tau(x) (N or N m per dof)."""
-        r = ca.mtimes(self._mass_matrix_expr, self._qdd) + self._bias_expr - self._tau_expr
-        return _function("implicit_residual", [self._x, self._qdd], [r],
-                           ["x", "qdd"], ["r"])
+        return self._function("implicit_residual", [self._x, self._qdd],
+                              [self._residual_expr], ["x", "qdd"], ["r"])
+
+    @cached_property
+    def implicit_residual_with_strength(self) -> ca.Function:
+        """[x, qdd, strength] -> [r]: ``implicit_residual`` with the actuators'
+        strength factors (nu, 0..1; ``self.strength`` are the model's) an input."""
+        return _function("implicit_residual_with_strength",
+                         [self._x, self._qdd, self._strength], [self._residual_expr],
+                         ["x", "qdd", "strength"], ["r"])
+
+    @cached_property
+    def _residual_expr(self) -> ca.SX:
+        return ca.mtimes(self._mass_matrix_expr, self._qdd) + self._bias_expr - self._tau_expr
 
     @cached_property
     def contact_kinematics(self) -> ca.Function:
         """[q, qd] -> [pos, vel] of the contact sites (rows in the contact plugin's
         order, foot then crutch_tip; columns world x, z; m and m/s)."""
         e = self._contact_exprs
-        return _function("contact_kinematics", [self._q, self._qd], [e["pos"], e["vel"]],
-                           ["q", "qd"], ["pos", "vel"])
+        return self._function("contact_kinematics", [self._q, self._qd], [e["pos"], e["vel"]],
+                              ["q", "qd"], ["pos", "vel"])
 
     @cached_property
     def ground_reaction_forces(self) -> ca.Function:
         """[q, qd] -> [F]: rows contact sites, columns Fx, Fy (N, on the body)."""
-        return _function("ground_reaction_forces", [self._q, self._qd],
-                           [self._contact_exprs["grf"]], ["q", "qd"], ["F"])
+        return self._function("ground_reaction_forces", [self._q, self._qd],
+                              [self._contact_exprs["grf"]], ["q", "qd"], ["F"])
 
     @cached_property
     def contact_heights(self) -> ca.Function:
         """[q] -> [y]: each contact site's height above the ground profile (m)."""
-        return _function("contact_heights", [self._q], [self._contact_exprs["height"]],
-                           ["q"], ["y"])
+        return self._function("contact_heights", [self._q], [self._contact_exprs["height"]],
+                              ["q"], ["y"])
 
     @property
     def contact_sites(self) -> list[str]:
@@ -514,8 +540,8 @@ class ModelFunctions:
         """[q, qd, act] -> [F]: force of each muscle actuator (N, tension +)."""
         f = self._actuator_exprs[0]
         out = ca.vertcat(*[f[i] for i in self._muscle_indices()]) if f else ca.SX(0, 1)
-        return _function("muscle_forces", [self._q, self._qd, self._act], [out],
-                           ["q", "qd", "act"], ["F"])
+        return self._function("muscle_forces", [self._q, self._qd, self._act], [out],
+                              ["q", "qd", "act"], ["F"])
 
     def _dof(self, joint: str) -> int:
         return int(self.model.jnt_dofadr[self._joint_id(joint)])
@@ -525,8 +551,8 @@ class ModelFunctions:
         """[q, qd, act] -> [T]: actuator torque at the ``shoulder`` joint (N m,
         flexion +; sum of gear x actuator_force)."""
         tau = self._actuator_exprs[1][self._dof("shoulder")]
-        return _function("shoulder_torque", [self._q, self._qd, self._act], [tau],
-                           ["q", "qd", "act"], ["T"])
+        return self._function("shoulder_torque", [self._q, self._qd, self._act], [tau],
+                              ["q", "qd", "act"], ["T"])
 
     @cached_property
     def joint_moments(self) -> ca.Function:
@@ -534,16 +560,16 @@ class ModelFunctions:
         hip moment, passive shoulder moment] (N m, flexion +)."""
         hip, sh = self._dof("hip"), self._dof("shoulder")
         act, pas = self._actuator_exprs[1], self._joint_passive_exprs
-        return _function("joint_moments", [self._x],
-                           [ca.vertcat(act[hip], act[sh], pas[hip], pas[sh])],
-                           ["x"], ["moments"])
+        return self._function("joint_moments", [self._x],
+                              [ca.vertcat(act[hip], act[sh], pas[hip], pas[sh])],
+                                ["x"], ["moments"])
 
     @cached_property
     def com(self) -> ca.Function:
         """[q] -> [x, z]: the whole-body centre of mass (m)."""
         total = sum(mb for mb, *_ in self._inertial)
         c = sum(mb * com for mb, com, *_ in self._inertial) / total
-        return _function("com", [self._q], [ca.vertcat(c[0], c[2])], ["q"], ["com"])
+        return self._function("com", [self._q], [ca.vertcat(c[0], c[2])], ["q"], ["com"])
 
     def site_position(self, name: str) -> ca.Function:
         """Function [q] -> [x, z] (m) of the site ``name`` (foot, crutch_tip, hip,
@@ -553,6 +579,14 @@ class ModelFunctions:
             self._site_functions[name] = _function(
                 f"site_{name}", [self._q], [ca.vertcat(pos[0], pos[2])], ["q"], ["pos"])
         return self._site_functions[name]
+
+
+def actuator_strengths(model: mujoco.MjModel) -> np.ndarray:
+    """The ``strength`` factor (0..1) of each excitation's actuator, from the
+    plugin config, in actuator order (nu)."""
+    A = mujoco.mjtObj.mjOBJ_ACTUATOR
+    return np.array([float(actuator_parameters(model, _name(model, A, i))["strength"])
+                     for i in range(n_excitations(model))])
 
 
 def model_functions(model: mujoco.MjModel) -> ModelFunctions:

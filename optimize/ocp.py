@@ -17,9 +17,12 @@ speed; bounds on states, u in [0, 1], durations in [0.02, 2] s; optionally
 the cycle time at most ``Bounds.max_cycle_time``.
 
 Cost: J = (1/tf) integral sum_i a_i^p dt (p = 2 effort, 3 fatigue) plus an
-optional small control-rate term.  Both weights are NLP parameters, so one
+optional small control-rate term.  Both weights, the speed and the actuators'
+strength factors are NLP parameters (:meth:`GaitProblem.parameters`), so one
 built solver serves the feasibility stage (cost weight 0), the full cost and
-continuation in speed without being rebuilt.
+continuation in speed or in hip strength above 0 without being rebuilt (a
+strength of exactly 0, high SCI, is a constant: the absent muscles' active
+force drops out of the NLP).
 """
 
 from __future__ import annotations
@@ -102,8 +105,9 @@ class GaitProblem:
     """The transcribed NLP for one model, phase sequence, mesh and method.
 
     Build once, then solve it (:class:`optimize.solve.Optimizer`) any number
-    of times with other guesses, speeds and cost weights: those are initial
-    values and NLP parameters, so the structure and IPOPT's symbolic work stay.
+    of times with other guesses, speeds, cost weights and actuator strengths:
+    those are initial values and NLP parameters, so the structure and IPOPT's
+    symbolic work stay.
 
     Args:
         functions: an :class:`optimize.dynamics.ModelFunctions` of the model.
@@ -160,6 +164,13 @@ class GaitProblem:
         X, U, A, T = (self._unscaled("x"), self._unscaled("u"), self._unscaled("qdd"),
                       self._unscaled("durations"))
         speed, w_cost, w_rate = ca.SX.sym("speed"), ca.SX.sym("w_cost"), ca.SX.sym("w_rate")
+        # strength factors as parameters; those that are 0 in the model (an absent
+        # muscle) stay a constant 0, so that its active force drops out of the NLP
+        # as before (its sparsity, and so IPOPT's path, are those of a constant model)
+        strength = ca.SX.sym("strength", self.f.nu)
+        self.absent = self.f.strength == 0.0
+        self._strength = ca.vertcat(*[ca.SX(0.0) if z else strength[i]
+                                      for i, z in enumerate(self.absent)])
 
         # step of each interval
         h = ca.horzcat(*[ca.repmat(T[k] / n, 1, n) for k, n in enumerate(self.intervals)])
@@ -234,7 +245,7 @@ class GaitProblem:
 
         self.g = ca.vertcat(*g)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        params = ca.vertcat(speed, w_cost, w_rate)
+        params = ca.vertcat(speed, w_cost, w_rate, strength)
         self.nlp = {"x": w, "p": params, "f": objective, "g": self.g}
         self.effort_function = ca.Function("effort", [w], [J])
         self.rate_function = ca.Function("rate", [w], [rate])
@@ -303,7 +314,7 @@ class GaitProblem:
         return ca.vertcat(X[5:10, :], A, adot)
 
     def _residual(self, X, A, n):
-        r = self.f.implicit_residual.map(n)(X, A)
+        r = self.f.implicit_residual_with_strength.map(n)(X, A, self._strength)
         return r / ca.repmat(ca.DM(self.residual_scale), 1, n)
 
     def _interval_phase(self) -> list[Phase]:
@@ -388,6 +399,23 @@ class GaitProblem:
                 "intervals": list(self.intervals), "nw": int(self.nw),
                 "groups": {k: int(sum(len(r) for r in v))
                            for k, v in self.constraint_groups.items()}}
+
+    def parameters(self, speed: float, w_cost: float, w_rate: float,
+                   strength) -> np.ndarray:
+        """The NLP parameter vector ``p``: target speed (m/s), the weights of the
+        effort and of the excitation-rate terms, and the actuators' strength
+        factors (nu, 0..1; ``optimize.dynamics.actuator_strengths`` of the model
+        being solved: a hip strength is a value, not structure; only which
+        actuators are absent, strength 0, is fixed by the build)."""
+        strength = np.asarray(strength, float).ravel()
+        if strength.shape != (self.f.nu,):
+            raise ValueError(f"strength: one factor per actuator ({self.f.nu}), "
+                             f"got {strength.shape}")
+        if not np.array_equal(strength == 0.0, self.absent):
+            raise ValueError("strength: this problem was built with the actuators "
+                             f"{np.flatnonzero(self.absent).tolist()} absent (strength 0); "
+                             "a model with other absent actuators needs its own problem")
+        return np.concatenate([[speed, w_cost, w_rate], strength])
 
     def violations(self, w: np.ndarray, params) -> dict[str, float]:
         """Max violation of the (scaled) constraints at w, by constraint group

@@ -30,7 +30,7 @@ from crutchenv.model import load_model, model_parameters
 from crutchenv.references import REFERENCE_SPEED
 from crutchenv.solution import Solution, package_versions
 
-from .dynamics import model_functions
+from .dynamics import actuator_strengths, model_functions
 from .guess import GuessVariant, key_pose_guess, node_times
 from .ocp import Bounds, GaitProblem
 from .phases import intervals_per_phase, sequence
@@ -244,11 +244,17 @@ class Optimizer:
 
     # ---------------------------------------------------------------- problem
     def problem(self, options: SolveOptions, model=None) -> GaitProblem:
+        """The problem of `options` (on `model`, default ``load_model(options.body)``),
+        built unless the last one has the same structure: every model parameter
+        but the actuators' strength factors (which are NLP parameters; which of
+        them are 0 is structure), the phases, mesh, method, cost exponent and the
+        optional constraints."""
         model = model if model is not None else load_model(options.body)
-        params = model_parameters(model)
-        key = (repr(params), options.phases, options.nodes, options.method, options.p,
-               options.max_slip, options.max_slide, options.min_clearance, options.max_step,
-               options.activation_ceiling, options.max_cycle_time)
+        key = (repr(_structure(model_parameters(model))),
+               tuple(actuator_strengths(model) == 0.0), options.phases, options.nodes,
+               options.method, options.p, options.max_slip, options.max_slide,
+               options.min_clearance, options.max_step, options.activation_ceiling,
+               options.max_cycle_time)
         if key != self._cache_key:
             t0 = time.perf_counter()
             phases = sequence(options.phases)
@@ -262,7 +268,6 @@ class Optimizer:
                                   max_slide=options.max_slide,
                                   min_clearance=options.min_clearance)
             problem.build_time = time.perf_counter() - t0
-            problem.model_params = params
             self._problem, self._cache_key, self._solvers = problem, key, {}
         return self._problem
 
@@ -301,6 +306,7 @@ class Optimizer:
         t_start = time.perf_counter()
         model = model if model is not None else load_model(options.body)
         problem = self.problem(options, model)
+        strength = actuator_strengths(model)
         lbw, ubw = problem.variable_bounds()
         if start is None and guess is not None:
             start = warm_start(problem, guess, options.speed)
@@ -324,7 +330,7 @@ class Optimizer:
             solver, cb = self._solver(problem, options, "warm" if warm else "cold")
             cb.stage, cb.iteration = name, 0
             args = dict(x0=w, lbx=lbw, ubx=ubw, lbg=problem.lbg, ubg=problem.ubg,
-                        p=[options.speed, w_cost, w_rate])
+                        p=problem.parameters(options.speed, w_cost, w_rate, strength))
             if lam is not None:
                 args.update(lam_x0=lam[0], lam_g0=lam[1])
             t0 = time.perf_counter()
@@ -342,8 +348,8 @@ class Optimizer:
                          f"{stats['iter_count']} iterations ({records[-1]['time']:.1f} s)")
             if stats["return_status"] != "Solve_Succeeded":
                 break
-        params = [options.speed, 1.0, options.final_rate_weight]
-        return self._solution(problem, options, w, records, params,
+        params = problem.parameters(options.speed, 1.0, options.final_rate_weight, strength)
+        return self._solution(problem, options, model_parameters(model), w, records, params,
                               time.perf_counter() - t_start, lam=lam)
 
     def _cold_values(self, problem, model, options, variant=None) -> dict:
@@ -353,7 +359,7 @@ class Optimizer:
             values.update(_midpoints(values))
         return values
 
-    def _solution(self, problem, options, w, records, params, elapsed,
+    def _solution(self, problem, options, model_params, w, records, params, elapsed,
                   lam=None) -> Solution:
         v = problem.unpack(w)
         durations = v["durations"]
@@ -381,7 +387,7 @@ class Optimizer:
             objective=float(problem.effort_function(w)), status=last["status"],
             success=success, iterations=sum(r["iterations"] for r in records),
             solve_time=elapsed, options=options.to_dict(),
-            model_params=problem.model_params, versions=versions, extra=extra,
+            model_params=model_params, versions=versions, extra=extra,
             diagnostics={"stages": records,
                          "constraint_violation": max(violations.values()),
                          "violations": violations,
@@ -390,6 +396,14 @@ class Optimizer:
                          "contact_law": contact_law(options),
                          "build_time": getattr(problem, "build_time", None)},
         )
+
+
+def _structure(params: dict) -> dict:
+    """``model_parameters`` without the actuators' strength factors: what a
+    built problem is specific to (the strengths are NLP parameters)."""
+    actuators = {name: {k: v for k, v in a.items() if k != "strength"}
+                 for name, a in params["actuators"].items()}
+    return dict(params, actuators=actuators)
 
 
 def contact_law(options: SolveOptions) -> str:

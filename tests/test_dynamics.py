@@ -17,6 +17,7 @@ import pytest
 import crutchenv
 from crutchenv.model import load_model, load_spec, plugin_outputs
 from optimize import ModelFunctions, model_functions
+from optimize.dynamics import actuator_strengths
 
 N_STATES = 1000
 RTOL = 1e-9
@@ -203,6 +204,29 @@ def test_forces_match_plugins(case):
     r = batch(mf.implicit_residual, x, ref["qacc"])[0]
     scale = np.abs(tau) + np.abs(ref["bias"]) + np.abs(ref["M"] @ ref["qacc"][..., None])[..., 0]
     close(r, np.zeros_like(r), scale=scale)
+
+
+@pytest.mark.parametrize("variant", ["high", "hip_half"])
+def test_one_residual_serves_every_strength(variant):
+    """The OCP's residual (implicit_residual_with_strength), built from the
+    full-strength model and given another body's actuator strengths, holds at
+    that body's MuJoCo accelerations: one NLP serves every SCI level and hip
+    strength (optimize/ocp.py).  At the builder's own strengths it is
+    implicit_residual."""
+    full = model_functions(load_model())
+    m = load_model(**VARIANTS[variant])
+    strength = actuator_strengths(m)
+    assert not np.array_equal(strength, full.strength)
+    x, u = sample(full, 200, np.random.default_rng(7))
+    ref = mujoco_reference(m, x, u)
+    r = np.array(full.implicit_residual_with_strength.map(len(x))(
+        x.T, ref["qacc"].T, strength)).T
+    scale = (np.abs(ref["tau"]) + np.abs(ref["bias"])
+             + np.abs(ref["M"] @ ref["qacc"][..., None])[..., 0])
+    close(r, np.zeros_like(r), scale=scale)
+    own = np.array(full.implicit_residual_with_strength.map(len(x))(
+        x.T, ref["qacc"].T, full.strength)).T
+    assert np.array_equal(own, batch(full.implicit_residual, x, ref["qacc"])[0])
 
 
 def test_samples_cover_contact_and_shoulder_box(case):

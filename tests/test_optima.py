@@ -14,9 +14,12 @@ import sys
 import numpy as np
 import pytest
 
+from crutchenv.model import load_model, model_parameters
 from crutchenv.references import NAMES, load_reference
+from crutchenv.solution import compare_params
 from crutchenv.solution import Solution
 from optimize import paths
+from optimize.dynamics import actuator_strengths
 from optimize.multistart import multistart, start_variants
 from optimize.paths import Continuation, SPEED_STEPS
 from optimize.solve import Optimizer, SolveOptions, same_layout, warm_start
@@ -55,6 +58,31 @@ def test_speed_step_from_a_shipped_gait(optimizer):
     assert step.success, step.status
     assert step.iterations <= 60
     assert step.speed == pytest.approx(options.speed + 0.05, rel=1e-6)
+
+
+def test_one_built_problem_serves_every_hip_strength(optimizer):
+    """A hip strength above 0 is an NLP parameter (GaitProblem.parameters), not
+    structure: a strength step from the shipped low-SCI gait reuses the built
+    problem, costs more, records the weaker body's model, and gives bit for bit
+    what a freshly built problem gives (the cache carries nothing of the former
+    strength).  High SCI (strength 0, absent muscles) is a problem of its own."""
+    ref = load_reference("low")
+    options = SolveOptions.from_dict(ref.options)
+    problem = optimizer.problem(options)
+    weaker = paths.with_strength(options, 0.9)
+    assert optimizer.problem(weaker) is problem
+    assert optimizer.problem(paths.with_strength(options, 0.2)) is problem
+    high = paths.with_strength(options, 0.0)
+    with pytest.raises(ValueError, match="absent"):
+        problem.parameters(0.5, 1.0, 0.0, actuator_strengths(load_model(high.body)))
+    step = optimizer.solve(weaker, guess=ref)
+    assert step.success, step.status
+    assert step.objective > ref.objective
+    assert compare_params(step.model_params, model_parameters(load_model(weaker.body)),
+                          rtol=0) == []
+    fresh = Optimizer(print_every=0).solve(weaker, guess=ref)
+    assert fresh.iterations == step.iterations
+    assert np.array_equal(fresh.x, step.x) and np.array_equal(fresh.u, step.u)
 
 
 def test_warm_start_of_another_mesh_interpolates(optimizer):
