@@ -374,11 +374,12 @@ def test_tight_max_iter_fails_clearly(low_solution_40):
 
 def test_paper_two_phase_sequence():
     """The paper's two phases: both contacts switch at once, so both heights
-    are 0 at each switch.  Solved cold at 100 nodes, where it converges
-    (measured: 635 iterations, ~16 s on the loaded 2-core machine, J 0.76; on
-    coarse meshes convergence comes and goes with the mesh), and required to:
-    a failed solve is a failed test, not an expected failure."""
-    sol = quiet_optimizer().solve(SolveOptions(nodes=100, phases="paper"))
+    are 0 at each switch.  Solved cold at 50 nodes, where it converges, and
+    required to: a failed solve is a failed test, not an expected failure.
+    Measured (feasibility + effort iterations, J): 50 nodes 150 + 57, 0.66,
+    about 5 s; 60 nodes 517 + 62, 0.69; 80 nodes 1594 + 79, 1.00; 100 nodes
+    1455 + 37, 1.17, about 100 s (each its own local optimum)."""
+    sol = quiet_optimizer().solve(SolveOptions(nodes=50, phases="paper"))
     assert sol.success and sol.status == "Solve_Succeeded", sol.status
     check_solution(sol)
     assert sol.phase_names == ["crutch_stance", "foot_stance"]
