@@ -73,6 +73,7 @@ def test_one_built_problem_serves_every_hip_strength(optimizer):
     assert optimizer.problem(weaker) is problem
     assert optimizer.problem(paths.with_strength(options, 0.2)) is problem
     high = paths.with_strength(options, 0.0)
+    assert optimizer.problem(high) is not problem
     with pytest.raises(ValueError, match="absent"):
         problem.parameters(0.5, 1.0, 0.0, actuator_strengths(load_model(high.body)))
     step = optimizer.solve(weaker, guess=ref)
