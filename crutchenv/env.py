@@ -223,7 +223,10 @@ ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x 
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
 DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 
-_BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+# the state [qpos, qvel, act] as one mj_getState call writes it
+_STATE_SIG = int(mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
+                 | mujoco.mjtState.mjSTATE_ACT)
 
 
 def default_reference_path(sci: str = "low") -> Path | None:
@@ -418,6 +421,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         key = m.key("stand")
         self._stand_state = np.concatenate([key.qpos, np.zeros(NV), np.zeros(NA)])
         self._cycle_time = self._reference.cycle_time if self._reference is not None else None
+        # what every step reads, made once: a buffer for [qpos, qvel, act] and the
+        # phase's (sin, cos), and MuJoCo's warning counters (MjData's arrays are
+        # views into its memory, valid for the environment's lifetime)
+        self._obs_buffer = np.zeros(NX + 2)
+        self._state_view = self._obs_buffer[:NX]
+        self._warnings = self.data.warning.number
 
     # ------------------------------------------------------------------ reference
 
@@ -516,7 +525,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         if a.shape != (NA,):
             raise ValueError(f"action must have shape ({NA},) (one excitation per "
                              f"actuator), got {a.shape}")
-        if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
+        if not math.isfinite(float(a.dot(a))) and not np.isfinite(a).all():
             raise ValueError(f"action must be finite (excitations 0..1), got {a.tolist()}")
         np.maximum(a, 0.0, out=a)
         return np.minimum(a, 1.0, out=a)
@@ -552,7 +561,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         if obs is None:
             obs = self._obs_parts()
         return (float(obs.dot(obs)) < 1e20 and abs(float(self.data.qpos[0])) < 1e10
-                and not self.data.warning[_BADQACC].number)
+                and not self._warnings[_BADQACC])
 
     def ground_height(self, x):
         """Ground height (m) at horizontal position(s) x (m), as the contact law sees it."""
@@ -597,13 +606,16 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     # ------------------------------------------------------------------ gym API
 
     def _obs_parts(self) -> np.ndarray:
-        """The observation, not yet made finite."""
-        d = self.data
-        parts = [d.qpos[1:], d.qvel, d.act]
-        if self._cycle_time is not None:
-            angle = 2.0 * math.pi * self.gait_time / self._cycle_time
-            parts.append((math.sin(angle), math.cos(angle)))
-        return np.concatenate(parts)
+        """The observation, not yet made finite: [qpos[1:], qvel, act] and, with a
+        reference, the phase's (sin, cos); a new array."""
+        buf = self._obs_buffer
+        mujoco.mj_getState(self.model, self.data, self._state_view, _STATE_SIG)
+        if self._cycle_time is None:
+            return buf[1:NX].copy()
+        angle = 2.0 * math.pi * self.gait_time / self._cycle_time
+        buf[NX] = math.sin(angle)
+        buf[NX + 1] = math.cos(angle)
+        return buf[1:].copy()
 
     def _get_obs(self) -> np.ndarray:
         """The observation; NaN/inf entries (a diverged state) become 0/+-1e10."""
@@ -634,10 +646,13 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                 "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
                 "time": float(d.time), "phase": self.phase,
                 "activations": d.act.copy(), "finite": finite}
-        info.update(self.contact_outputs())
-        if self._stepped:                    # after a step: the friction it applied
-            for grf, *_, step_fx in self._contact_layout:
-                info[grf][0] = d.plugin_state[step_fx]
+        st = d.plugin_state
+        for grf, sl, height, i, step_fx in self._contact_layout:   # contact_outputs()
+            force = st[sl].copy()
+            if self._stepped:                # after a step: the friction it applied
+                force[0] = st[step_fx]
+            info[grf] = force
+            info[height] = float(st[i])
         return info
 
     def step(self, action):
