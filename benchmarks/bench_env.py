@@ -3,8 +3,11 @@
 Both environments come from ``gymnasium.make`` (with its default wrappers) and
 take random actions (``action_space.sample()``, seeded), resetting on
 termination or truncation; the sampling time is included, as for any agent.
-To be fair on a shared machine, they run interleaved in rounds (default 5
-rounds of 2,000 steps each: 10,000 steps per environment).  The default
+To be fair on a shared machine, they run interleaved in rounds (default 20
+rounds of 500 steps each: 10,000 steps per environment); besides the ratio of
+the total rates, the median of the per-round ratios (each of two runs a few
+tenths of a second apart) is printed, which a burst of other load in one round
+moves little.  The default
 CrutchGait-v0 steps the model's implicitfast at 1 ms (10 steps per 10 ms
 control step, the friction implicit through the contact plugin's helpers; see
 the simulation paragraph of crutchenv/env.py); further rows run FAST_PHYSICS
@@ -74,7 +77,7 @@ def raw_simulation_speed(n_control: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=10_000, help="steps per environment")
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    parser.add_argument("--rounds", type=int, default=20, help="interleaved rounds")
     args = parser.parse_args()
     per_round = max(1, args.steps // args.rounds)
 
@@ -110,8 +113,13 @@ def main() -> None:
     for label in (ENVS[0][0], ENVS[2][0], ENVS[3][0]):
         ratio = rate[label] / rate["Walker2d-v5"]
         verdict = "meets" if ratio >= TARGET else "misses"
+        rounds = sorted(w / c * n_round[label] / n_round["Walker2d-v5"]
+                        for w, c in zip(wall["Walker2d-v5"], wall[label]))
+        median = float(np.median(rounds))
         print(f"{label} / Walker2d-v5 steps/s = {ratio:.2f} ({verdict} the target "
-              f">= {TARGET:g})")
+              f">= {TARGET:g}); median of the {len(rounds)} round ratios {median:.2f} "
+              f"({'meets' if median >= TARGET else 'misses'}; rounds {rounds[0]:.2f}-"
+              f"{rounds[-1]:.2f})")
     for env in envs.values():
         env.close()
 
