@@ -197,8 +197,10 @@ def test_killed_sweep_resumes_without_redoing_cases(pool_run, tmp_path):
 
 
 def test_failed_case_is_recorded_and_the_chain_goes_on(tmp_path):
-    # 3.0 m/s has no gait within 600 iterations; 0.7 (~400) then starts from 0.6
-    spec = parse_spec({"output": str(tmp_path), "nodes": 24, "max_iter": 600,
+    # 3.0 m/s has no gait (within 600 iterations IPOPT reports it infeasible, in
+    # about 20 s; the 150 here end it in about 8 s); 0.7 then starts from 0.6
+    # (19 iterations; 0.6 takes 17 from the default path)
+    spec = parse_spec({"output": str(tmp_path), "nodes": 24, "max_iter": 150,
                        "max_slip": SMALL_SLIP,
                        "axes": {"speed": [0.6, 3.0, 0.7]}})
     result = run_sweep(spec, workers=1, printer=_quiet)
