@@ -177,7 +177,6 @@ class GaitController:
         self._last_time: float | None = None
         self._offset = 0.0
         self._support: float | None = None
-        self.clock_offset_history: list[float] = []
         self.last_feedforward: np.ndarray | None = None
 
     def _gait_clock(self, env_time: float, s: np.ndarray) -> float:
