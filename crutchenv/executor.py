@@ -178,21 +178,32 @@ def _deliver(i, get, results, on_result, on_error) -> None:
         on_result(i, results[i])
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 @contextlib.contextmanager
-def _sigterm_interrupts():
-    """SIGTERM raises KeyboardInterrupt (main thread only), so it stops the pool too."""
+def _deferred_interrupts():
+    """While a pool runs in the main thread, SIGINT (Ctrl-C) and SIGTERM set the
+    Event this yields instead of raising wherever the main thread happens to be;
+    the pool's loop raises KeyboardInterrupt when it sees it (within ``POLL_S``),
+    or the ``with`` block's end, if it came after the loop's last look.
+    Raised asynchronously, the interrupt could land inside concurrent.futures'
+    own locking (``wait`` takes every future's lock for a moment) and leave a
+    lock held, so that the pool's shutdown waited for ever.  Outside the main
+    thread no handler can be set: yields None."""
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield None
         return
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    interrupted = threading.Event()
+
+    def note(signum, frame):
+        interrupted.set()
+
+    old = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield
+        yield interrupted
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    if interrupted.is_set():        # after the loop's last look: not lost
+        raise KeyboardInterrupt
 
 
 def _drain(messages, on_message) -> None:
@@ -215,12 +226,14 @@ def _map_pool(fn, items, workers, on_result, on_error, on_message, initializer,
                                   initargs=(messages, initializer, initargs))
     results: list = [None] * len(items)
     try:
-        with _sigterm_interrupts():
+        with _deferred_interrupts() as interrupted:
             futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
             pending = set(futures)
             while pending:
                 finished, pending = cf.wait(pending, timeout=POLL_S,
                                             return_when=cf.FIRST_COMPLETED)
+                if interrupted is not None and interrupted.is_set():
+                    raise KeyboardInterrupt
                 _drain(messages, on_message)
                 for fut in sorted(finished, key=futures.get):
                     try:

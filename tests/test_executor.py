@@ -227,3 +227,21 @@ def test_battery_sweeps_and_multistart_share_this_executor():
                  if p != ROOT / "crutchenv" / "executor.py"
                  for w in _POOL_WORDS if w in p.read_text(encoding="utf-8")]
     assert not offenders, offenders
+
+
+def test_an_interrupt_while_a_pool_runs_is_raised_between_its_waits():
+    """Ctrl-C (or SIGTERM) during a pool map sets a flag instead of raising where
+    the main thread happens to be (it could be inside concurrent.futures' own
+    locking and leave a lock held); the map raises it at a safe point, at the
+    latest at the block's end, and the former handlers come back."""
+    from crutchenv.executor import _deferred_interrupts
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in before:
+        reached = False
+        with pytest.raises(KeyboardInterrupt):
+            with _deferred_interrupts() as interrupted:
+                os.kill(os.getpid(), sig)
+                time.sleep(0.05)                 # the handler runs: nothing raised here
+                reached = interrupted.is_set()
+        assert reached
+        assert {s: signal.getsignal(s) for s in before} == before
