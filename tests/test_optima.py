@@ -234,7 +234,7 @@ def test_coarse_start_multistart_refines_its_best_starts(tmp_path, monkeypatch):
 def test_cli_multistart_writes_the_table_beside_the_output(tmp_path):
     out = tmp_path / "ms.npz"
     result = subprocess.run([sys.executable, "-m", "crutchenv.cli", "optimize", "--starts", "2",
-                             "--nodes", "40", "--workers", "1", "--print-every", "0",
+                             "--nodes", "40", "--workers", "2", "--print-every", "0",
                              "-o", str(out)], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "best of" in result.stdout
