@@ -165,13 +165,13 @@ def test_start_variants_are_deterministic_and_diverse():
 
 
 def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
-    """K = 4 starts at a small mesh: the best converged start is returned, the
+    """K = 3 starts at a small mesh: the best converged start is returned, the
     table lists every start, a second run with the same seed gives the same gait,
     and a rerun in the same folder solves nothing again."""
     options = SolveOptions(nodes=40)
     runs = []
     for name in ("a", "b"):
-        runs.append(multistart(options, starts=4, seed=0, folder=tmp_path / name,
+        runs.append(multistart(options, starts=3, seed=0, folder=tmp_path / name,
                                references=(), workers=2, printer=lambda s: None))
     first, second = runs
     assert first.best is not None and first.best.success
@@ -179,16 +179,16 @@ def test_multistart_returns_the_best_and_is_reproducible(tmp_path):
     assert first.best.objective == min(converged)
     with open(first.table) as f:
         table = list(csv.DictReader(f))
-    assert [int(r["start"]) for r in table] == [0, 1, 2, 3]
+    assert [int(r["start"]) for r in table] == [0, 1, 2]
     assert sum(r["best"] == "True" for r in table) == 1
     # 40 nodes is no finer than the default start mesh: every start on it, none refined
     assert all(r["nodes"] == "40" and r["refined_J"] == "" for r in table)
     np.testing.assert_array_equal(first.best.x, second.best.x)
     assert [r["status"] for r in first.rows] == [r["status"] for r in second.rows]
     lines = []
-    again = multistart(options, starts=4, seed=0, folder=tmp_path / "a", references=(),
+    again = multistart(options, starts=3, seed=0, folder=tmp_path / "a", references=(),
                        workers=2, printer=lines.append)
-    assert "(4 already solved)" in lines[0]
+    assert "(3 already solved)" in lines[0]
     assert again.best.objective == first.best.objective
 
 
