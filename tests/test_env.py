@@ -211,6 +211,26 @@ def test_contact_outputs_match_plugin_outputs():
     assert ref["grf_foot"][1] > 100.0                  # it stands on its feet
 
 
+def test_observation_is_the_state_and_phase_and_a_new_array(reference):
+    """Every observation is [qpos[1:], qvel, act] and, with a reference, the
+    phase's (sin, cos), exactly; each is an array of its own (kept observations
+    do not change with later steps)."""
+    for env in (stand_env(), CrutchGaitEnv(reference=reference)):
+        obs, _ = env.reset(seed=1)
+        kept = []
+        for k in range(3):
+            d = env.data
+            expected = [d.qpos[1:], d.qvel, d.act]
+            if env.cycle_time is not None:
+                angle = 2.0 * math.pi * env.gait_time / env.cycle_time
+                expected.append([math.sin(angle), math.cos(angle)])
+            np.testing.assert_array_equal(obs, np.concatenate(expected))
+            kept.append((obs, obs.copy()))
+            obs = env.step(np.full(6, 0.1 * (k + 1)))[0]
+        assert all(np.array_equal(o, copy) for o, copy in kept)
+        assert len({id(o) for o, _ in kept}) == len(kept)
+
+
 def test_make_with_module_prefix_in_fresh_process():
     code = ("import gymnasium as gym; env = gym.make('crutchenv:CrutchGait-v0', "
             "reference='stand'); obs, info = env.reset(seed=0); "
