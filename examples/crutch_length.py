@@ -1,5 +1,5 @@
 """Crutch length: effort, crutch-stance fraction and peak crutch force against the
-crutch length, for low and high SCI at 0.6 m/s.
+crutch length, for low and high SCI at the shipped gaits' speed (0.5 m/s).
 
 Question: how much does the model's main assumption, the shoulder-to-tip length
 of the rigid arm+crutch segment (1.42 m by default), shape the predicted gait?
@@ -36,12 +36,12 @@ for case in cases:
     print(f"{case} SCI, 1.42 m, {nodes} nodes: {start.status}, J {start.objective:.4f}")
     if not start.success:
         raise SystemExit(f"the {case} reference did not re-solve on {nodes} nodes")
-    options = options.replace(max_iter=800, max_wall_time=60.0)   # per continuation step
+    options = options.replace(max_iter=800)   # per continuation step (iterations, not time)
     found = walk(optimizer, (1.42, start), lambda L: options.replace(crutch_length=float(L)),
                  lengths, "crutch length")
     curves[f"{case} SCI"] = (lengths, [gait_numbers(found[L]) for L in lengths])
 
 print(table(curves, "length"))
 feature_figure(curves, "crutch length, shoulder to tip (m)",
-               f"Crutch length at 0.6 m/s ({nodes} nodes; gaps: no gait found by continuation)",
+               f"Crutch length at {options.speed:g} m/s ({nodes} nodes; gaps: no gait found by continuation)",
                args.out / "crutch_length.png")

@@ -5,7 +5,7 @@ Question: which hip muscle's loss changes the low-SCI gait most, and how does th
 gait change on the way from a low-SCI (all hip muscles) towards a high-SCI body (no
 active hip force)?  A strength s scales a muscle's active force (its passive force
 stays; ``crutchenv.load_model(hip_strength=...)``).  Method: from the shipped
-low-SCI gait at 0.6 m/s, re-solved on the study's mesh, warm-started continuation
+low-SCI gait (0.5 m/s), re-solved on the study's mesh, warm-started continuation
 down in strength, each level from its converged neighbour (a failed step halved
 twice, then the curve stops: a missing point means no gait was found this way).
 
@@ -38,7 +38,7 @@ def strength_vector(group: str, s: float):
 
 optimizer = quiet_optimizer()
 reference, options = base_options("low", nodes)
-options = options.replace(max_iter=800, max_wall_time=60.0)     # per continuation step
+options = options.replace(max_iter=800)     # per continuation step (iterations, not time)
 start = optimizer.solve(options, guess=reference)
 print(f"low SCI, full strength, {nodes} nodes: {start.status}, J {start.objective:.4f}")
 if not start.success:
@@ -53,5 +53,5 @@ for group in groups:
 
 print(table(curves, "strength"))
 feature_figure(curves, "hip strength (fraction of active force)",
-               f"Partial hip weakness, low-SCI body at 0.6 m/s ({nodes} nodes; each curve "
+               f"Partial hip weakness, low-SCI body at {options.speed:g} m/s ({nodes} nodes; each curve "
                f"weakens one muscle, 'all' all four)", args.out / "partial_injury.png")
