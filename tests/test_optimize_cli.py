@@ -117,6 +117,19 @@ def test_optimize_help():
         assert text in proc.stdout
 
 
+def test_help_constants_agree_with_the_library():
+    """The defaults and speed ranges that the optimize command repeats (so that
+    --help imports nothing heavy) are the library's."""
+    from crutchenv.commands import optimize_cmd
+    from crutchenv.references import REFERENCE_SPEED
+    from optimize.paths import KNOWN_RANGES
+    from optimize.solve import SolveOptions
+    defaults = SolveOptions()
+    assert optimize_cmd.SLIDE_DEFAULT == defaults.max_slide
+    assert optimize_cmd.REFERENCE_SPEED == defaults.speed == REFERENCE_SPEED
+    assert optimize_cmd.KNOWN_RANGES == KNOWN_RANGES
+
+
 def test_export(low_solution_40_file, tmp_path):
     """export writes .csv and .sto from a saved solution; an unknown format exits 2."""
     proc = crutchgait("export", low_solution_40_file, "a.csv", "b.sto", "c.mot", cwd=tmp_path)

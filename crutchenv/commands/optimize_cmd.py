@@ -2,11 +2,11 @@
 
 Without --guess, every case follows the default path (optimize/paths.py): a
 warm start from the shipped reference gait nearest in hip strength (low or
-high SCI, both at 0.6 m/s), then continuation in hip strength and speed.
+high SCI, both at 0.5 m/s), then continuation in hip strength and speed.
 --cold solves from the key-pose guess instead (a feasibility stage, then the
-cost; both reference cases converge so at 0.6 m/s).  Known speed ranges
-(default body): low SCI 0.3-1.08 m/s, high SCI 0.25-0.66 m/s; a request outside
-them is refused (exit 2) unless --outside-range is given.
+cost; both reference cases converge so at 0.5 m/s on 40 nodes).  A reference
+case asked for outside its known speed range (see --outside-range) is refused
+(exit 2) unless --outside-range is given.
 
 The cycle starts at crutch strike and has four phases (double support, crutch
 stance, double support, foot stance; `--phases paper` for the publication's two).
@@ -29,10 +29,13 @@ from pathlib import Path
 
 from .body_args import add_body_arguments, body_from_args
 
-# Defaults of optimize.solve.SolveOptions, repeated so that --help imports nothing
-# heavy (a test checks they agree): the planted-contact bound (m) and the speed (m/s).
+# Defaults of optimize.solve.SolveOptions and the speed ranges of optimize.paths,
+# repeated so that --help imports nothing heavy (tests/test_optimize_cli.py checks
+# that they agree): the planted-contact bound (m), the speed and the known speed
+# ranges of the reference cases (m/s).
 SLIDE_DEFAULT = 0.005
 REFERENCE_SPEED = 0.5
+KNOWN_RANGES = {"low": (0.1, 1.22), "high": (0.22, 0.59)}
 
 
 def _slip(text: str):
@@ -101,7 +104,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "'crutchgait[dask]')")
     s.add_argument("--outside-range", action="store_true",
                    help="try a reference case (low or high SCI, default body) even at a speed "
-                        "outside the range where a gait is known (README table)")
+                        "outside the range where a gait is known (planted contacts: " + ", ".join(
+                            f"{case} SCI {lo:g}-{hi:g} m/s" for case, (lo, hi) in
+                            KNOWN_RANGES.items()) + "; README table)")
     s.add_argument("--tol", type=float, default=1e-6, help="IPOPT tolerance (default 1e-6)")
     s.add_argument("--max-iter", type=int, default=3000, help="IPOPT iterations per stage")
     s.add_argument("--print-every", type=int, default=25, metavar="K",
