@@ -34,11 +34,13 @@ with a report (a JSON-able dict) of:
 both; :func:`verdict` says in one line which check a gait passed.
 
 Why the one-cycle drift is not checked by default.  Slow swing-through gaits
-are strongly open-loop unstable: the 100-node low-SCI gait at 0.6 m/s
-(solutions/low.npz) has per-interval errors below 0.5 mm, MuJoCo and the
-CasADi RK4 integration agree to 1e-12 m, yet its open-loop replay is 8 mm off
-after 0.2 s and falls after 1.5 s; 200 trapezoidal or 100 Hermite-Simpson
-nodes drift as much.  The one-cycle deviation measures the gait's instability
+are strongly open-loop unstable: the shipped 100-node low-SCI gait (0.5 m/s,
+crutchenv/data/low.npz) has per-interval errors of 0.6 mm / 0.14 deg, and MuJoCo
+and the CasADi RK4 integration agree to 5e-3 mm over its 3 s replay, yet the
+replay deviates up to 164 mm / 35 deg over its first cycle and falls at 3.0 s
+(its linearized cycle map grows errors about 1500-fold; README, "Replaying and
+validating"); on the former gaits 200 trapezoidal or 100 Hermite-Simpson nodes
+drifted as much.  The one-cycle deviation measures the gait's instability
 more than the agreement of the two worlds, so the default pass criteria are
 the agreement checks (:data:`DEFAULT_TOLERANCES`): dynamics residual, MuJoCo
 vs CasADi integration, one-interval errors and a converged solution; give

@@ -22,7 +22,7 @@ def rng():
 
 @pytest.fixture(scope="session")
 def low_solution_40():
-    """ONE cold low-SCI solve (0.6 m/s, 40 trapezoidal nodes, default key-pose
+    """ONE cold low-SCI solve (0.5 m/s, the default, 40 trapezoidal nodes, default key-pose
     guess, feasibility then effort stage; ~7 s), shared by the test modules.
 
     At the default options: planted contacts (``max_slide``; on so coarse a

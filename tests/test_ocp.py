@@ -244,7 +244,7 @@ def trap_and_hs_80(low_solution_40):
 # --------------------------------------------------------------------------- tests
 
 def test_low_sci_converges_cold(low_solution_40):
-    """Low SCI, 0.6 m/s, 40 nodes from the key-pose guess: two stages, converged,
+    """Low SCI, 0.5 m/s, 40 nodes from the key-pose guess: two stages, converged,
     and every constraint re-checked from the arrays."""
     sol = low_solution_40
     figures = check_solution(sol)
