@@ -1,6 +1,6 @@
 """Benchmark: solve times of the predictive gait problem (IPOPT + MUMPS), issue 13's rows.
 
-Rows (100 trapezoidal nodes, 0.6 m/s unless said; the shipped gaits keep their
+Rows (100 trapezoidal nodes, 0.5 m/s (the default) unless said; the shipped gaits keep their
 primal-dual points):
 
 1. re-solve of each shipped gait at its own settings: ``first`` includes the

@@ -10,7 +10,7 @@ Times (best of ``--repeat``, wall and CPU) for a 100-node solution:
   falls in the first cycle stops there).
 
 It prints the replay's drift too.  Without a file it solves the reference case
-first (low SCI, 0.6 m/s, 100 nodes; its time is printed separately).
+first (low SCI, 0.5 m/s (the default), 100 nodes; its time is printed separately).
 
     python benchmarks/bench_validate.py [solutions/low.npz] [--repeat 3]
 """
