@@ -562,7 +562,7 @@ class ModelFunctions:
         act, pas = self._actuator_exprs[1], self._joint_passive_exprs
         return self._function("joint_moments", [self._x],
                               [ca.vertcat(act[hip], act[sh], pas[hip], pas[sh])],
-                                ["x"], ["moments"])
+                              ["x"], ["moments"])
 
     @cached_property
     def com(self) -> ca.Function:
