@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -113,20 +114,50 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
         raise ValueError(f"cycles must be a whole number >= 1, got {cycles!r}")
     cycles = int(cycles)
     t_start = time.perf_counter()
-    physics = dict(physics or {})
     env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
-                        **physics)
+                        **dict(physics or {}))
     ctrl = _controller_for(solution, env.dt, gain_scale, controller, cache_dir)
-    T, stride = float(solution.cycle_time), float(solution.stride_length)
+    walk = _walk(env, ctrl, cycles, float(solution.cycle_time))
+    env.close()
+    result = _summary(walk, cycles, float(solution.cycle_time),
+                      float(solution.stride_length), env.dt, ctrl.gain_scale)
+    g = ctrl.gains
+    result.update({
+        "physics": {"timestep": float(env.model.opt.timestep),
+                    "integrator": _integrator_name(env.model)},
+        "controller": {"compute_s": float(g.compute_time),
+                       "open_loop_rho": float(g.open_loop_rho),
+                       "closed_loop_rho": float(g.closed_loop_rho), "knots": len(g.t)},
+        "wall_s": time.perf_counter() - t_start,
+    })
+    return result
+
+
+@dataclass
+class _Walk:
+    """What a walk recorded after each control step (rows: the steps taken)."""
+
+    dev: np.ndarray        # (n, 5) qpos minus the reference at the environment's gait time
+    orbit: np.ndarray      # (n, 4) root_z and the angles minus the reference at the controller's
+    offsets: np.ndarray    # (n,) the controller's clock correction (s)
+    ff: np.ndarray         # (n, 6) feedforward part of the excitations
+    fb: np.ndarray         # (n, 6) feedback part (sent minus feedforward)
+    sat: np.ndarray        # (n, 6) at a bound where the feedforward part is not
+    terminated: bool       # the environment ended the walk (a fall)
+    info: dict             # the last step's info
+    end_time: float        # the environment's gait time at the end (s)
+    x_last_cycle_start: float | None    # root_x where the last cycle began (m)
+
+
+def _walk(env, ctrl, cycles: int, T: float) -> _Walk:
+    """Step ``env`` under ``ctrl`` from a noiseless reset for ``cycles`` cycles
+    of ``T`` s, or until it terminates."""
     n_steps = int(math.ceil(cycles * T / env.dt - 1e-9))
     steps_per_cycle = T / env.dt
     ctrl.reset()
     env.reset(seed=0)
-    dev = np.zeros((n_steps, 5))
-    orbit = np.zeros((n_steps, 4))        # root_z and the angles at the controller's clock
-    offsets = np.zeros(n_steps)
-    ff = np.zeros((n_steps, 6))
-    fb = np.zeros((n_steps, 6))
+    dev, orbit, offsets = np.zeros((n_steps, 5)), np.zeros((n_steps, 4)), np.zeros(n_steps)
+    ff, fb = np.zeros((n_steps, 6)), np.zeros((n_steps, 6))
     sat = np.zeros((n_steps, 6), dtype=bool)
     terminated, info, done = False, {}, 0
     x_last_cycle_start = None
@@ -137,48 +168,28 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
         sat[i] = ((u <= 0.0) | (u >= 1.0)) & (u != u_ff)
         _, _, terminated, _, info = env.step(u)
         done = i + 1
-        ref = env.reference_state(env.gait_time)
-        dev[i] = env.data.qpos - ref[QPOS]
+        dev[i] = env.data.qpos - env.reference_state(env.gait_time)[QPOS]
         offsets[i] = ctrl.clock_offset
-        ref = env.reference_state(env.gait_time + offsets[i])
-        orbit[i] = (env.data.qpos - ref[QPOS])[1:]
+        orbit[i] = (env.data.qpos - env.reference_state(env.gait_time + offsets[i])[QPOS])[1:]
         if x_last_cycle_start is None and done >= (cycles - 1) * steps_per_cycle:
             x_last_cycle_start = info["x_position"]
         if terminated:
             break
-    env.close()
-    dev, ff, fb, sat = dev[:done], ff[:done], fb[:done], sat[:done]
-    orbit, offsets = orbit[:done], offsets[:done]
-    mm = np.abs(dev[:, _TRANSLATIONS]) * 1000.0
-    deg = np.degrees(np.abs(dev[:, _ANGLES]))
-    t_end = float(env.gait_time)
-    walked = min(float(cycles), t_end / T) if terminated else float(cycles)
-    progress = (None if x_last_cycle_start is None or terminated
-                else float(info["x_position"] - x_last_cycle_start))
-    stalled = not terminated and (progress is None or progress < 0.5 * stride)
-    passed = not terminated and not stalled
-    per_cycle = []
-    cycle_of = (np.arange(done) + 1) * env.dt / T
-    for c in range(int(math.ceil(walked - 1e-9))):
-        sel = (cycle_of > c) & (cycle_of <= c + 1 + 1e-9)
-        if sel.any():
-            per_cycle.append({"cycle": c + 1, "max_mm": float(mm[sel].max()),
-                              "max_deg": float(deg[sel].max())})
-    rms_ff = float(np.sqrt(np.mean(ff ** 2)))
-    if terminated:
-        finite = bool(info.get("finite", True))
-        reason = (f"FALLS at cycle {walked:.2f} of {cycles}"
-                  + ("" if finite else " (the simulation diverged)"))
-    elif stalled:
-        reason = (f"stalls: the hip advanced {progress or 0.0:.3f} m over the last cycle, "
-                  f"less than half the stride {stride:.3f} m")
-    else:
-        reason = f"walks {cycles} of {cycles} cycles"
-    if ctrl.gain_scale == 0:
-        reason += " (gain scale 0: feedforward only)"
-    elif ctrl.gain_scale != 1:
-        reason += f" (gain scale {ctrl.gain_scale:g})"
-    g = ctrl.gains
+    return _Walk(dev[:done], orbit[:done], offsets[:done], ff[:done], fb[:done], sat[:done],
+                 bool(terminated), info, float(env.gait_time), x_last_cycle_start)
+
+
+def _summary(walk: _Walk, cycles: int, T: float, stride: float, dt: float,
+             gain_scale: float) -> dict:
+    """The result's figures and verdict (the keys of the module docstring)."""
+    mm = np.abs(walk.dev[:, _TRANSLATIONS]) * 1000.0
+    deg = np.degrees(np.abs(walk.dev[:, _ANGLES]))
+    fell = walk.terminated
+    walked = min(float(cycles), walk.end_time / T) if fell else float(cycles)
+    progress = (None if walk.x_last_cycle_start is None or fell
+                else float(walk.info["x_position"] - walk.x_last_cycle_start))
+    stalled = not fell and (progress is None or progress < 0.5 * stride)
+    rms_ff = float(np.sqrt(np.mean(walk.ff ** 2)))
     return {
         "closed_loop_cycles": walked,
         "closed_loop_cycles_asked": cycles,
@@ -190,27 +201,54 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
             name: float(v) for name, v in zip(
                 ("root_x_mm", "root_z_mm", "trunk_deg", "hip_deg", "shoulder_deg"),
                 np.concatenate([mm.max(axis=0), deg.max(axis=0)]))},
-        "closed_loop_orbit_max_mm": float(np.abs(orbit[:, 0]).max() * 1000.0),
-        "closed_loop_orbit_max_deg": float(np.degrees(np.abs(orbit[:, 1:]).max())),
-        "closed_loop_clock_offset_s": {"final": float(offsets[-1]),
-                                       "min": float(offsets.min()),
-                                       "max": float(offsets.max())},
-        "feedback_share": float(np.sqrt(np.mean(fb ** 2))) / rms_ff if rms_ff > 0 else None,
-        "closed_loop_saturated_fraction": float(sat.mean()),
-        "closed_loop_per_cycle": per_cycle,
-        "fell": bool(terminated),
-        "closed_loop_fall_time_s": t_end if terminated else None,
+        "closed_loop_orbit_max_mm": float(np.abs(walk.orbit[:, 0]).max() * 1000.0),
+        "closed_loop_orbit_max_deg": float(np.degrees(np.abs(walk.orbit[:, 1:]).max())),
+        "closed_loop_clock_offset_s": {"final": float(walk.offsets[-1]),
+                                       "min": float(walk.offsets.min()),
+                                       "max": float(walk.offsets.max())},
+        "feedback_share": (float(np.sqrt(np.mean(walk.fb ** 2))) / rms_ff if rms_ff > 0
+                           else None),
+        "closed_loop_saturated_fraction": float(walk.sat.mean()),
+        "closed_loop_per_cycle": _per_cycle(mm, deg, dt, T, walked),
+        "fell": fell,
+        "closed_loop_fall_time_s": walk.end_time if fell else None,
         "last_cycle_progress_m": progress,
-        "passed": bool(passed),
-        "reason": reason,
-        "gain_scale": float(ctrl.gain_scale),
-        "physics": {"timestep": float(env.model.opt.timestep),
-                    "integrator": _integrator_name(env.model)},
-        "controller": {"compute_s": float(g.compute_time),
-                       "open_loop_rho": float(g.open_loop_rho),
-                       "closed_loop_rho": float(g.closed_loop_rho), "knots": len(g.t)},
-        "wall_s": time.perf_counter() - t_start,
+        "passed": not fell and not stalled,
+        "reason": _reason(walk, cycles, walked, progress, stalled, stride, gain_scale),
+        "gain_scale": float(gain_scale),
     }
+
+
+def _per_cycle(mm: np.ndarray, deg: np.ndarray, dt: float, T: float,
+               walked: float) -> list[dict]:
+    """The largest deviation (mm, deg) in each cycle walked, from samples every ``dt`` s."""
+    per_cycle = []
+    cycle_of = (np.arange(len(mm)) + 1) * dt / T
+    for c in range(int(math.ceil(walked - 1e-9))):
+        sel = (cycle_of > c) & (cycle_of <= c + 1 + 1e-9)
+        if sel.any():
+            per_cycle.append({"cycle": c + 1, "max_mm": float(mm[sel].max()),
+                              "max_deg": float(deg[sel].max())})
+    return per_cycle
+
+
+def _reason(walk: _Walk, cycles: int, walked: float, progress: float | None,
+            stalled: bool, stride: float, gain_scale: float) -> str:
+    """The verdict's phrase: walks, FALLS (diverged or not) or stalls, and the gain scale."""
+    if walk.terminated:
+        finite = bool(walk.info.get("finite", True))
+        reason = (f"FALLS at cycle {walked:.2f} of {cycles}"
+                  + ("" if finite else " (the simulation diverged)"))
+    elif stalled:
+        reason = (f"stalls: the hip advanced {progress or 0.0:.3f} m over the last cycle, "
+                  f"less than half the stride {stride:.3f} m")
+    else:
+        reason = f"walks {cycles} of {cycles} cycles"
+    if gain_scale == 0:
+        reason += " (gain scale 0: feedforward only)"
+    elif gain_scale != 1:
+        reason += f" (gain scale {gain_scale:g})"
+    return reason
 
 
 def _integrator_name(m) -> str:
