@@ -686,6 +686,109 @@ def _fingerprint(reference: Solution, m: mujoco.MjModel, settings: dict) -> str:
     return h.hexdigest()[:20]
 
 
+def _settings(reference: Solution, m: mujoco.MjModel, dt, state_scale, control_scale,
+              height_scale, clearance, cocontraction, substeps, clearance_iterations,
+              projection_iterations) -> dict:
+    """:func:`compute_gains`' settings, checked and made JSON-able (they key the
+    cache): scales and clearance broadcast to their sizes, and the model's
+    physics where the nominal depends on it (``projection_iterations`` > 0)."""
+    dt = float(dt)
+    if not (math.isfinite(dt) and 0 < dt < reference.cycle_time / 4):
+        raise ValueError(f"dt must be a control period > 0 s and well below the cycle "
+                         f"time {reference.cycle_time:.3f} s, got {dt!r}")
+    qs = np.broadcast_to(np.asarray(state_scale, dtype=float), (NS,)).copy()
+    rs = np.broadcast_to(np.asarray(control_scale, dtype=float), (NU,)).copy()
+    cl = np.broadcast_to(np.asarray(clearance, dtype=float), (2,)).copy()
+    if not (np.all(qs > 0) and np.all(rs > 0) and height_scale > 0 and np.all(cl >= 0)):
+        raise ValueError("state_scale, control_scale and height_scale must be > 0 and "
+                         "clearance >= 0")
+    settings = {"dt": dt, "state_scale": qs.tolist(), "control_scale": rs.tolist(),
+                "height_scale": float(height_scale), "clearance": cl.tolist(),
+                "cocontraction": float(cocontraction),
+                "substeps": max(1, int(substeps)),
+                "clearance_iterations": int(clearance_iterations),
+                "projection_iterations": int(projection_iterations), "version": 7}
+    if projection_iterations > 0:      # the nominal then depends on the model's physics
+        settings["physics"] = {"timestep": float(m.opt.timestep),
+                               "integrator": int(m.opt.integrator)}
+    return settings
+
+
+def _sampled_nominal(reference: Solution, dyn: _Dynamics, t: np.ndarray, dt: float,
+                     substeps: int, cocontraction: float):
+    """The nominal at the knots ``t`` and at ``substeps`` midpoints per control
+    step: (s_ref (n, NS), u_ff (n, NU), s_sub and sdot_sub (n, substeps, NS)).
+    The excitations are the reference's at mid-step; with ``cocontraction`` > 0
+    raised to it (balanced by the antagonists), and the activations moved to
+    the periodic ones that follow them."""
+    T, n = float(reference.cycle_time), len(t)
+    s_ref = interp(reference.t, reference.x, t)[:, 1:]
+    u_ff = np.clip(interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
+    h = dt / substeps
+    t_sub = ((t[:, None] + (np.arange(substeps) + 0.5) * h) % T).ravel()
+    s_sub = interp(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
+    sdot_sub = slope(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
+    if cocontraction > 0:
+        u_ff = u_ff + _cocontraction(dyn, s_ref, u_ff, cocontraction)
+        acts = slice(NQ - 1 + NV, NS)
+        da = _periodic_activation(dyn, s_ref, u_ff, dt) - s_ref[:, acts]
+        s_ref[:, acts] += da
+        da_next = np.roll(da, -1, axis=0)
+        frac = ((np.arange(substeps) + 0.5) / substeps)[None, :, None]
+        s_sub[:, :, acts] += (1.0 - frac) * da[:, None, :] + frac * da_next[:, None, :]
+        sdot_sub[:, :, acts] += ((da_next - da) / (T / n))[:, None, :]
+    return s_ref, u_ff, s_sub, sdot_sub
+
+
+def _linearize_cycle(m: mujoco.MjModel, dyn: _Dynamics, s_sub: np.ndarray,
+                     sdot_sub: np.ndarray, u_ff: np.ndarray, h: float):
+    """:func:`linearize_step` at every control step: A (n, NS, NS), B (n, NS, NU), c (n, NS)."""
+    n = len(u_ff)
+    A, B, c = np.empty((n, NS, NS)), np.empty((n, NS, NU)), np.empty((n, NS))
+    for k in range(n):
+        A[k], B[k], c[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
+    return A, B, c
+
+
+def _clearance_design(A, B, c, Q0, R, u_ff, swing, H, C, H_target, weight: float,
+                      clearance_iterations: int, tol: float, max_sweeps: int):
+    """The periodic LQR, re-weighted for swing clearance (step 4 of the module
+    docstring): the swing heights' weight starts at ``weight`` (1/m^2) and
+    triples at the knots still short of half their target, for up to
+    ``clearance_iterations`` passes; a pass that saturates the excitations more
+    is dropped, and an orbit far from the reference keeps the plain design.
+    Returns (K, k_ff, S, sweeps, heights, passes, stop, unmet_demand)."""
+    W = np.where(swing, weight, 0.0)
+    passes, stop = 1, "clearance reached"
+    last, last_unmet = None, None          # the previous pass's design (set by pass 1)
+    for it in range(1, clearance_iterations + 2):
+        Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
+        K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
+        E, _, unmet = _bounded_orbit(A, B, c, K, k_ff, S, u_ff)
+        heights = H + np.einsum("kjs,ks->kj", C, E)
+        short = swing & (heights < 0.5 * H_target)
+        if it == 1:
+            first, first_unmet = (K, k_ff, S, sweeps, heights), unmet
+        if not np.all(np.abs(E[:, :NQ - 1]) < 0.5):
+            # the bounded linear loop does not settle on an orbit near the
+            # reference (the excitations saturate): weighing clearance more
+            # would not help; keep the plain design
+            return (*first, 1, "orbit far from the reference", first_unmet)
+        if it > 1 and unmet > UNMET_GROWTH * last_unmet + UNMET_SLACK:
+            # the re-weighting is bought with saturation: the bounds cut off more
+            # of the LQR's excitations than before (the actuators that could lift
+            # the contact are at their bounds there), and the design it gives is
+            # more aggressive but not clearer; keep the previous pass
+            return (*last, passes, "saturation grew", last_unmet)
+        last, last_unmet, passes = (K, k_ff, S, sweeps, heights), unmet, it
+        if not short.any() or it > clearance_iterations:
+            if short.any():
+                stop = "iterations used up"
+            break
+        W[short] *= 3.0      # penalty continuation: weigh the short knots more
+    return (*last, passes, stop, last_unmet)
+
+
 def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: float = 0.01,
                   state_scale=DEFAULT_STATE_SCALE, control_scale=DEFAULT_CONTROL_SCALE,
                   height_scale: float = DEFAULT_HEIGHT_SCALE, clearance=DEFAULT_CLEARANCE,
@@ -723,25 +826,11 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     """
     if m is None:
         m = _model.load_model(reference.body)
-    dt = float(dt)
-    if not (math.isfinite(dt) and 0 < dt < reference.cycle_time / 4):
-        raise ValueError(f"dt must be a control period > 0 s and well below the cycle "
-                         f"time {reference.cycle_time:.3f} s, got {dt!r}")
-    qs = np.broadcast_to(np.asarray(state_scale, dtype=float), (NS,)).copy()
-    rs = np.broadcast_to(np.asarray(control_scale, dtype=float), (NU,)).copy()
-    cl = np.broadcast_to(np.asarray(clearance, dtype=float), (2,)).copy()
-    if not (np.all(qs > 0) and np.all(rs > 0) and height_scale > 0 and np.all(cl >= 0)):
-        raise ValueError("state_scale, control_scale and height_scale must be > 0 and "
-                         "clearance >= 0")
-    substeps = max(1, int(substeps))
-    settings = {"dt": dt, "state_scale": qs.tolist(), "control_scale": rs.tolist(),
-                "height_scale": float(height_scale), "clearance": cl.tolist(),
-                "cocontraction": float(cocontraction),
-                "substeps": substeps, "clearance_iterations": int(clearance_iterations),
-                "projection_iterations": int(projection_iterations), "version": 7}
-    if projection_iterations > 0:      # the nominal then depends on the model's physics
-        settings["physics"] = {"timestep": float(m.opt.timestep),
-                               "integrator": int(m.opt.integrator)}
+    settings = _settings(reference, m, dt, state_scale, control_scale, height_scale,
+                         clearance, cocontraction, substeps, clearance_iterations,
+                         projection_iterations)
+    dt, substeps = settings["dt"], settings["substeps"]
+    qs, rs = np.array(settings["state_scale"]), np.array(settings["control_scale"])
     key = _fingerprint(reference, m, settings)
     if key in _CACHE:
         return _CACHE[key]
@@ -755,23 +844,9 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
     T = float(reference.cycle_time)
     n = int(round(T / dt))
     t = np.arange(n) * (T / n)
-    s_ref = interp(reference.t, reference.x, t)[:, 1:]
-    u_ff = np.clip(interp(reference.t, reference.u, (t + 0.5 * dt) % T), 0.0, 1.0)
-    h = dt / substeps
-    t_sub = ((t[:, None] + (np.arange(substeps) + 0.5) * h) % T).ravel()
-    s_sub = interp(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
-    sdot_sub = slope(reference.t, reference.x, t_sub)[:, 1:].reshape(n, substeps, NS)
     dyn = _Dynamics(m)
-    if cocontraction > 0:
-        # the nominal: co-contracted excitations, the activations that follow them
-        u_ff = u_ff + _cocontraction(dyn, s_ref, u_ff, float(cocontraction))
-        acts = slice(NQ - 1 + NV, NS)
-        da = _periodic_activation(dyn, s_ref, u_ff, dt) - s_ref[:, acts]
-        s_ref[:, acts] += da
-        da_next = np.roll(da, -1, axis=0)
-        frac = ((np.arange(substeps) + 0.5) / substeps)[None, :, None]
-        s_sub[:, :, acts] += (1.0 - frac) * da[:, None, :] + frac * da_next[:, None, :]
-        sdot_sub[:, :, acts] += ((da_next - da) / (T / n))[:, None, :]
+    s_ref, u_ff, s_sub, sdot_sub = _sampled_nominal(reference, dyn, t, dt, substeps,
+                                                    float(cocontraction))
     Q0 = np.diag(1.0 / qs ** 2)
     R = np.diag(1.0 / rs ** 2)
     projection = {}
@@ -779,46 +854,15 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
         s_ref, u_ff, defect, s_sub, sdot_sub, projection = _project_nominal(
             m, dyn, s_ref, u_ff, dt, substeps, Q0, R, int(projection_iterations),
             PROJECTION_TOL, qs)
-    A = np.empty((n, NS, NS))
-    B = np.empty((n, NS, NU))
-    c = np.empty((n, NS))
-    for k in range(n):
-        A[k], B[k], c[k] = linearize_step(m, s_sub[k], sdot_sub[k], u_ff[k], h, dyn)
+    A, B, c = _linearize_cycle(m, dyn, s_sub, sdot_sub, u_ff, dt / substeps)
     if projection_iterations > 0:
         c = defect        # along the stepped nominal f = ds/dt; what is left are its joins
-    swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref, cl)
-    W = np.where(swing, 1.0 / height_scale ** 2, 0.0)
-    passes, stop = 1, "clearance reached"
-    last, last_unmet = None, None          # the previous pass's design (set by pass 1)
-    for it in range(1, clearance_iterations + 2):
-        Qs, q = _stage_costs(Q0, swing, H, C, H_target, W)
-        K, k_ff, S, sweeps = _periodic_riccati(A, B, c, Qs, q, R, tol, max_sweeps)
-        E, _, unmet = _bounded_orbit(A, B, c, K, k_ff, S, u_ff)
-        heights = H + np.einsum("kjs,ks->kj", C, E)
-        short = swing & (heights < 0.5 * H_target)
-        if it == 1:
-            first, first_unmet = (K, k_ff, S, sweeps, heights), unmet
-        if not np.all(np.abs(E[:, :NQ - 1]) < 0.5):
-            # the bounded linear loop does not settle on an orbit near the
-            # reference (the excitations saturate): weighing clearance more
-            # would not help; keep the plain design
-            K, k_ff, S, sweeps, heights = first
-            passes, stop, last_unmet = 1, "orbit far from the reference", first_unmet
-            break
-        if it > 1 and unmet > UNMET_GROWTH * last_unmet + UNMET_SLACK:
-            # the re-weighting is bought with saturation: the bounds cut off more
-            # of the LQR's excitations than before (the actuators that could lift
-            # the contact are at their bounds there), and the design it gives is
-            # more aggressive but not clearer; keep the previous pass
-            K, k_ff, S, sweeps, heights = last
-            stop = "saturation grew"
-            break
-        last, last_unmet, passes = (K, k_ff, S, sweeps, heights), unmet, it
-        if not short.any() or it > clearance_iterations:
-            if short.any():
-                stop = "iterations used up"
-            break
-        W[short] *= 3.0      # penalty continuation: weigh the short knots more
+    swing, H, C, H_target = _swing_geometry(reference, t, dyn, s_ref,
+                                            np.array(settings["clearance"]))
+    design = _clearance_design(A, B, c, Q0, R, u_ff, swing, H, C, H_target,
+                               1.0 / height_scale ** 2, int(clearance_iterations), tol,
+                               max_sweeps)
+    K, k_ff, S, sweeps, heights, passes, stop, unmet = design
     rho_open, rho_closed = _monodromy_rho(A, B, K)
     orbit_heights = np.where(swing, heights, np.nan)
     gains = Gains(t=t, period=T, dt=dt, K=K, k_ff=k_ff, S=S, s_ref=s_ref, u_ff=u_ff,
@@ -826,7 +870,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
                   open_loop_rho=rho_open, sweeps=sweeps,
                   compute_time=time.perf_counter() - t_start, key=key,
                   info=dict(settings, knots=n, clearance_passes=passes,
-                            clearance_stop=stop, unmet_demand=float(last_unmet),
+                            clearance_stop=stop, unmet_demand=float(unmet),
                             **projection,
                             min_swing_height=[float(np.nanmin(orbit_heights[:, j]))
                                               if swing[:, j].any() else None
