@@ -207,7 +207,7 @@ from gymnasium.spaces import Box
 from . import model as _model
 from . import references as _references
 from .perturb import Push, ground_height, resolve_push
-from .registration import ENV_ID, MAX_EPISODE_STEPS, register_envs
+from .registration import ENV_ID, register_envs
 from .body import Body
 from .solution import Solution, SolutionError
 from .state import ACT, NA, NQ, NV, NX, QPOS, QVEL, get_state, set_state

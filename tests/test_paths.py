@@ -125,9 +125,10 @@ def test_weak_strength_walks_up_from_the_high_reference(optimizer):
 @pytest.mark.slow
 def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
     """From the low-SCI reference alone, down the whole strength ladder to 0 at
-    0.6 m/s.  At the reference mesh of 100 nodes (about 65-80 s, one built problem
-    serving every strength above 0): at 40 nodes it takes about 7 minutes of halved steps,
-    at 60 it stalls at 0.036 (the upward ladder from high converges quickly, test
+    the reference speed (0.5 m/s).  At the reference mesh of 100 nodes (about
+    65-80 s, one built problem serving every strength above 0); smaller meshes
+    were measured slower (at 40 nodes about 7 minutes of halved steps; at 60 it
+    stalled at 0.036).  The upward ladder from high converges quickly (test
     above)."""
     solution = solve_default(SolveOptions(Body(sci="high"), nodes=100), optimizer=optimizer,
                              references=("low",))

@@ -41,7 +41,7 @@ def optimizer():
 
 @pytest.fixture(scope="session")
 def gait(optimizer) -> Solution:
-    """Low SCI, 0.6 m/s, 40 trapezoidal intervals, solved cold."""
+    """Low SCI, 0.5 m/s (the default speed), 40 trapezoidal intervals, solved cold."""
     sol = optimizer.solve(SolveOptions(nodes=40, max_slip=SMALL_SLIP))
     assert sol.success, sol.status
     return sol
