@@ -515,25 +515,41 @@ def _fmt(v, spec="{:.3g}") -> str:
 
 def format_report(report: dict) -> str:
     """A printable table of a :func:`validate` report."""
-    sol = report["solution"]
-    lines = [f"validation of {sol.get('source') or 'solution'}: {sol['nodes']} nodes, "
-             f"{sol['method']}, sci={sol.get('sci')}, speed={sol.get('speed')} m/s, "
-             f"cycle {sol['cycle_time_s']:.3f} s, solver {sol['status']}",
-             f"replay: MuJoCo RK4, dt <= {report['dt']:g} s, {report['cycles']} cycle(s)", ""]
-    blocks = report["dynamics_residual_per_block"]
-    lines.append(f"dynamics residual (CasADi xdot vs MuJoCo, relative)  "
-                 f"{report['dynamics_residual']:.2e}  (qvel {blocks['qvel']:.1e}, qacc "
-                 f"{blocks['qacc']:.1e}, act_dot {blocks['act_dot']:.1e}; GRF "
-                 f"{report['grf_model_residual_N']:.1e} N)")
-    lines.append(f"periodicity residual of the solution (SI)            "
-                 f"{report['periodicity_residual']:.2e}")
-    lines.append("")
     cols = [("plugin replay", report)]
     if report.get("model_integration"):
         cols.append(("CasADi RK4", report["model_integration"]))
     if report.get("native"):
         cols.append(("native replay", report["native"]))
-    width = 16
+    sections = (_header_lines(report), _comparison_lines(report, cols),
+                _event_lines(report, cols), _note_lines(report), _check_lines(report))
+    lines = [line for section in sections for line in section]
+    lines += _closed_loop_lines(report.get("closed_loop"))
+    lines.append(verdict(report))
+    return "\n".join(lines)
+
+
+def _header_lines(report: dict) -> list[str]:
+    """The solution, the replay's settings and the model residuals."""
+    sol = report["solution"]
+    blocks = report["dynamics_residual_per_block"]
+    return [f"validation of {sol.get('source') or 'solution'}: {sol['nodes']} nodes, "
+            f"{sol['method']}, sci={sol.get('sci')}, speed={sol.get('speed')} m/s, "
+            f"cycle {sol['cycle_time_s']:.3f} s, solver {sol['status']}",
+            f"replay: MuJoCo RK4, dt <= {report['dt']:g} s, {report['cycles']} cycle(s)", "",
+            f"dynamics residual (CasADi xdot vs MuJoCo, relative)  "
+            f"{report['dynamics_residual']:.2e}  (qvel {blocks['qvel']:.1e}, qacc "
+            f"{blocks['qacc']:.1e}, act_dot {blocks['act_dot']:.1e}; GRF "
+            f"{report['grf_model_residual_N']:.1e} N)",
+            f"periodicity residual of the solution (SI)            "
+            f"{report['periodicity_residual']:.2e}", ""]
+
+
+_WIDTH = 16      # characters of a column of the comparison table
+
+
+def _comparison_lines(report: dict, cols: list) -> list[str]:
+    """The first cycle's deviations from the solution, a column per replay."""
+    lines = [f"{'first cycle vs solution':<34}" + "".join(f"{n:>{_WIDTH}}" for n, _ in cols)]
 
     def row(label, get):
         vals = []
@@ -543,9 +559,8 @@ def format_report(report: dict) -> str:
             except (KeyError, TypeError):
                 v = None
             vals.append(v if isinstance(v, str) else _fmt(v))
-        lines.append(f"  {label:<32}" + "".join(f"{v:>{width}}" for v in vals))
+        lines.append(f"  {label:<32}" + "".join(f"{v:>{_WIDTH}}" for v in vals))
 
-    lines.append(f"{'first cycle vs solution':<34}" + "".join(f"{n:>{width}}" for n, _ in cols))
     for key, label in (("rms_mm", "RMS root_x/root_z (mm)"), ("max_mm", "max root_x/root_z (mm)"),
                        ("rms_deg", "RMS angles (deg)"), ("max_deg", "max angles (deg)")):
         row(label, lambda c, key=key: c[key])
@@ -560,14 +575,25 @@ def format_report(report: dict) -> str:
     row("time to fall (s)", lambda c: c["time_to_fall_s"] if c["time_to_fall_s"] is not None
         else f"none in {c['cycles_replayed']}")
     lines.append(f"  {'crutch-stance fraction, solution':<32}"
-                 f"{_fmt(report['crutch_stance_fraction_solution']):>{width}}")
+                 f"{_fmt(report['crutch_stance_fraction_solution']):>{_WIDTH}}")
     lines.append("")
+    return lines
+
+
+def _event_lines(report: dict, cols: list) -> list[str]:
+    """The contact events' times in the solution and in each replay that has them."""
     rep_cols = [(n, c) for n, c in cols if "events" in c]
-    lines.append(f"{'contact event':<22}{'solution (s)':>14}" + "".join(
-        f"{n + ' (s)':>18}" for n, _ in rep_cols))
+    lines = [f"{'contact event':<22}{'solution (s)':>14}" + "".join(
+        f"{n + ' (s)':>18}" for n, _ in rep_cols)]
     for name, ev in report["events"].items():
         lines.append(f"  {name:<20}{ev['solution_s']:>14.3f}" + "".join(
             f"{_fmt(c['events'][name]['replay_s'], '{:.3f}'):>18}" for _, c in rep_cols))
+    return lines
+
+
+def _note_lines(report: dict) -> list[str]:
+    """The replays against each other, the one-interval errors and the warnings."""
+    lines = []
     if report.get("model_integration"):
         mi = report["model_integration"]
         lines.append("")
@@ -593,29 +619,36 @@ def format_report(report: dict) -> str:
     if report.get("model_differences"):
         lines.append(f"WARNING: replayed on a different model: "
                      f"{'; '.join(report['model_differences'][:5])}")
-    lines.append("")
-    lines.append("checks:")
+    return lines
+
+
+def _check_lines(report: dict) -> list[str]:
+    """The pass criteria: value, tolerance, ok or FAIL."""
+    lines = ["", "checks:"]
     for name, c in report["checks"].items():
         lines.append(f"  {name:<24}{_fmt(c['value'], '{:.3g}'):>12}  <= "
                      f"{c['tolerance']!s:<10} {'ok' if c['passed'] else 'FAIL'}")
-    cl = report.get("closed_loop")
-    if cl is not None:
-        lines.append("")
-        lines.append(f"closed loop ({cl['closed_loop_cycles_asked']} cycles under the "
-                     f"tracking controller, gain scale {cl['gain_scale']:g}, "
-                     f"{_physics_label(cl['physics'])}):")
-        lines.append(f"  cycles walked                   {cl['closed_loop_cycles']:.2f}"
-                     f" of {cl['closed_loop_cycles_asked']}")
-        lines.append(f"  RMS / max root_x, root_z (mm)   {_fmt(cl['closed_loop_rms_mm'])} / "
-                     f"{_fmt(cl['closed_loop_max_mm'])}  (root_x vs the stride-shifted "
-                     f"reference)")
-        lines.append(f"  RMS / max angles (deg)          {_fmt(cl['closed_loop_rms_deg'])} / "
-                     f"{_fmt(cl['closed_loop_max_deg'])}")
-        lines.append(f"  feedback share (RMS fb / ff)    {_fmt(cl['feedback_share'])}")
-        lines.append(f"  saturated by feedback           "
-                     f"{100 * cl['closed_loop_saturated_fraction']:.1f}% of excitation samples")
-    lines.append(verdict(report))
-    return "\n".join(lines)
+    return lines
+
+
+def _closed_loop_lines(cl: dict | None) -> list[str]:
+    """The closed-loop walk's figures (none without one)."""
+    if cl is None:
+        return []
+    return ["",
+            f"closed loop ({cl['closed_loop_cycles_asked']} cycles under the "
+            f"tracking controller, gain scale {cl['gain_scale']:g}, "
+            f"{_physics_label(cl['physics'])}):",
+            f"  cycles walked                   {cl['closed_loop_cycles']:.2f}"
+            f" of {cl['closed_loop_cycles_asked']}",
+            f"  RMS / max root_x, root_z (mm)   {_fmt(cl['closed_loop_rms_mm'])} / "
+            f"{_fmt(cl['closed_loop_max_mm'])}  (root_x vs the stride-shifted "
+            f"reference)",
+            f"  RMS / max angles (deg)          {_fmt(cl['closed_loop_rms_deg'])} / "
+            f"{_fmt(cl['closed_loop_max_deg'])}",
+            f"  feedback share (RMS fb / ff)    {_fmt(cl['feedback_share'])}",
+            f"  saturated by feedback           "
+            f"{100 * cl['closed_loop_saturated_fraction']:.1f}% of excitation samples"]
 
 
 def _physics_label(physics: dict) -> str:
