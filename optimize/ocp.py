@@ -101,6 +101,26 @@ def stance_runs(rules: list[str]) -> list[list[int]]:
     return runs
 
 
+class _Constraints:
+    """The NLP's constraint rows as they are added: expressions, bounds and the
+    row indices of each label (:attr:`GaitProblem.constraint_groups`)."""
+
+    def __init__(self):
+        self.g, self.lbg, self.ubg = [], [], []
+        self.groups: dict[str, list[np.ndarray]] = {}
+        self._rows = 0
+
+    def add(self, expr, lo, hi, label: str) -> None:
+        """Rows ``lo <= vec(expr) <= hi`` (bounds broadcast), filed under ``label``."""
+        expr = ca.vec(expr)
+        n = expr.shape[0]
+        self.groups.setdefault(label, []).append(np.arange(self._rows, self._rows + n))
+        self._rows += n
+        self.g.append(expr)
+        self.lbg.append(np.broadcast_to(lo, n).astype(float))
+        self.ubg.append(np.broadcast_to(hi, n).astype(float))
+
+
 class GaitProblem:
     """The transcribed NLP for one model, phase sequence, mesh and method.
 
@@ -146,8 +166,42 @@ class GaitProblem:
 
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
-        N, P = self.N, len(self.phases)
+        """Declare the variables and parameters, then the constraints and the cost."""
         hs = self.method == "hermite-simpson"
+        w = self._declare_variables(hs)
+        X, U, A, T = (self._unscaled("x"), self._unscaled("u"), self._unscaled("qdd"),
+                      self._unscaled("durations"))
+        speed, w_cost, w_rate = ca.SX.sym("speed"), ca.SX.sym("w_cost"), ca.SX.sym("w_rate")
+        # strength factors as parameters; those that are 0 in the model (an absent
+        # muscle) stay a constant 0, so that its active force drops out of the NLP
+        # as before (its sparsity, and so IPOPT's path, are those of a constant model)
+        strength = ca.SX.sym("strength", self.f.nu)
+        self.absent = self.f.strength == 0.0
+        self._strength = ca.vertcat(*[ca.SX(0.0) if z else strength[i]
+                                      for i, z in enumerate(self.absent)])
+        # step of each interval
+        h = ca.horzcat(*[ca.repmat(T[k] / n, 1, n) for k, n in enumerate(self.intervals)])
+
+        rows = _Constraints()
+        Xm = self._add_dynamics(rows, X, U, A, h, hs)
+        self._add_contacts(rows, X, Xm)
+        tf = self._add_cycle(rows, X, U, T, speed)
+        J, rate = self._cost_terms(X, U, Xm, h, tf)
+
+        self.constraint_groups = rows.groups     # label -> list of row index arrays
+        self.g = ca.vertcat(*rows.g)
+        self.lbg, self.ubg = np.concatenate(rows.lbg), np.concatenate(rows.ubg)
+        params = ca.vertcat(speed, w_cost, w_rate, strength)
+        self.nlp = {"x": w, "p": params, "f": w_cost * J + w_rate * rate, "g": self.g}
+        self.effort_function = ca.Function("effort", [w], [J])
+        self.rate_function = ca.Function("rate", [w], [rate])
+        self._w = w
+
+    def _declare_variables(self, hs: bool) -> ca.SX:
+        """The scaled decision variables (states, excitations, accelerations at
+        the nodes; at the midpoints too for Hermite-Simpson; the phase
+        durations), stacked into one vector."""
+        N, P = self.N, len(self.phases)
         # (name, SX symbol of the scaled variable, per-row scale)
         self._syms: list[tuple[str, ca.SX, np.ndarray]] = []
         self._var("x", (16, N + 1), SCALE_X)
@@ -160,96 +214,81 @@ class GaitProblem:
         self._var("durations", (P, 1), np.full(P, SCALE_T))
         w = ca.vertcat(*[ca.vec(s) for _, s, _ in self._syms])
         self.nw = w.shape[0]
+        return w
 
-        X, U, A, T = (self._unscaled("x"), self._unscaled("u"), self._unscaled("qdd"),
-                      self._unscaled("durations"))
-        speed, w_cost, w_rate = ca.SX.sym("speed"), ca.SX.sym("w_cost"), ca.SX.sym("w_rate")
-        # strength factors as parameters; those that are 0 in the model (an absent
-        # muscle) stay a constant 0, so that its active force drops out of the NLP
-        # as before (its sparsity, and so IPOPT's path, are those of a constant model)
-        strength = ca.SX.sym("strength", self.f.nu)
-        self.absent = self.f.strength == 0.0
-        self._strength = ca.vertcat(*[ca.SX(0.0) if z else strength[i]
-                                      for i, z in enumerate(self.absent)])
-
-        # step of each interval
-        h = ca.horzcat(*[ca.repmat(T[k] / n, 1, n) for k, n in enumerate(self.intervals)])
+    def _add_dynamics(self, rows: "_Constraints", X, U, A, h, hs: bool):
+        """Collocation (trapezoidal, or Hermite-Simpson's midpoint and Simpson
+        rows) and the implicit dynamics residual at every node (and midpoint).
+        Returns the unscaled midpoint states (None for trapezoidal)."""
+        N = self.N
         F = self._state_derivative(X, U, A, N + 1)
-        g, lbg, ubg = [], [], []
-
-        groups = self.constraint_groups = {}   # label -> list of row index arrays
-
-        def add(expr, lo, hi, label):
-            expr = ca.vec(expr)
-            start = sum(e.shape[0] for e in g)
-            groups.setdefault(label, []).append(np.arange(start, start + expr.shape[0]))
-            g.append(expr)
-            lbg.append(np.broadcast_to(lo, expr.shape[0]).astype(float))
-            ubg.append(np.broadcast_to(hi, expr.shape[0]).astype(float))
-
         sx = ca.DM(SCALE_X)
+        H = ca.repmat(h, 16, 1)
+        Xm = None
         if hs:
             Xm, Um, Am = self._unscaled("x_mid"), self._unscaled("u_mid"), self._unscaled("qdd_mid")
             Fm = self._state_derivative(Xm, Um, Am, N)
-            H = ca.repmat(h, 16, 1)
             mid = Xm - 0.5 * (X[:, :-1] + X[:, 1:]) - H / 8 * (F[:, :-1] - F[:, 1:])
             simpson = X[:, 1:] - X[:, :-1] - H / 6 * (F[:, :-1] + 4 * Fm + F[:, 1:])
-            add(mid / ca.repmat(sx, 1, N), 0, 0, "collocation")
-            add(simpson / ca.repmat(sx, 1, N), 0, 0, "collocation")
-            add(self._residual(Xm, Am, N), 0, 0, "dynamics")
+            rows.add(mid / ca.repmat(sx, 1, N), 0, 0, "collocation")
+            rows.add(simpson / ca.repmat(sx, 1, N), 0, 0, "collocation")
+            rows.add(self._residual(Xm, Am, N), 0, 0, "dynamics")
         else:
-            H = ca.repmat(h, 16, 1)
             trap = X[:, 1:] - X[:, :-1] - H / 2 * (F[:, :-1] + F[:, 1:])
-            add(trap / ca.repmat(sx, 1, N), 0, 0, "collocation")
-        add(self._residual(X, A, N + 1), 0, 0, "dynamics")
+            rows.add(trap / ca.repmat(sx, 1, N), 0, 0, "collocation")
+        rows.add(self._residual(X, A, N + 1), 0, 0, "dynamics")
+        return Xm
 
-        # contact heights by phase
+    def _add_contacts(self, rows: "_Constraints", X, Xm) -> None:
+        """Contact heights by phase (at the midpoints too for Hermite-Simpson),
+        the optional slip, slide and clearance bounds, and the crutch strike at
+        node 0 (tip moving down or still)."""
+        N = self.N
         heights = self.f.contact_heights.map(N + 1)(X[:5, :]) / SCALE_HEIGHT  # rows foot, tip
         for node, rules in self._node_rules().items():
             for row, point in ((0, "foot"), (1, "tip")):
                 lo, hi = {"eq": (0, 0), "on": (-np.inf, 0), "off": (0, np.inf)}[rules[point]]
-                add(heights[row, node], lo, hi, f"{point} height")
+                rows.add(heights[row, node], lo, hi, f"{point} height")
         if self.max_slip is not None:
-            self._add_no_slip(add, X, self._node_rules())
+            self._add_no_slip(rows.add, X, self._node_rules())
         if self.max_slide is not None:
-            self._add_no_slide(add, X, self._node_rules())
+            self._add_no_slide(rows.add, X, self._node_rules())
         if self.min_clearance is not None:
-            self._add_clearance(add, heights)
-        if hs:
+            self._add_clearance(rows.add, heights)
+        if Xm is not None:
             mid_heights = self.f.contact_heights.map(N)(Xm[:5, :]) / SCALE_HEIGHT
             for i, phase in enumerate(self._interval_phase()):
                 for row, on in ((0, phase.foot_on), (1, phase.tip_on)):
-                    add(mid_heights[row, i], -np.inf if on else 0, 0 if on else np.inf,
-                        "foot height" if row == 0 else "tip height")
-        # crutch strike at node 0: tip moving down or still
+                    rows.add(mid_heights[row, i], -np.inf if on else 0, 0 if on else np.inf,
+                             "foot height" if row == 0 else "tip height")
         _, vel = self.f.contact_kinematics(X[:5, 0], X[5:10, 0])
-        add(vel[1, 1], -np.inf, 0, "crutch strike")
-        # periodicity (all but root_x) and speed
-        add((X[1:, N] - X[1:, 0]) / sx[1:], 0, 0, "periodicity")
-        add(U[:, N] - U[:, 0], 0, 0, "periodicity")
-        tf = ca.sum1(T)
-        add(X[0, N] - X[0, 0] - speed * tf, 0, 0, "speed")
-        if self.bounds.max_cycle_time is not None:
-            add(tf, -np.inf, self.bounds.max_cycle_time, "cycle time")
+        rows.add(vel[1, 1], -np.inf, 0, "crutch strike")
 
-        # cost
+    def _add_cycle(self, rows: "_Constraints", X, U, T, speed):
+        """Periodicity (every state but root_x, and the excitations), the speed
+        (root_x advances speed x cycle time) and the optional cycle-time bound.
+        Returns the cycle time (s)."""
+        N, sx = self.N, ca.DM(SCALE_X)
+        rows.add((X[1:, N] - X[1:, 0]) / sx[1:], 0, 0, "periodicity")
+        rows.add(U[:, N] - U[:, 0], 0, 0, "periodicity")
+        tf = ca.sum1(T)
+        rows.add(X[0, N] - X[0, 0] - speed * tf, 0, 0, "speed")
+        if self.bounds.max_cycle_time is not None:
+            rows.add(tf, -np.inf, self.bounds.max_cycle_time, "cycle time")
+        return tf
+
+    def _cost_terms(self, X, U, Xm, h, tf):
+        """The effort J (the mean over the cycle of the summed activations to the
+        power p, integrated as the collocation does) and the excitation-rate
+        regularization (mean squared change between nodes)."""
         effort = ca.sum1(X[10:16, :] ** self.p)          # 1 x (N+1)
-        if hs:
+        if Xm is not None:
             effort_mid = ca.sum1(Xm[10:16, :] ** self.p)
             integral = ca.sum2(h / 6 * (effort[:, :-1] + 4 * effort_mid + effort[:, 1:]))
         else:
             integral = ca.sum2(h / 2 * (effort[:, :-1] + effort[:, 1:]))
-        J = integral / tf
-        rate = ca.sumsqr(U[:, 1:] - U[:, :-1]) / N
-        objective = w_cost * J + w_rate * rate
-
-        self.g = ca.vertcat(*g)
-        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        params = ca.vertcat(speed, w_cost, w_rate, strength)
-        self.nlp = {"x": w, "p": params, "f": objective, "g": self.g}
-        self.effort_function = ca.Function("effort", [w], [J])
-        self.rate_function = ca.Function("rate", [w], [rate])
-        self._w = w
+        rate = ca.sumsqr(U[:, 1:] - U[:, :-1]) / self.N
+        return integral / tf, rate
 
     def _add_no_slip(self, add, X, rules) -> None:
         """Stance means no sliding: where a contact is "on" (not switching), its
