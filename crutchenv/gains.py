@@ -373,6 +373,30 @@ def _stepped(stepper: _Stepper, dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
     return defect, s_sub, sdot_sub
 
 
+def _line_search(stepper: "_Stepper", dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
+                 E: np.ndarray, V: np.ndarray, substeps: int, scale: np.ndarray,
+                 size: float):
+    """Backtracking along the Gauss-Newton step (``E`` on the knot states, ``V``
+    on the excitations, clipped to 0..1): the first of the step fractions 1,
+    1/2, 1/4, 1/8 whose largest defect (in units of ``scale``) is below
+    ``size``, else the smallest defect found.  Returns ``(defect size, s, u,
+    _stepped(...))`` or None where every trial diverged."""
+    best = None
+    for alpha in (1.0, 0.5, 0.25, 0.125):
+        trial_s, trial_u = s + alpha * E, np.clip(u + alpha * V, 0.0, 1.0)
+        if not np.all(np.isfinite(trial_s)):
+            continue
+        trial = _stepped(stepper, dyn, trial_s, trial_u, substeps)
+        trial_size = float(np.abs(trial[0] / scale).max())
+        if not math.isfinite(trial_size):
+            continue                 # the step diverged from this trial
+        if best is None or trial_size < best[0]:
+            best = (trial_size, trial_s, trial_u, trial)
+        if trial_size < size:
+            break
+    return best
+
+
 def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
                      u: np.ndarray, dt: float, substeps: int, Q0: np.ndarray,
                      R: np.ndarray, iterations: int, tol: float, scale: np.ndarray):
@@ -409,10 +433,7 @@ def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
     stop = "joined up" if size <= tol else "steps used up"
     while size > tol and steps < iterations:
         steps += 1
-        A = np.empty((n, NS, NS))
-        B = np.empty((n, NS, NU))
-        for k in range(n):
-            A[k], B[k], _ = linearize_step(m, s_sub[k], sdot_sub[k], u[k], h, dyn)
+        A, B, _ = _linearize_cycle(m, dyn, s_sub, sdot_sub, u, h)
         q = (s_target - s) @ Q0
         try:
             K, k_ff, S, _ = _periodic_riccati(A, B, defect, Qs, q, R, 1e-6, 200)
@@ -420,19 +441,7 @@ def _project_nominal(m: mujoco.MjModel, dyn: _Dynamics, s_target: np.ndarray,
             stop = "no periodic LQR along the iterate"
             break
         E, V, _ = _bounded_orbit(A, B, defect, K, k_ff, S, u, cycles=4)
-        best = None
-        for alpha in (1.0, 0.5, 0.25, 0.125):
-            trial_s, trial_u = s + alpha * E, np.clip(u + alpha * V, 0.0, 1.0)
-            if not np.all(np.isfinite(trial_s)):
-                continue
-            trial = _stepped(stepper, dyn, trial_s, trial_u, substeps)
-            trial_size = float(np.abs(trial[0] / scale).max())
-            if not math.isfinite(trial_size):
-                continue                 # the step diverged from this trial
-            if best is None or trial_size < best[0]:
-                best = (trial_size, trial_s, trial_u, trial)
-            if trial_size < size:
-                break
+        best = _line_search(stepper, dyn, s, u, E, V, substeps, scale, size)
         if best is None:
             stop = "every trial step diverged"
             break
