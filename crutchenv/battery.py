@@ -116,6 +116,24 @@ def _tip_x_at_start(solution) -> float:
     return float(d.site("crutch_tip").xpos[0])
 
 
+def _perturbed(solution, trial: Trial, settle: int):
+    """The body (a ground step, or weaker hips) and the pushes of ``trial``,
+    falling in cycle ``settle``: a push at the trial's phase; a step edge half
+    a stride past where the crutch tip lands in that cycle."""
+    body = solution.body
+    if trial.kind == "push":
+        return body, [Push(impulse=(trial.impulse, 0.0), phase=trial.phase, cycle=settle,
+                           duration=PUSH_DURATION)]
+    if trial.kind == "step":
+        edge = _tip_x_at_start(solution) + (settle + 0.5) * float(solution.stride_length)
+        return body.replace(ground=ground_step(edge, trial.step_height)), []
+    if trial.kind == "weakness":
+        return body.replace(hip_strength=trial.hip_strength), []
+    if trial.kind != "baseline":
+        raise ValueError(f"unknown trial kind {trial.kind!r}")
+    return body, []
+
+
 def run_trial(solution, trial: Trial, controller, physics: dict | None = None,
               cycles: int = BATTERY_CYCLES, settle: int = SETTLE_CYCLES) -> dict:
     """One closed-loop rollout; a JSON-able result.
@@ -133,18 +151,7 @@ def run_trial(solution, trial: Trial, controller, physics: dict | None = None,
     t0 = _time.perf_counter()
     physics = dict(physics or {})
     T, stride = float(solution.cycle_time), float(solution.stride_length)
-    body = solution.body
-    pushes = []
-    if trial.kind == "push":
-        pushes = [Push(impulse=(trial.impulse, 0.0), phase=trial.phase, cycle=settle,
-                       duration=PUSH_DURATION)]
-    elif trial.kind == "step":
-        edge = _tip_x_at_start(solution) + (settle + 0.5) * stride
-        body = body.replace(ground=ground_step(edge, trial.step_height))
-    elif trial.kind == "weakness":
-        body = body.replace(hip_strength=trial.hip_strength)
-    elif trial.kind != "baseline":
-        raise ValueError(f"unknown trial kind {trial.kind!r}")
+    body, pushes = _perturbed(solution, trial, settle)
     env = CrutchGaitEnv(body, reference=solution, reset_noise_scale=0.0, pushes=pushes,
                         **physics)
     controller.reset()
