@@ -159,10 +159,8 @@ def _impulses(text: str | None):
 
 def run(args) -> int:
     from crutchenv import battery as pt
-    from crutchenv.battery import run_battery, summarize
-    from crutchenv.controller import GaitController
-    from crutchenv.env import CONTROL_PERIOD, DEFAULT_PHYSICS, FAST_PHYSICS
-    from crutchenv.solution import Solution
+    from crutchenv.battery import run_battery
+    from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
@@ -172,30 +170,12 @@ def run(args) -> int:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
     physics = dict(FAST_PHYSICS if args.fast_physics else DEFAULT_PHYSICS)
-    if not args.solutions:
-        from crutchenv.references import data_dir
-        args.solutions = sorted(data_dir().glob("*.npz"))
-        if not args.solutions:
-            raise FileNotFoundError(f"no shipped gaits (*.npz) in {data_dir()}; name a "
-                                    f"solution file")
-    labels = _labels(args.solutions)
-    solutions = {label: Solution.load(path) for label, path in zip(labels, args.solutions)}
+    paths = _solution_paths(args.solutions)
+    labels = _labels(paths)
+    solutions = _load(labels, paths)
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
               for label, sol in solutions.items()}
-
-    controllers, gains_info = {}, {}
-    for label, sol in solutions.items():
-        t0 = time.perf_counter()
-        ctrl = GaitController(sol, dt=CONTROL_PERIOD, cache_dir=args.gains_cache)
-        g = ctrl.gains
-        controllers[label] = ctrl
-        gains_info[label] = {"compute_s": g.compute_time, "wall_s": time.perf_counter() - t0,
-                             "closed_loop_rho": g.closed_loop_rho,
-                             "open_loop_rho": g.open_loop_rho, "knots": len(g.t)}
-        print(f"crutchgait perturb: {label}: controller gains in "
-              f"{time.perf_counter() - t0:.2f} s (linear one-cycle growth "
-              f"{g.open_loop_rho:.3g} open loop, {g.closed_loop_rho:.3g} closed loop)",
-              file=sys.stderr, flush=True)
+    controllers, gains_info = _controllers(solutions, args.gains_cache)
     total = sum(len(t) for t in trials.values())
     print(f"crutchgait perturb: {total} trials, {workers} worker(s), "
           f"{'2 ms' if args.fast_physics else 'default 1 ms'} implicitfast physics, "
@@ -220,9 +200,9 @@ def run(args) -> int:
             "push_duration_s": pt.PUSH_DURATION, "impulses_Ns": list(impulses),
             "workers": workers, "wall_s": wall,
             "solutions": {label: {"path": str(path), "controller": gains_info[label],
-                                  "summary": summarize(results[label]),
+                                  "summary": pt.summarize(results[label]),
                                   "trials": results[label]}
-                          for label, path in zip(labels, args.solutions)},
+                          for label, path in zip(labels, paths)},
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_name(args.json.name + ".tmp")
@@ -230,3 +210,43 @@ def run(args) -> int:
         tmp.replace(args.json)
         print(f"wrote {args.json}")
     return 0
+
+
+def _solution_paths(named: list[Path]) -> list[Path]:
+    """The solution files named, or every shipped gait (crutchenv/data/*.npz)."""
+    if named:
+        return list(named)
+    from crutchenv.references import data_dir
+    paths = sorted(data_dir().glob("*.npz"))
+    if not paths:
+        raise FileNotFoundError(f"no shipped gaits (*.npz) in {data_dir()}; name a "
+                                f"solution file")
+    return paths
+
+
+def _load(labels: list[str], paths: list[Path]) -> dict:
+    """{label: Solution} of the files."""
+    from crutchenv.solution import Solution
+    return {label: Solution.load(path) for label, path in zip(labels, paths)}
+
+
+def _controllers(solutions: dict, cache_dir) -> tuple[dict, dict]:
+    """A :class:`~crutchenv.controller.GaitController` per solution at the
+    environment's control period, and what its gains cost and do (reported to
+    stderr and in the JSON): ({label: controller}, {label: info})."""
+    from crutchenv.controller import GaitController
+    from crutchenv.env import CONTROL_PERIOD
+    controllers, gains_info = {}, {}
+    for label, sol in solutions.items():
+        t0 = time.perf_counter()
+        ctrl = GaitController(sol, dt=CONTROL_PERIOD, cache_dir=cache_dir)
+        g = ctrl.gains
+        controllers[label] = ctrl
+        gains_info[label] = {"compute_s": g.compute_time, "wall_s": time.perf_counter() - t0,
+                             "closed_loop_rho": g.closed_loop_rho,
+                             "open_loop_rho": g.open_loop_rho, "knots": len(g.t)}
+        print(f"crutchgait perturb: {label}: controller gains in "
+              f"{time.perf_counter() - t0:.2f} s (linear one-cycle growth "
+              f"{g.open_loop_rho:.3g} open loop, {g.closed_loop_rho:.3g} closed loop)",
+              file=sys.stderr, flush=True)
+    return controllers, gains_info
