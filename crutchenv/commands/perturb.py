@@ -39,7 +39,6 @@ Examples:
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -159,6 +158,7 @@ def _impulses(text: str | None):
 
 def run(args) -> int:
     from crutchenv import battery as pt
+    from crutchenv.atomic import write_json
     from crutchenv.battery import run_battery
     from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS
 
@@ -204,10 +204,7 @@ def run(args) -> int:
                                   "trials": results[label]}
                           for label, path in zip(labels, paths)},
         }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=2))
-        tmp.replace(args.json)
+        write_json(args.json, doc, indent=2)
         print(f"wrote {args.json}")
     return 0
 
