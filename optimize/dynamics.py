@@ -90,69 +90,92 @@ def check_model(model: mujoco.MjModel) -> None:
 
     The message names the offending element and says what is supported.
     """
-    J, B = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY
+    _check_joints(model)
+    _check_bodies(model)
+    _check_dofs_and_options(model)
+    _check_actuators(model)
 
-    def fail(what: str):
-        raise ValueError(f"model_functions cannot build this model: {what}; {SUPPORTED}")
 
+def _unsupported(what: str):
+    raise ValueError(f"model_functions cannot build this model: {what}; {SUPPORTED}")
+
+
+def _check_joints(model: mujoco.MjModel) -> None:
+    """Hinges about +-y and slides in the x-z plane, without limits, nonlinear
+    stiffness or actuator force ranges."""
     for j in range(model.njnt):
         jtype = int(model.jnt_type[j])
-        name = _name(model, J, j)
+        name = _name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
         axis = np.asarray(model.jnt_axis[j])
         if jtype in (mujoco.mjtJoint.mjJNT_BALL, mujoco.mjtJoint.mjJNT_FREE):
             kind = "ball" if jtype == mujoco.mjtJoint.mjJNT_BALL else "free"
-            fail(f"joint {name!r} is a {kind} joint")
+            _unsupported(f"joint {name!r} is a {kind} joint")
         if jtype == mujoco.mjtJoint.mjJNT_HINGE and abs(abs(axis[1]) - 1) > _TOL:
-            fail(f"hinge {name!r} has axis {axis.tolist()}, not along +-y")
+            _unsupported(f"hinge {name!r} has axis {axis.tolist()}, not along +-y")
         if jtype == mujoco.mjtJoint.mjJNT_SLIDE and abs(axis[1]) > _TOL:
-            fail(f"slide {name!r} has axis {axis.tolist()} with a y component")
+            _unsupported(f"slide {name!r} has axis {axis.tolist()} with a y component")
         if model.jnt_limited[j]:
-            fail(f"joint {name!r} has a range (a MuJoCo limit constraint); use the "
-                 f"crutchgait.joint_passive stops instead")
+            _unsupported(f"joint {name!r} has a range (a MuJoCo limit constraint); use the "
+                         f"crutchgait.joint_passive stops instead")
         if np.any(model.jnt_stiffnesspoly[j] != 0):
-            fail(f"joint {name!r} has a nonlinear stiffness (stiffnesspoly)")
+            _unsupported(f"joint {name!r} has a nonlinear stiffness (stiffnesspoly)")
         if model.jnt_actfrclimited[j]:
-            fail(f"joint {name!r} has actuatorfrcrange")
+            _unsupported(f"joint {name!r} has actuatorfrcrange")
+
+
+def _check_bodies(model: mujoco.MjModel) -> None:
+    """Body frames in the x-z plane (rotated about y only), no gravity compensation."""
     for b in range(1, model.nbody):
+        name = _name(model, mujoco.mjtObj.mjOBJ_BODY, b)
         rot = _quat_mat(model.body_quat[b])
         if abs(abs(rot[1, 1]) - 1) > _TOL:
-            fail(f"body {_name(model, B, b)!r} has a frame rotated out of the x-z plane "
-                 f"(quat {np.asarray(model.body_quat[b]).tolist()})")
+            _unsupported(f"body {name!r} has a frame rotated out of the x-z plane "
+                         f"(quat {np.asarray(model.body_quat[b]).tolist()})")
         if model.body_gravcomp[b] != 0:
-            fail(f"body {_name(model, B, b)!r} has gravcomp")
+            _unsupported(f"body {name!r} has gravcomp")
+
+
+def _check_dofs_and_options(model: mujoco.MjModel) -> None:
+    """No constraints (friction loss, equalities, tendons, native contacts), no
+    nonlinear damping, no fluid forces, and springs, dampers and actuation on."""
     if model.nq != model.nv:
-        fail("nq != nv")
+        _unsupported("nq != nv")
     for k in range(model.nv):
         if model.dof_frictionloss[k] != 0:
-            fail("a dof has frictionloss (a constraint)")
+            _unsupported("a dof has frictionloss (a constraint)")
         if np.any(model.dof_dampingpoly[k] != 0):
-            fail("a dof has a nonlinear damping (dampingpoly)")
+            _unsupported("a dof has a nonlinear damping (dampingpoly)")
     if model.neq or model.ntendon:
-        fail("the model has equality constraints or tendons")
+        _unsupported("the model has equality constraints or tendons")
     if model.geom_contype.any() or model.geom_conaffinity.any():
-        fail("the model has native MuJoCo contacts (load it with contact='plugin' or "
-             "'none')")
+        _unsupported("the model has native MuJoCo contacts (load it with contact='plugin' or "
+                     "'none')")
     if model.opt.density != 0 or model.opt.viscosity != 0:
-        fail("the model has fluid forces (density/viscosity)")
+        _unsupported("the model has fluid forces (density/viscosity)")
     off = mujoco.mjtDisableBit
     for bit in (off.mjDSBL_SPRING, off.mjDSBL_DAMPER, off.mjDSBL_ACTUATION):
         if model.opt.disableflags & int(bit):
-            fail(f"the disable flag {bit.name} is set")
+            _unsupported(f"the disable flag {bit.name} is set")
+
+
+def _check_actuators(model: mujoco.MjModel) -> None:
+    """The excitations drive crutchgait plugin actuators on joints, with one
+    activation and one control each and no damping, armature or delay."""
     try:
         n_exc = n_excitations(model)
     except ValueError as err:
-        fail(str(err))
+        _unsupported(str(err))
     for i in range(n_exc):
         name = _name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
         if int(model.actuator_plugin[i]) < 0:
-            fail(f"actuator {name!r} is not a crutchgait plugin actuator")
+            _unsupported(f"actuator {name!r} is not a crutchgait plugin actuator")
         if (int(model.actuator_trntype[i]) != mujoco.mjtTrn.mjTRN_JOINT
                 or model.actuator_actnum[i] != 1 or model.actuator_ctrlnum[i] != 1):
-            fail(f"actuator {name!r} needs a joint transmission, one activation and one "
-                 f"control")
+            _unsupported(f"actuator {name!r} needs a joint transmission, one activation and "
+                         f"one control")
         if (model.actuator_damping[i] != 0 or model.actuator_armature[i] != 0
                 or model.actuator_delay[i] != 0):
-            fail(f"actuator {name!r} has damping, armature or delay")
+            _unsupported(f"actuator {name!r} has damping, armature or delay")
 
 
 # ----------------------------------------------------------------------------- kinematics
