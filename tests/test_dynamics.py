@@ -307,6 +307,21 @@ def test_unsupported_models_are_rejected(joint, message):
     assert "supported" in str(err.value)
 
 
+@pytest.mark.parametrize("edit, message", [
+    (lambda x: x.replace('pos="0 0 1"', 'pos="0 0 1" gravcomp="1"'), "gravcomp"),
+    (lambda x: x.replace('axis="0 1 0"', 'axis="0 1 0" frictionloss="1"'), "frictionloss"),
+    (lambda x: x.replace("<mujoco>", '<mujoco><option density="1.2"/>'), "fluid"),
+    (lambda x: x.replace("<mujoco>", '<mujoco><option><flag damper="disable"/></option>'),
+     "mjDSBL_DAMPER"),
+])
+def test_unsupported_bodies_dofs_and_options_are_rejected(edit, message):
+    xml = edit(_mjcf('<joint type="hinge" axis="0 1 0"/>').replace(
+        '<geom ', '<geom contype="0" conaffinity="0" '))      # no native contacts
+    with pytest.raises(ValueError, match=message) as err:
+        model_functions(mujoco.MjModel.from_xml_string(xml))
+    assert "supported" in str(err.value)
+
+
 def test_tilted_body_frame_and_native_contact_are_rejected():
     xml = _mjcf('<joint type="hinge" axis="0 1 0"/>').replace(
         'pos="0 0 1"', 'pos="0 0 1" euler="0.3 0 0"')
