@@ -395,16 +395,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     """
     if contact not in ("plugin", "native"):
         raise ValueError(f"contact must be 'plugin' or 'native', got {contact!r}")
-    tol = dict(DEFAULT_TOLERANCES)
-    if tolerances:
-        unknown = set(tolerances) - set(tol)
-        if unknown:
-            raise ValueError(f"unknown tolerances {sorted(unknown)}; known: {sorted(tol)}")
-        tol.update(tolerances)
-    if not local:
-        tol["local_mm"] = tol["local_deg"] = None
-    if not integrate:
-        tol["model_integration_mm"] = tol["model_integration_deg"] = None
+    tol = _tolerances(tolerances, local, integrate)
     wall0 = time.perf_counter()
     model = model if model is not None else load_model(solution.body)
     rep = replay(solution, model, cycles=cycles, dt=dt, allow_mismatch=allow_mismatch,
@@ -432,17 +423,40 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["closed_loop"] = None
     report["closed_loop_passed"] = None
     if closed_loop_cycles is not None:
-        cl = closed_loop(solution, cycles=closed_loop_cycles, gain_scale=gain_scale)
-        report["closed_loop"] = cl
-        report["closed_loop_passed"] = cl["passed"]
-        for key in ("closed_loop_cycles", "closed_loop_rms_mm", "closed_loop_max_mm",
-                    "closed_loop_rms_deg", "closed_loop_max_deg", "feedback_share"):
-            report[key] = cl[key]
+        _add_closed_loop(report, closed_loop(solution, cycles=closed_loop_cycles,
+                                             gain_scale=gain_scale))
     report["passed"] = bool(report["open_loop_passed"]
                             and report["closed_loop_passed"] is not False)
     report["verdict"] = verdict(report)
     report["wall_time_s"] = time.perf_counter() - wall0
     return report
+
+
+def _tolerances(tolerances: dict | None, local: bool, integrate: bool) -> dict:
+    """:data:`DEFAULT_TOLERANCES` with the caller's overrides (unknown names are
+    an error); the checks of a part not computed (``local``, ``integrate``
+    False) are None, i.e. not checked."""
+    tol = dict(DEFAULT_TOLERANCES)
+    if tolerances:
+        unknown = set(tolerances) - set(tol)
+        if unknown:
+            raise ValueError(f"unknown tolerances {sorted(unknown)}; known: {sorted(tol)}")
+        tol.update(tolerances)
+    if not local:
+        tol["local_mm"] = tol["local_deg"] = None
+    if not integrate:
+        tol["model_integration_mm"] = tol["model_integration_deg"] = None
+    return tol
+
+
+def _add_closed_loop(report: dict, cl: dict) -> None:
+    """File a :func:`closed_loop` result in the report, its headline figures
+    also at the top level."""
+    report["closed_loop"] = cl
+    report["closed_loop_passed"] = cl["passed"]
+    for key in ("closed_loop_cycles", "closed_loop_rms_mm", "closed_loop_max_mm",
+                "closed_loop_rms_deg", "closed_loop_max_deg", "feedback_share"):
+        report[key] = cl[key]
 
 
 def _model_integration(solution, rep, functions, dt) -> dict:
