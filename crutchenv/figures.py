@@ -136,6 +136,36 @@ def _head_radius(model) -> float:
 
 # ---------------------------------------------------------------- strobe
 
+def _strobe_row(s: Solution, m, n_poses: int, spread: float):
+    """One strobe row: (solution, model, pose times (s), stick points
+    {name: (n_poses, 2) x, z in m, moved forward by ``spread`` m per pose},
+    contact kind of each pose)."""
+    times = np.arange(n_poses) * s.cycle_time / n_poses
+    pts = stick_points(m, interp(s.t, s.qpos, times))
+    if spread:
+        for v in pts.values():
+            v[:, 0] += spread * np.arange(n_poses)
+    kinds = [contact_kind(*s.phase_contacts[int(k)])
+             for k in np.atleast_1d(s.phase_of_time(times))]
+    return s, m, times, pts, kinds
+
+
+def _draw_poses(ax, head_radius: float, pts: dict, kinds: list[str]) -> None:
+    """The stick figures of one row: trunk, legs and arm-with-crutch as lines,
+    the head a circle, coloured by contact kind, the later poses more opaque."""
+    from matplotlib.patches import Circle
+    n = len(kinds)
+    for k in range(n):
+        col = PHASE_COLOURS[kinds[k]]
+        alpha = 0.55 + 0.45 * k / max(1, n - 1)
+        seg = [("hip", "shoulder", 2.4), ("hip", "foot", 2.0), ("shoulder", "crutch_tip", 1.4)]
+        for a, b, lw in seg:
+            ax.plot([pts[a][k, 0], pts[b][k, 0]], [pts[a][k, 1], pts[b][k, 1]],
+                    color=col, lw=lw, alpha=alpha, solid_capstyle="round")
+        ax.add_patch(Circle(pts["head"][k], head_radius, fill=False, color=col, lw=1.2,
+                            alpha=alpha))
+
+
 def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
            models=None) -> Path:
     """Stick-figure strobe of one gait cycle per solution, one row each.
@@ -155,7 +185,6 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     """
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle
     from . import render
     from .render.scene import _model_scale
     sols = _as_solutions(solutions)
@@ -163,17 +192,7 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     if not (isinstance(n_poses, (int, np.integer)) and n_poses >= 1):
         raise ValueError(f"n_poses must be a positive integer, got {n_poses!r}")
     models = list(models) if models is not None else [render.model_for(s) for s in sols]
-    rows = []
-    for s, m in zip(sols, models):
-        times = np.arange(n_poses) * s.cycle_time / n_poses
-        q = interp(s.t, s.qpos, times)
-        pts = stick_points(m, q)
-        if spread:
-            for v in pts.values():
-                v[:, 0] += spread * np.arange(n_poses)
-        kinds = [contact_kind(*s.phase_contacts[int(k)])
-                 for k in np.atleast_1d(s.phase_of_time(times))]
-        rows.append((s, m, times, pts, kinds))
+    rows = [_strobe_row(s, m, n_poses, spread) for s, m in zip(sols, models)]
     xs = np.concatenate([np.concatenate([v[:, 0] for v in r[3].values()]) for r in rows])
     height = 2.1 * max(_model_scale(m) for m in models)
     row_in, margin_in = 2.6, 1.3                 # inches per row, side margins
@@ -185,15 +204,7 @@ def strobe(solutions, path, labels=None, n_poses: int = 12, spread: float = 0.0,
     axes = fig.subplots(len(rows), 1, squeeze=False)[:, 0]
     for ax, (s, m, times, pts, kinds), name in zip(axes, rows, names):
         ax.axhline(0.0, color="k", lw=1.2)
-        r = _head_radius(m)
-        for k in range(len(times)):
-            col = PHASE_COLOURS[kinds[k]]
-            alpha = 0.55 + 0.45 * k / max(1, len(times) - 1)
-            seg = [("hip", "shoulder", 2.4), ("hip", "foot", 2.0), ("shoulder", "crutch_tip", 1.4)]
-            for a, b, lw in seg:
-                ax.plot([pts[a][k, 0], pts[b][k, 0]], [pts[a][k, 1], pts[b][k, 1]],
-                        color=col, lw=lw, alpha=alpha, solid_capstyle="round")
-            ax.add_patch(Circle(pts["head"][k], r, fill=False, color=col, lw=1.2, alpha=alpha))
+        _draw_poses(ax, _head_radius(m), pts, kinds)
         ax.set_xlim(x0, x1)
         ax.set_ylim(-0.1, height)
         ax.set_aspect("equal")
