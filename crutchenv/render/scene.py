@@ -289,6 +289,31 @@ def _camera_for(model, camera):
                      f"mujoco.MjvCamera, got {type(camera).__name__}")
 
 
+def _distance_marks(scene, s: float, width: int, height: int) -> list:
+    """The distance marks and backdrop around the camera, added to the scene
+    (:func:`_add_ground_decor`); returns the marks' labels as (u, v, text) in
+    image pixels."""
+    center = float(scene.camera[0].pos[0])
+    xs = _add_ground_decor(scene, center, 4.0 * s, s)
+    pts = np.array([[x, -0.5 * s, 0.0] for x in xs]).reshape(-1, 3)
+    uv = _project(scene, pts, width, height)
+    return [(u, v, f"{x:g} m") for (u, v), x in zip(uv, xs)]
+
+
+def _add_force_arrow(scene, site_pos, force, weight: float, grf_scale: float, s: float,
+                     rgba) -> None:
+    """An arrow of the ground force ``force`` ([Fx, Fz], N) from beside the
+    contact site, ``grf_scale`` m per body weight ``weight`` (N): none below
+    2% of a body weight, clipped at 3 body weights."""
+    vec = np.array([force[0], 0.0, force[1]]) / weight * grf_scale
+    length = float(np.linalg.norm(vec))
+    if length < 0.02 * grf_scale:
+        return
+    vec *= min(1.0, 3.0 * grf_scale / length)  # clip absurd spikes at 3 BW
+    start = site_pos + (0.0, -0.15 * s, 0.0)
+    _add_arrow(scene, start, start + vec, 0.018 * s, rgba)
+
+
 def iter_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: int = 480,
                 camera=None, grf=None, caption=None, *, marks: bool = True,
                 shadows: bool = False, samples: int | None = 0,
@@ -328,21 +353,10 @@ def iter_frames(model: mujoco.MjModel, qpos_frames, width: int = 640, height: in
             scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
             if follow and marks:
                 _clip_at_backdrop(scene, s)
-            labels = []
-            if marks:
-                center = float(scene.camera[0].pos[0])
-                xs = _add_ground_decor(scene, center, 4.0 * s, s)
-                pts = np.array([[x, -0.5 * s, 0.0] for x in xs]).reshape(-1, 3)
-                uv = _project(scene, pts, width, height)
-                labels = [(u, v, f"{x:g} m") for (u, v), x in zip(uv, xs)]
+            labels = _distance_marks(scene, s, width, height) if marks else []
             for site, f in forces.items():
-                vec = np.array([f[k, 0], 0.0, f[k, 1]]) / weight * grf_scale
-                length = float(np.linalg.norm(vec))
-                if length < 0.02 * grf_scale:
-                    continue
-                vec *= min(1.0, 3.0 * grf_scale / length)  # clip absurd spikes at 3 BW
-                start = data.site_xpos[site_ids[site]] + (0.0, -0.15 * s, 0.0)
-                _add_arrow(scene, start, start + vec, 0.018 * s, colours.get(site, FOOT_RGBA))
+                _add_force_arrow(scene, data.site_xpos[site_ids[site]], f[k], weight, grf_scale,
+                                 s, colours.get(site, FOOT_RGBA))
             img = renderer.render()
             if caps[k] or labels or legend:
                 img = _draw_text(img, caps[k], labels, legend)
