@@ -109,6 +109,7 @@ import mujoco
 import numpy as np
 
 from . import model as _model
+from . import plugins as _plugins
 from .atomic import replacing
 from .solution import Solution
 from .state import NA, NQ, NU, NV, interp, slope
@@ -684,8 +685,12 @@ def _monodromy_rho(A, B, K) -> tuple[float, float]:
 
 
 def _fingerprint(reference: Solution, m: mujoco.MjModel, settings: dict) -> str:
-    """A hash of everything the gains depend on."""
+    """A hash of everything the gains depend on: the reference, the model's
+    parameters, the settings, and the physics that steps them (MuJoCo's
+    version and the plugins' C sources), so that a cache written by another
+    version of either is not read back as if it were this one's."""
     h = hashlib.sha256()
+    h.update(f"mujoco {mujoco.__version__} plugins {_plugins.source_hash()}".encode())
     for arr in (reference.t, reference.x, reference.u):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     h.update(json.dumps(reference.phase_contacts).encode())
@@ -831,7 +836,8 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
 
     Returns:
         The :class:`Gains`; computed once per (model, reference, settings) in a
-        process, and read from ``cache_dir`` if it holds them.
+        process, and read from ``cache_dir`` if it holds them (the key covers
+        MuJoCo's version and the plugins' C sources too: :func:`_fingerprint`).
     """
     if m is None:
         m = _model.load_model(reference.body)

@@ -109,6 +109,21 @@ def test_gains_stable_and_cached(reference, tmp_path):
     assert other.key != gains.key
 
 
+def test_the_gains_key_covers_the_physics_that_steps_them(reference, monkeypatch):
+    """Gains cached by another MuJoCo or other plugin sources (another physics:
+    the nominal is projected onto it) have another key, so a cache folder
+    shared across versions never hands them back."""
+    from crutchenv import gains as gains_module
+    m = load_model(reference.body)
+    key = gains_module._fingerprint(reference, m, {"dt": 0.01})
+    assert gains_module._fingerprint(reference, m, {"dt": 0.01}) == key
+    monkeypatch.setattr(gains_module._plugins, "source_hash", lambda: "other sources")
+    assert gains_module._fingerprint(reference, m, {"dt": 0.01}) != key
+    monkeypatch.undo()
+    monkeypatch.setattr(gains_module.mujoco, "__version__", "0.0.0")
+    assert gains_module._fingerprint(reference, m, {"dt": 0.01}) != key
+
+
 def test_the_nominal_is_a_periodic_trajectory_of_the_physics(reference):
     """The controller's nominal (the reference projected onto the model's own
     physics, gains step 2): each knot stepped with mj_step at the model's
