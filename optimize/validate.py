@@ -29,6 +29,9 @@ with a report (a JSON-able dict) of:
   ``closed_loop_max_mm``, ``closed_loop_max_deg``, ``feedback_share``) also
   at the top level.
 
+``versions`` names what produced the report (:func:`validation_versions`:
+the packages, Python and a hash of the plugins' C sources).
+
 ``open_loop_passed`` is the open-loop consistency checks below,
 ``closed_loop_passed`` the closed-loop walk (None when not run), ``passed``
 both; :func:`verdict` says in one line which check a gait passed.
@@ -66,7 +69,9 @@ from crutchenv.contacts import ContactReader
 from crutchenv.features import SKATING_M, solution_sliding
 from crutchenv.model import load_model
 from crutchenv.replay import FallCriteria, Replay, control_schedule, replay, replay_intervals
-from crutchenv.solution import ANGLE_COORDS, COORD_NAMES, CONTROL_NAMES, STATE_NAMES, Solution
+from crutchenv import plugins
+from crutchenv.solution import (ANGLE_COORDS, COORD_NAMES, CONTROL_NAMES, STATE_NAMES,
+                                Solution, package_versions)
 from crutchenv.state import ACT, QPOS, QVEL, set_state
 
 from .dynamics import model_functions
@@ -428,8 +433,18 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["passed"] = bool(report["open_loop_passed"]
                             and report["closed_loop_passed"] is not False)
     report["verdict"] = verdict(report)
+    report["versions"] = validation_versions()
     report["wall_time_s"] = time.perf_counter() - wall0
     return report
+
+
+def validation_versions() -> dict[str, str]:
+    """What a report's figures depend on besides the gait: the installed
+    packages (:func:`crutchenv.solution.package_versions`), Python, and the
+    plugins' C sources (``plugins``, their hash: the physics of the replay and
+    of the closed-loop walk).  A report whose ``versions`` differ was made by
+    other software."""
+    return dict(package_versions(), plugins=plugins.source_hash())
 
 
 def _tolerances(tolerances: dict | None, local: bool, integrate: bool) -> dict:

@@ -90,3 +90,29 @@ def test_demo_reports_a_case_that_cannot_converge(tmp_path):
     assert "[demo] not converged: high" in res.stdout
     assert "outside the range" in res.stdout
     assert not (tmp_path / "solutions" / "high.npz").exists()
+
+
+def test_a_report_of_other_software_is_not_reused(first_run, tmp_path):
+    """The demo reuses a validation report only if it is newer than its
+    solution, has the closed-loop walk and was made by the installed software
+    (its ``versions``: packages, Python, the plugins' C sources)."""
+    from crutchenv.commands.demo import reusable_report
+    from optimize.validate import validation_versions
+    cwd, res = first_run
+    assert res.returncode == 0
+    solution = cwd / "solutions" / "low.npz"
+    report = json.loads((cwd / "solutions" / "low.validation.json").read_text())
+    assert report["versions"] == validation_versions()
+    assert set(report["versions"]) >= {"python", "mujoco", "crutchgait", "plugins"}
+
+    def reuse(doc):
+        out = tmp_path / "low.validation.json"
+        out.write_text(json.dumps(doc))
+        return reusable_report(out, solution)
+
+    assert reuse(report) == report
+    assert reuse(dict(report, versions=dict(report["versions"], plugins="other"))) is None
+    assert reuse({k: v for k, v in report.items() if k != "versions"}) is None
+    assert reuse(dict(report, closed_loop=None)) is None
+    (tmp_path / "broken.json").write_text("{")
+    assert reusable_report(tmp_path / "broken.json", solution) is None

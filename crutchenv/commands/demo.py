@@ -120,21 +120,38 @@ def _solve(case: str, folder: Path, force: bool, optimizer, speed: float | None,
 
 
 def _validate(case, solution, path: Path, force: bool) -> dict:
-    import json
-
     from crutchenv.atomic import write_json
     from optimize.validate import format_report, validate, verdict
     out = path.with_suffix(".validation.json")
-    if out.exists() and not force and out.stat().st_mtime >= path.stat().st_mtime:
-        report = json.loads(out.read_text())
-        if report.get("closed_loop") is not None:      # older reports lack the walk
-            _say(f"{case}: reusing {out}")
-            _say(f"{case}: {verdict(report)}")
-            return report
+    report = None if force else reusable_report(out, path)
+    if report is not None:
+        _say(f"{case}: reusing {out}")
+        _say(f"{case}: {verdict(report)}")
+        return report
     report = validate(solution, closed_loop_cycles=CLOSED_LOOP_CYCLES)
     print(format_report(report))
     write_json(out, report, indent=2, default=float)
     _say(f"{case}: {report['verdict']} -> {out}")
+    return report
+
+
+def reusable_report(out: Path, solution_path: Path) -> dict | None:
+    """The validation report ``out`` of the solution file ``solution_path`` if it
+    can stand for a new one, else None: newer than the solution, with the
+    closed-loop walk (older reports lack it), and made by this software
+    (``report["versions"]`` equal to :func:`optimize.validate.validation_versions`:
+    another MuJoCo or other plugin sources may walk the gait differently)."""
+    import json
+
+    from optimize.validate import validation_versions
+    if not out.exists() or out.stat().st_mtime < solution_path.stat().st_mtime:
+        return None
+    try:
+        report = json.loads(out.read_text())
+    except (OSError, ValueError):
+        return None
+    if report.get("closed_loop") is None or report.get("versions") != validation_versions():
+        return None
     return report
 
 
