@@ -102,6 +102,7 @@ class ControlSchedule:
 
     @property
     def n_steps(self) -> int:
+        """S, the number of integration steps over the cycle."""
         return int(self.steps.shape[0])
 
 
@@ -238,6 +239,7 @@ class Replay:
 
     @property
     def fell(self) -> bool:
+        """True if the replay met a fall criterion (``fall_time`` is set)."""
         return self.fall_time is not None
 
     @property

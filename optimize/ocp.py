@@ -363,6 +363,7 @@ class GaitProblem:
         return out
 
     def phase_start_nodes(self) -> np.ndarray:
+        """The first node of each phase, and N at the end: (P + 1,) node indices."""
         return np.concatenate([[0], np.cumsum(self.intervals)]).astype(int)
 
     def _node_rules(self) -> dict[int, dict[str, str]]:
