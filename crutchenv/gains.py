@@ -374,7 +374,7 @@ def _stepped(stepper: _Stepper, dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
     return defect, s_sub, sdot_sub
 
 
-def _line_search(stepper: "_Stepper", dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
+def _line_search(stepper: _Stepper, dyn: _Dynamics, s: np.ndarray, u: np.ndarray,
                  E: np.ndarray, V: np.ndarray, substeps: int, scale: np.ndarray,
                  size: float):
     """Backtracking along the Gauss-Newton step (``E`` on the knot states, ``V``

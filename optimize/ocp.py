@@ -216,7 +216,7 @@ class GaitProblem:
         self.nw = w.shape[0]
         return w
 
-    def _add_dynamics(self, rows: "_Constraints", X, U, A, h, hs: bool):
+    def _add_dynamics(self, rows: _Constraints, X, U, A, h, hs: bool):
         """Collocation (trapezoidal, or Hermite-Simpson's midpoint and Simpson
         rows) and the implicit dynamics residual at every node (and midpoint).
         Returns the unscaled midpoint states (None for trapezoidal)."""
@@ -239,7 +239,7 @@ class GaitProblem:
         rows.add(self._residual(X, A, N + 1), 0, 0, "dynamics")
         return Xm
 
-    def _add_contacts(self, rows: "_Constraints", X, Xm) -> None:
+    def _add_contacts(self, rows: _Constraints, X, Xm) -> None:
         """Contact heights by phase (at the midpoints too for Hermite-Simpson),
         the optional slip, slide and clearance bounds, and the crutch strike at
         node 0 (tip moving down or still)."""
@@ -264,7 +264,7 @@ class GaitProblem:
         _, vel = self.f.contact_kinematics(X[:5, 0], X[5:10, 0])
         rows.add(vel[1, 1], -np.inf, 0, "crutch strike")
 
-    def _add_cycle(self, rows: "_Constraints", X, U, T, speed):
+    def _add_cycle(self, rows: _Constraints, X, U, T, speed):
         """Periodicity (every state but root_x, and the excitations), the speed
         (root_x advances speed x cycle time) and the optional cycle-time bound.
         Returns the cycle time (s)."""
