@@ -332,6 +332,7 @@ def test_perturb_command_quick_writes_json(tmp_path, capsys):
     code = cli.main(["perturb", str(default_reference_path("low")), "--quick", "--workers", "2",
                      "--json", str(out)])
     assert code == 0
+    assert [f.name for f in tmp_path.iterdir()] == ["perturb.json"]   # no temporary left
     doc = json.loads(out.read_text())
     trials = doc["solutions"][default_reference_path("low").stem]["trials"]
     assert len(trials) == 3 and all(isinstance(t["survived"], bool) for t in trials)
