@@ -596,10 +596,17 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     def contact_outputs(self) -> dict[str, np.ndarray | float]:
         """``grf_<site>`` = [Fx, Fz] (N, on the body) and ``height_<site>`` (m) of
         the foot and the crutch tip at the current state (as ``plugin_outputs``)."""
+        return self._add_contact_outputs({}, step_friction=False)
+
+    def _add_contact_outputs(self, out: dict, step_friction: bool) -> dict:
+        """Write :meth:`contact_outputs` into ``out``; with ``step_friction`` Fx is
+        the friction the last step applied (the plugin's record) instead."""
         st = self.data.plugin_state
-        out: dict = {}
-        for grf, sl, height, i, _ in self._contact_layout:
-            out[grf] = st[sl].copy()
+        for grf, sl, height, i, step_fx in self._contact_layout:
+            force = st[sl].copy()
+            if step_friction:
+                force[0] = st[step_fx]
+            out[grf] = force
             out[height] = float(st[i])
         return out
 
@@ -646,14 +653,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                 "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
                 "time": float(d.time), "phase": self.phase,
                 "activations": d.act.copy(), "finite": finite}
-        st = d.plugin_state
-        for grf, sl, height, i, step_fx in self._contact_layout:   # contact_outputs()
-            force = st[sl].copy()
-            if self._stepped:                # after a step: the friction it applied
-                force[0] = st[step_fx]
-            info[grf] = force
-            info[height] = float(st[i])
-        return info
+        # after a step, the friction it applied
+        return self._add_contact_outputs(info, step_friction=self._stepped)
 
     def step(self, action):
         ctrl = self.check_action(action)
