@@ -161,6 +161,7 @@ def run(args) -> int:
     from crutchenv.atomic import write_json
     from crutchenv.battery import run_battery
     from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS
+    from crutchenv.solution import Solution
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
@@ -172,7 +173,7 @@ def run(args) -> int:
     physics = dict(FAST_PHYSICS if args.fast_physics else DEFAULT_PHYSICS)
     paths = _solution_paths(args.solutions)
     labels = _labels(paths)
-    solutions = _load(labels, paths)
+    solutions = {label: Solution.load(path) for label, path in zip(labels, paths)}
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
               for label, sol in solutions.items()}
     controllers, gains_info = _controllers(solutions, args.gains_cache)
@@ -219,12 +220,6 @@ def _solution_paths(named: list[Path]) -> list[Path]:
         raise FileNotFoundError(f"no shipped gaits (*.npz) in {data_dir()}; name a "
                                 f"solution file")
     return paths
-
-
-def _load(labels: list[str], paths: list[Path]) -> dict:
-    """{label: Solution} of the files."""
-    from crutchenv.solution import Solution
-    return {label: Solution.load(path) for label, path in zip(labels, paths)}
 
 
 def _controllers(solutions: dict, cache_dir) -> tuple[dict, dict]:
