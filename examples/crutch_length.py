@@ -43,5 +43,6 @@ for case in cases:
 
 print(table(curves, "length"))
 feature_figure(curves, "crutch length, shoulder to tip (m)",
-               f"Crutch length at {options.speed:g} m/s ({nodes} nodes; gaps: no gait found by continuation)",
+               f"Crutch length at {options.speed:g} m/s ({nodes} nodes; gaps: no gait found "
+               f"by continuation)",
                args.out / "crutch_length.png")

@@ -53,5 +53,5 @@ for group in groups:
 
 print(table(curves, "strength"))
 feature_figure(curves, "hip strength (fraction of active force)",
-               f"Partial hip weakness, low-SCI body at {options.speed:g} m/s ({nodes} nodes; each curve "
-               f"weakens one muscle, 'all' all four)", args.out / "partial_injury.png")
+               f"Partial hip weakness, low-SCI body at {options.speed:g} m/s ({nodes} nodes; "
+               f"each curve weakens one muscle, 'all' all four)", args.out / "partial_injury.png")
