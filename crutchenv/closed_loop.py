@@ -117,10 +117,10 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
     env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
                         **dict(physics or {}))
     ctrl = _controller_for(solution, env.dt, gain_scale, controller, cache_dir)
-    walk = _walk(env, ctrl, cycles, float(solution.cycle_time))
+    T = float(solution.cycle_time)
+    walk = _walk(env, ctrl, cycles, T)
     env.close()
-    result = _summary(walk, cycles, float(solution.cycle_time),
-                      float(solution.stride_length), env.dt, ctrl.gain_scale)
+    result = _summary(walk, cycles, T, float(solution.stride_length), env.dt, ctrl.gain_scale)
     g = ctrl.gains
     result.update({
         "physics": {"timestep": float(env.model.opt.timestep),
