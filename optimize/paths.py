@@ -250,9 +250,27 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     optimizer = optimizer or Optimizer()
     path = Continuation(optimizer, printer or optimizer.printer)
     strength = target_strength(options)
-    solution = _start(options, strength, references, start, optimizer, path)
+    solution, solved = _start(options, strength, references, start, optimizer, path)
+    solution = _follow(options, strength, solution, solved, path)
+    solution.diagnostics["path"] = path.log
+    solution.diagnostics["path_events"] = path.events
+    solution.diagnostics["last_step_time"] = solution.solve_time
+    solution.solve_time = time.perf_counter() - t_start
+    if not solution.success:
+        solution.diagnostics["range_note"] = range_note(options, strength)
+    return solution
+
+
+def _follow(options: SolveOptions, strength: float | None, solution: Solution,
+            solved: bool, path: Continuation) -> Solution:
+    """From a start `solution` to `options`: re-solve it with the requested
+    settings, walk the hip strength, then the speed, then a final re-solve
+    (steps 1-3 of the module docstring); the failed trial where a step fails.
+    `solved`: the start was solved for this path (a cold solve), not read from
+    a file, which is always re-solved at least once."""
     start_strength = target_strength(SolveOptions.from_dict(solution.options))
     base = with_strength(options.replace(speed=solution.options["speed"]), start_strength)
+    steps_before = len(path.log)
     if solution.success and solution.options != base.to_dict():
         solution = path.step(base, solution, "re-solve with the requested settings")
     if solution.success and None not in (strength, start_strength) and strength != start_strength:
@@ -262,16 +280,10 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     if solution.success:
         solution = path.walk(solution, lambda v: options.replace(speed=v),
                              solution.options["speed"], options.speed, "speed", SPEED_STEPS)
-    unsolved = len(path.log) == 1      # only the start line: a file, nothing solved yet
+    unsolved = not solved and len(path.log) == steps_before   # a file, nothing solved yet
     if solution.success and (solution.options != options.to_dict() or unsolved):
         # (a shipped reference asked for as it is is re-solved, not just returned)
         solution = path.step(options, solution, "re-solve" if unsolved else "final")
-    solution.diagnostics["path"] = path.log
-    solution.diagnostics["path_events"] = path.events
-    solution.diagnostics["last_step_time"] = solution.solve_time
-    solution.solve_time = time.perf_counter() - t_start
-    if not solution.success:
-        solution.diagnostics["range_note"] = range_note(options, strength)
     return solution
 
 
@@ -290,26 +302,27 @@ def _distance(name: str, nearest: str, options: SolveOptions) -> tuple:
 
 
 def _start(options: SolveOptions, strength: float | None, references, start,
-           optimizer: Optimizer, path: Continuation) -> Solution:
+           optimizer: Optimizer, path: Continuation) -> tuple[Solution, bool]:
     """The first solution of a path: `start`; else the allowed shipped reference
-    nearest in strength; else a cold solve of the nearest reference case."""
+    nearest in strength; else a cold solve of the nearest reference case.  Also
+    whether it was solved here (the cold solve)."""
     if start is not None:
         path.say(f"path: start from the given solution ({start.options['speed']} m/s)")
-        return start
+        return start, False
     nearest = "high" if strength is not None and strength < 0.5 else "low"
     for name in sorted(references, key=lambda n: _distance(n, nearest, options)):
         first = _reference(name)
         if first is not None and first.options.get("phases") == options.phases:
             path.say(f"path: start from the shipped reference {name} "
                      f"({first.options['speed']} m/s)")
-            return first
+            return first, False
     ref = SolveOptions.from_dict(SETTINGS[nearest], strict=True)
     cold = with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
     path.say(f"path: cold solve of {nearest} SCI at {ref.speed} m/s from the key-pose guess")
     solution = optimizer.solve(cold)
     path.say(f"path: cold solve: {solution.status} ({solution.iterations} it, "
              f"{solution.solve_time:.1f} s)")
-    return solution
+    return solution, True
 
 
 def range_note(options: SolveOptions, strength: float | None) -> str:
