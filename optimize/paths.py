@@ -9,12 +9,18 @@ failure or on a jump of J to a costlier branch):
 
 1. start from the shipped reference nearest in hip strength (low SCI for a
    strength >= 0.5, else high SCI), then in speed (``low`` at the reference
-   speed or ``low_fast`` at 1.0 m/s), then in contact bounds (without any, a
-   cold solve of that case at the reference speed), and re-solve it with the
-   requested body, mesh, method, cost and contact bounds;
+   speed or ``low_fast`` at 1.0 m/s), then in contact bounds, then in cadence
+   and clearance bounds (``low_brisk``), then in mesh (without any shipped gait
+   of the requested phase sequence, a cold solve of that case at the reference
+   speed), and re-solve it with the requested body, mesh, method, cost and
+   bounds;
 2. walk the hip strength to the requested one (``STRENGTH_STEPS``), at the
    reference speed;
-3. walk the speed to the requested one (``SPEED_STEPS``).
+3. walk the speed to the requested one (``SPEED_STEPS``);
+4. if a partial strength's path stopped, start again from the best shipped
+   gait of the other case and walk the strength the other way (e.g. strength
+   0.25 with a 1.2 s cycle bound: the high-SCI gait's re-solve under that
+   bound is infeasible, while ``low_brisk`` walks down to 0.25).
 
 Work is capped in IPOPT iterations per step (``STEP_MAX_ITER``), never in wall
 time, so a path gives the same gait on a busy machine.  The path taken is in
@@ -250,8 +256,16 @@ def solve_default(options: SolveOptions, optimizer: Optimizer | None = None,
     optimizer = optimizer or Optimizer()
     path = Continuation(optimizer, printer or optimizer.printer)
     strength = target_strength(options)
-    solution, solved = _start(options, strength, references, start, optimizer, path)
+    solution, solved, name = _start(options, strength, references, start, optimizer, path)
     solution = _follow(options, strength, solution, solved, path)
+    other = _fallback(options, strength, references, name) if not solution.success else None
+    if other is not None:
+        why = f"the path from {name} stopped ({solution.status})"
+        path.events.append({"parameter": "start", "value": name, "why": why,
+                            "action": f"restarted from {other}"})
+        path.say(f"path: {why}; start again from the shipped reference {other} "
+                 f"({_reference(other).options['speed']} m/s)")
+        solution = _follow(options, strength, _reference(other), False, path)
     solution.diagnostics["path"] = path.log
     solution.diagnostics["path_events"] = path.events
     solution.diagnostics["last_step_time"] = solution.solve_time
@@ -301,28 +315,61 @@ def _distance(name: str, nearest: str, options: SolveOptions) -> tuple:
             ref.nodes != options.nodes)
 
 
+def _nearest_case(strength: float | None) -> str:
+    return "high" if strength is not None and strength < 0.5 else "low"
+
+
+def _case(name: str) -> str:
+    return "high" if SETTINGS[name].get("sci") == "high" else "low"
+
+
+def _candidates(options: SolveOptions, strength: float | None, references) -> list[str]:
+    """The allowed shipped references of the requested phase sequence, best
+    start first (:func:`_distance`)."""
+    nearest = _nearest_case(strength)
+    return [name for name in sorted(references, key=lambda n: _distance(n, nearest, options))
+            if (ref := _reference(name)) is not None
+            and ref.options.get("phases") == options.phases]
+
+
 def _start(options: SolveOptions, strength: float | None, references, start,
-           optimizer: Optimizer, path: Continuation) -> tuple[Solution, bool]:
+           optimizer: Optimizer, path: Continuation) -> tuple[Solution, bool, str | None]:
     """The first solution of a path: `start`; else the allowed shipped reference
     nearest in strength; else a cold solve of the nearest reference case.  Also
-    whether it was solved here (the cold solve)."""
+    whether it was solved here (the cold solve) and the reference's name."""
     if start is not None:
         path.say(f"path: start from the given solution ({start.options['speed']} m/s)")
-        return start, False
-    nearest = "high" if strength is not None and strength < 0.5 else "low"
-    for name in sorted(references, key=lambda n: _distance(n, nearest, options)):
+        return start, False, None
+    candidates = _candidates(options, strength, references)
+    if candidates:
+        name = candidates[0]
         first = _reference(name)
-        if first is not None and first.options.get("phases") == options.phases:
-            path.say(f"path: start from the shipped reference {name} "
-                     f"({first.options['speed']} m/s)")
-            return first, False
+        path.say(f"path: start from the shipped reference {name} "
+                 f"({first.options['speed']} m/s)")
+        return first, False, name
+    nearest = _nearest_case(strength)
     ref = SolveOptions.from_dict(SETTINGS[nearest], strict=True)
     cold = with_strength(options.replace(speed=ref.speed), 0.0 if nearest == "high" else 1.0)
     path.say(f"path: cold solve of {nearest} SCI at {ref.speed} m/s from the key-pose guess")
     solution = optimizer.solve(cold)
     path.say(f"path: cold solve: {solution.status} ({solution.iterations} it, "
              f"{solution.solve_time:.1f} s)")
-    return solution, True
+    return solution, True, None
+
+
+def _fallback(options: SolveOptions, strength: float | None, references,
+              first: str | None) -> str | None:
+    """Where the path to a partial hip strength (0 < s < 1) starts again when it
+    stopped: the best shipped reference of the other case than `first` (such a
+    strength is reached from either end, and where a bound keeps the one case's
+    gaits from the requested settings the other's may reach them), or None (a
+    reference case, per-muscle strengths, a given or cold start, or no
+    reference of the other case allowed)."""
+    if first is None or strength is None or not 0.0 < strength < 1.0:
+        return None
+    others = [n for n in _candidates(options, strength, references)
+              if _case(n) != _case(first)]
+    return others[0] if others else None
 
 
 def range_note(options: SolveOptions, strength: float | None) -> str:

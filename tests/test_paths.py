@@ -123,6 +123,24 @@ def test_weak_strength_walks_up_from_the_high_reference(optimizer):
 
 
 @pytest.mark.slow
+def test_a_partial_strength_whose_path_stops_starts_again_from_the_other_case(optimizer):
+    """Strength 0.25 with a 1.2 s cycle bound and 2 cm clearance (0.5 m/s, 100
+    nodes, about 20 s): the nearest start, the high-SCI gait, cannot be re-solved
+    under the cycle bound (IPOPT detects infeasibility), so the path starts again
+    from low_brisk and walks the strength down; the restart is logged."""
+    options = SolveOptions(Body(hip_strength=0.25), max_cycle_time=1.2, min_clearance=0.02)
+    solution = solve_default(options, optimizer=optimizer)
+    _check_gait(solution, REFERENCE_SPEED)
+    steps = solution.diagnostics["path"]
+    assert "shipped reference high " in steps[0], steps
+    restart = [s for s in steps if "start again from the shipped reference low_brisk" in s]
+    assert len(restart) == 1 and "the path from high stopped" in restart[0], steps
+    assert solution.diagnostics["path_events"][0]["action"] == "restarted from low_brisk"
+    assert solution.options["hip_strength"] == 0.25
+    assert solution.cycle_time <= 1.2 + 1e-9
+
+
+@pytest.mark.slow
 def test_hip_strength_one_to_zero_along_the_documented_path(optimizer):
     """From the low-SCI reference alone, down the whole strength ladder to 0 at
     the reference speed (0.5 m/s).  At the reference mesh of 100 nodes (about
