@@ -373,17 +373,37 @@ def _fallback(options: SolveOptions, strength: float | None, references,
 
 
 def range_note(options: SolveOptions, strength: float | None) -> str:
-    """Where the model is known to admit gaits, for failure messages."""
-    key = "low" if strength == 1.0 else "high"
-    lo, hi = KNOWN_RANGES[key]
-    where = "inside" if lo <= options.speed <= hi else "outside"
-    why = ("beyond it the continuation from the shipped gait stops locally infeasible"
-           if key == "low" else
-           "without hip muscles the shoulders are the only active actuators and their torque "
-           "capacity binds: the flexors are at full activation at every mapped speed, J "
-           "doubles from 0.5 to 0.6 m/s and the planted branch folds at 0.60 m/s (a "
-           "multistart at 0.6 m/s found no gait; skating gaits, --max-slide none, reach "
-           "0.66 m/s)")
-    return (f"speed {options.speed} m/s is {where} the range the speed map walked "
-            f"for {'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}. See the "
-            f"README's table 'Reference cases and the feasible speed range'.")
+    """Where the model is known to admit gaits, for failure messages: the mapped
+    range of a reference case (full or no hip strength), else that the case's
+    range is not mapped; either way whether the request's bounds or body are the
+    map's (the map used the default body and bounds)."""
+    mapped = {key: f"{lo}-{hi} m/s" for key, (lo, hi) in KNOWN_RANGES.items()}
+    if strength not in (0.0, 1.0):
+        which = "these hip strengths" if strength is None else f"hip strength {strength:g}"
+        note = (f"the speed range of {which} is not mapped (the speed map walked low SCI at "
+                f"{mapped['low']} and high SCI at {mapped['high']}; `python -m "
+                f"optimize.speed_range --hip-strength S` maps one).")
+    else:
+        key = "low" if strength == 1.0 else "high"
+        lo, hi = KNOWN_RANGES[key]
+        where = "inside" if lo <= options.speed <= hi else "outside"
+        why = ("beyond it the continuation from the shipped gait stops locally infeasible"
+               if key == "low" else
+               "without hip muscles the shoulders are the only active actuators and their "
+               "torque capacity binds: the flexors are at full activation at every mapped "
+               "speed, J doubles from 0.5 to 0.6 m/s and the planted branch folds at 0.60 m/s "
+               "(a multistart at 0.6 m/s found no gait; skating gaits, --max-slide none, "
+               "reach 0.66 m/s)")
+        note = (f"speed {options.speed} m/s is {where} the range the speed map walked for "
+                f"{'low SCI' if key == 'low' else 'high SCI'} ({lo}-{hi} m/s); {why}.")
+    differs = [name for name, value, default in (
+        ("body", options.body.replace(sci="low", hip_strength=None), Body()),
+        ("contact bounds", (options.max_slide, options.max_slip),
+         (SolveOptions.max_slide, None)),
+        ("cycle bound", options.max_cycle_time, None),
+        ("clearance", options.min_clearance, None),
+        ("activation ceiling", options.activation_ceiling, None)) if value != default]
+    if differs:
+        note += (f" The map used the default body and bounds; this request's "
+                 f"{', '.join(differs)} differ, which may change it.")
+    return note + " See the README's table 'Reference cases and the feasible speed range'."

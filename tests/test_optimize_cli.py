@@ -77,6 +77,8 @@ def test_failed_solve_keeps_output_and_writes_failed(tmp_path):
     proc = crutchgait("optimize", "--nodes", 40, "--max-iter", 3, "-o", out, cwd=tmp_path)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "did not converge" in proc.stdout and "Maximum_Iterations_Exceeded" in proc.stdout
+    # at the reference speed the advice does not suggest moving towards it
+    assert "more --max-iter" in proc.stdout and "a speed closer" not in proc.stdout
     assert out.read_bytes() == b"previous result"
     failed = Solution.load(tmp_path / "keep.failed.npz")
     assert failed.success is False and failed.status == "Maximum_Iterations_Exceeded"

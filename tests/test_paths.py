@@ -17,7 +17,8 @@ import crutchenv
 from crutchenv.body import Body
 from crutchenv.references import REFERENCE_SPEED, load_reference
 from optimize import model_functions
-from optimize.paths import KNOWN_RANGES, OutsideRangeError, check_range, solve_default
+from optimize.paths import (KNOWN_RANGES, OutsideRangeError, check_range, range_note,
+                            solve_default)
 from optimize.solve import Optimizer, SolveOptions
 
 NODES = 40
@@ -138,6 +139,18 @@ def test_a_partial_strength_whose_path_stops_starts_again_from_the_other_case(op
     assert solution.diagnostics["path_events"][0]["action"] == "restarted from low_brisk"
     assert solution.options["hip_strength"] == 0.25
     assert solution.cycle_time <= 1.2 + 1e-9
+
+
+def test_failure_notes_name_the_range_only_where_it_was_mapped():
+    """A partial strength's failure says its range is not mapped; a reference
+    case's says its mapped range; both name the bounds that differ from the map's."""
+    partial = range_note(SolveOptions(Body(hip_strength=0.25), max_cycle_time=1.2), 0.25)
+    assert "hip strength 0.25 is not mapped" in partial and "high SCI (" not in partial
+    assert "cycle bound differ" in partial
+    high = range_note(SolveOptions(Body(sci="high"), speed=0.7), 0.0)
+    lo, hi = KNOWN_RANGES["high"]
+    assert f"outside the range the speed map walked for high SCI ({lo}-{hi} m/s)" in high
+    assert "differ" not in high
 
 
 @pytest.mark.slow

@@ -206,10 +206,11 @@ def run(args) -> int:
             print(f"crutchgait optimize: {note}")
         failed = output.with_name(output.stem + ".failed.npz")
         solution.save(failed)
+        closer = ("" if abs(options.speed - REFERENCE_SPEED) < 1e-9
+                  else f"a speed closer to {REFERENCE_SPEED} m/s, ")
         print(f"crutchgait optimize: the solve did not converge ({solution.status}); "
               f"{output} was not written, the last iterate is in {failed}. Try a warm start "
-              f"from a neighbouring solution (--guess), a speed closer to {REFERENCE_SPEED} "
-              f"m/s, or more --max-iter.")
+              f"from a neighbouring solution (--guess), {closer}or more --max-iter.")
         return 1
     solution.save(output)
     print(f"wrote {output}")
