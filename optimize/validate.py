@@ -34,7 +34,8 @@ the packages, Python and a hash of the plugins' C sources).
 
 ``open_loop_passed`` is the open-loop consistency checks below,
 ``closed_loop_passed`` the closed-loop walk (None when not run), ``passed``
-both; :func:`verdict` says in one line which check a gait passed.
+both; :func:`verdict` says in one line which check a gait passed, and
+``advice`` (:func:`advice`) what to try where a check failed.
 
 Why the one-cycle drift is not checked by default.  Slow swing-through gaits
 are strongly open-loop unstable: the shipped 100-node low-SCI gait (0.5 m/s,
@@ -433,6 +434,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["passed"] = bool(report["open_loop_passed"]
                             and report["closed_loop_passed"] is not False)
     report["verdict"] = verdict(report)
+    report["advice"] = advice(report, solution.options)
     report["versions"] = validation_versions()
     report["wall_time_s"] = time.perf_counter() - wall0
     return report
@@ -534,6 +536,40 @@ def verdict(report: dict) -> str:
     return f"FAILED: {OPEN_LOOP_CHECKS} ({', '.join(failed)} failed); {closed}"
 
 
+def advice(report: dict, options: dict) -> list[str]:
+    """What to try where a check failed, one sentence each (empty when none
+    applies): a finer mesh where the per-interval error is above tolerance, a
+    finer mesh or a brisk cadence where the controller (at gain scale 1) could
+    not walk the gait.  The second quotes the map of 36 optimized low-SCI and 9
+    high-SCI gaits in the README ("Controller", "Gaits beyond the shipped
+    ones"); `options` are the solution's solve options."""
+    out = []
+    nodes = int(options.get("nodes") or report["solution"]["nodes"] - 1)   # mesh intervals
+    failed = {n for n, c in report.get("checks", {}).items() if not c["passed"]}
+    if failed & {"local_mm", "local_deg"}:
+        out.append(f"The {nodes}-node mesh does not resolve the motion within the per-interval "
+                   f"tolerance: re-solve the case with --nodes {2 * nodes} (--refine measures "
+                   f"the error against the mesh).")
+    cl = report.get("closed_loop")
+    if cl is not None and not cl["passed"] and cl["gain_scale"] == 1:
+        if options.get("sci") == "high":
+            out.append("The controller did not walk this gait, and the README's map (\"Gaits "
+                       "beyond the shipped ones\") has no remedy for high SCI: its gaits at 0.4 "
+                       "and 0.45 m/s fell at 100 and at 200 nodes, and no gait with a 1.2 s cycle "
+                       "was found without hip muscles.")
+            return out
+        tries = []
+        if not options.get("max_cycle_time"):
+            tries.append("all 12 solved with a brisk cadence (--max-cycle-time 1.2 "
+                         "--min-clearance 0.02) walked 20 of 20 cycles")
+        if nodes < 200:
+            tries.append("11 of the 12 solved on a 200-node mesh (--nodes 200) walked 20 of 20")
+        if tries:
+            out.append(f"The controller did not walk this gait. Of the 36 low-SCI gaits the "
+                       f"README maps (\"Gaits beyond the shipped ones\"), {'; '.join(tries)}.")
+    return out
+
+
 def _fmt(v, spec="{:.3g}") -> str:
     if v is None:
         return "-"
@@ -553,6 +589,7 @@ def format_report(report: dict) -> str:
                 _event_lines(report, cols), _note_lines(report), _check_lines(report))
     lines = [line for section in sections for line in section]
     lines += _closed_loop_lines(report.get("closed_loop"))
+    lines += [f"advice: {line}" for line in report.get("advice", [])]
     lines.append(verdict(report))
     return "\n".join(lines)
 

@@ -131,6 +131,32 @@ def test_validate_closed_loop_zero_gain_fails_with_reason(first_gait, tmp_path, 
     doc = json.loads(out.read_text())
     assert doc["open_loop_passed"] and doc["closed_loop_passed"] is False
     assert not doc["passed"] and doc["closed_loop_cycles"] < 2
+    assert doc["advice"] == []        # no advice for a controller the user switched off
+
+
+@pytest.mark.slow
+def test_a_gait_the_controller_cannot_walk_gets_advice(tmp_path, capsys):
+    """Hip strength 0.75 at 0.4 m/s on 100 nodes (the default path, about 4 s;
+    README "Gaits beyond the shipped ones": its 3.05 s cycle falls at cycle 1.59
+    and fails the per-interval check): the validation says both what failed and
+    what to try, before the verdict, and exits 1."""
+    from crutchenv.body import Body
+    from optimize.paths import solve_default
+    from optimize.solve import SolveOptions
+    solution = solve_default(SolveOptions(Body(hip_strength=0.75), speed=0.4))
+    assert solution.success, solution.status
+    path = solution.save(tmp_path / "slow.npz")
+    assert cli.main(["validate", str(path), "--closed-loop", "--cycles", "3",
+                     "--json", str(tmp_path / "r.json")]) == 1
+    lines = capsys.readouterr().out.strip().splitlines()
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["closed_loop"]["fell"] and not doc["open_loop_passed"]
+    mesh, walk = doc["advice"]
+    assert "--nodes 200" in mesh and "per-interval" in mesh
+    assert "did not walk" in walk and "--max-cycle-time 1.2" in walk and "--nodes 200" in walk
+    advice = [i for i, line in enumerate(lines) if line.startswith("advice: ")]
+    verdicts = [i for i, line in enumerate(lines) if line.startswith("FAILED: ")]
+    assert len(advice) == 2 and verdicts and max(advice) < min(verdicts)
 
 
 def test_validate_closed_loop_bad_input(first_gait):

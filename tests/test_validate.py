@@ -239,11 +239,14 @@ def test_report_keys_and_phase_timing(report, gait):
     assert report["passed"] is False
     text = format_report(report)
     assert "dynamics residual" in text and text.splitlines()[-1].startswith("FAILED: ")
+    # ... and advises the finer mesh, on the line before the verdict
+    assert len(report["advice"]) == 1 and "--nodes 80" in report["advice"][0]
+    assert text.splitlines()[-2] == "advice: " + report["advice"][0]
     assert sum(line.rstrip().endswith("FAIL") for line in text.splitlines()) == 2
     # the same gait with one-interval tolerances above the measured errors passes
     loose = validate(gait, cycles=1, integrate=False,
                      tolerances={"local_mm": 15.0, "local_deg": 2.5})
-    assert loose["passed"] is True
+    assert loose["passed"] is True and loose["advice"] == []
     assert format_report(loose).splitlines()[-1].startswith("PASSED: open-loop consistency")
     assert "closed loop: not checked" in format_report(loose).splitlines()[-1]
 
