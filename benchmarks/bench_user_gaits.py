@@ -1,0 +1,98 @@
+"""Benchmark: does the controller walk the gaits a user optimizes, beyond the
+shipped ones?
+
+For every hip strength (``--strengths``: 1, 0.75, 0.5, 0.25 and 0, which is high
+SCI) and speed (``--speeds``: 0.4, 0.45, 0.5 m/s) it solves three variants along
+the default path (``optimize.paths.solve_default``, as ``crutchgait optimize``
+without ``--guess``):
+
+- ``100 nodes``: the default problem;
+- ``200 nodes``: the same on a finer mesh;
+- ``brisk``: 100 nodes, a cycle of at most 1.2 s and 2 cm of swing clearance
+  (``--max-cycle-time 1.2 --min-clearance 0.02``, as the shipped ``low_brisk``);
+
+then validates each with ``--cycles`` closed-loop cycles (20) under its tracking
+controller (``optimize.validate.validate``, as ``crutchgait validate FILE
+--closed-loop``) and prints the README's table ("Controller", "Gaits beyond the
+shipped ones"): J, cycle time, cycles walked, and "(local)" where the open-loop
+per-interval check failed.  Solutions are kept in ``--out`` and reused by a
+rerun (delete the folder to solve afresh); about 25 minutes for all 45 on the
+2-core machine.  Work is capped in IPOPT iterations, so the gaits do not depend
+on the machine's load.
+
+    python benchmarks/bench_user_gaits.py [--out user_gaits] [--cycles 20]
+                                          [--strengths 1 0.5] [--speeds 0.4 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from crutchenv.body import Body
+from crutchenv.solution import Solution
+from optimize.paths import solve_default
+from optimize.solve import Optimizer, SolveOptions
+from optimize.validate import validate
+
+VARIANTS = {"100 nodes": {}, "200 nodes": {"nodes": 200},
+            "brisk": {"max_cycle_time": 1.2, "min_clearance": 0.02}}
+
+
+def options(strength: float, speed: float, variant: str) -> SolveOptions:
+    body = Body(sci="high") if strength == 0 else Body(hip_strength=strength)
+    return SolveOptions(body, speed=speed, **VARIANTS[variant])
+
+
+def solved(path: Path, opts: SolveOptions) -> Solution | None:
+    """The case's solution, from `path` if a former run saved it, else solved
+    (and saved) now; None where the default path finds no gait."""
+    failed = path.with_suffix(".failed")
+    if path.exists():
+        return Solution.load(path)
+    if failed.exists():
+        return None
+    quiet = Optimizer(print_every=0, printer=lambda s: None)
+    solution = solve_default(opts, optimizer=quiet, printer=lambda s: None)
+    if not solution.success:
+        failed.write_text(solution.status + "\n")
+        return None
+    solution.save(path)
+    return solution
+
+
+def cell(solution: Solution | None, cycles: int) -> str:
+    if solution is None:
+        return "no gait"
+    report = validate(solution, closed_loop_cycles=cycles)
+    walked = (f"{cycles}" if report["closed_loop_passed"]
+              else f"**falls {report['closed_loop_cycles']:.2f}**")
+    local = "" if report["open_loop_passed"] else " (local)"
+    return f"{solution.objective:.4f}, {solution.cycle_time:.2f} s: {walked}{local}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("user_gaits"))
+    parser.add_argument("--cycles", type=int, default=20)
+    parser.add_argument("--strengths", type=float, nargs="*", default=[1.0, 0.75, 0.5, 0.25, 0.0])
+    parser.add_argument("--speeds", type=float, nargs="*", default=[0.4, 0.45, 0.5])
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"| hip strength, speed | {' | '.join(VARIANTS)} |")
+    print("|---" * (1 + len(VARIANTS)) + "|")
+    for strength in args.strengths:
+        for speed in args.speeds:
+            t0 = time.perf_counter()
+            cells = [cell(solved(args.out / f"s{strength:g}_v{speed:g}_{i}.npz",
+                                 options(strength, speed, variant)), args.cycles)
+                     for i, variant in enumerate(VARIANTS)]
+            name = "0 (high SCI)" if strength == 0 else f"{strength:g}"
+            print(f"| {name}, {speed:g} m/s | {' | '.join(cells)} |", flush=True)
+            print(f"# {name}, {speed:g} m/s: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
