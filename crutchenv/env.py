@@ -28,9 +28,11 @@ both).  Where that file is not shipped (a package
 being regenerated), the episode starts from the MJCF keyframe ``stand``
 instead, with no phase in the observation.  :func:`default_reference_path`
 tells which.
-The reference is used as it is, whatever the ``body`` (another
-``hip_strength``, ``mass``...): a different body walks the same
-planned gait (``check_reference_model=True`` refuses that instead).
+Without a ``body``, a reference's own body is used (the one the gait was
+solved for: ``reference="weak.npz"`` walks the weak body).  With one, the
+reference is used as it is, whatever the ``body`` (another ``hip_strength``,
+``mass``...): a different body walks the same planned gait
+(``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
 The simulation: MuJoCo with the model's own step, ``implicitfast`` at 1 ms,
@@ -149,7 +151,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 
 | Parameter                  | Type          | Default      | Description |
 |----------------------------|---------------|--------------|-------------|
-| `body`                     | Body/mapping  | `None`       | the `crutchenv.Body` (SCI level or hip strengths, mass kg, height m, crutch length m, ground, contact), a mapping of its fields (`{"sci": "high"}`), or `None`: `Body()`, low SCI, 75 kg, 1.80 m, flat ground, plugin contact |
+| `body`                     | Body/mapping  | `None`       | the `crutchenv.Body` (SCI level or hip strengths, mass kg, height m, crutch length m, ground, contact), a mapping of its fields (`{"sci": "high"}`), or `None`: the reference's body if a reference gait is given, else `Body()`, low SCI, 75 kg, 1.80 m, flat ground, plugin contact |
 | `reference`                | Solution/path/str | `None`   | reference gait: a `Solution`, a `.npz` path, `None` (the shipped gait of `body.sci`: `crutchenv/data/low_brisk.npz` or `high_200.npz`, if it exists, else the keyframe) or `"stand"` (the keyframe) |
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
@@ -240,11 +242,15 @@ def default_reference_path(sci: str = "low") -> Path | None:
     return path if path.is_file() else None
 
 
+def _is_stand(reference) -> bool:
+    return isinstance(reference, str) and reference == "stand"
+
+
 def load_reference(reference, sci: str = "low") -> Solution | None:
     """A reference gait from the ``reference`` argument of :class:`CrutchGaitEnv`:
     a Solution, a path to a solution ``.npz``, ``None`` (the packaged default
     for ``sci`` if there is one) or ``"stand"`` (no reference: the keyframe)."""
-    if isinstance(reference, str) and reference == "stand":
+    if _is_stand(reference):
         return None
     if reference is None:
         path = default_reference_path(sci)
@@ -323,8 +329,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} "
                              f"or None, got {render_mode!r}")
-        self.body = Body.of(body)
-        self._reference = load_reference(reference, self.body.sci)
+        if body is None and reference is not None and not _is_stand(reference):
+            self._reference = load_reference(reference)
+            self.body = self._reference.body       # the body the gait was solved for
+        else:
+            self.body = Body.of(body)
+            self._reference = load_reference(reference, self.body.sci)
         self._forward_reward_weight = _finite("forward_reward_weight", forward_reward_weight)
         self._effort_weight = _finite("effort_weight", effort_weight)
         self._p = _finite("p", p)

@@ -259,6 +259,17 @@ def test_sync_vector_env():
     venv.close()
 
 
+def test_a_reference_without_a_body_brings_its_own():
+    """reference= alone: the environment simulates the body the gait was solved
+    for (the high-SCI gait gets no hip muscles; check_reference_model agrees);
+    an explicit body still overrides it."""
+    path = reference_path("high")
+    env = CrutchGaitEnv(reference=path, check_reference_model=True)
+    assert env.body == Solution.load(path).body and env.body.sci == "high"
+    assert CrutchGaitEnv(Body(), reference=path).body.sci == "low"
+    assert CrutchGaitEnv(reference="stand").body == Body()
+
+
 def test_pickle_roundtrip(reference):
     env = CrutchGaitEnv(Body(hip_strength=0.5), reference=reference)
     clone = pickle.loads(pickle.dumps(env))
