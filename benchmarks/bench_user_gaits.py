@@ -13,10 +13,11 @@ without ``--guess``):
 
 then validates each with ``--cycles`` closed-loop cycles (20) under its tracking
 controller (``optimize.validate.validate``, as ``crutchgait validate FILE
---closed-loop``) and prints the README's table ("Controller", "Gaits beyond the
-shipped ones"): J, cycle time, cycles walked, and "(local)" where the open-loop
-per-interval check failed.  Solutions are kept in ``--out`` and reused by a
-rerun (delete the folder to solve afresh); about 25 minutes for all 45 on the
+--closed-loop``), walks it again without the controller's re-timing clock (as
+``--no-retime``) and prints the README's table ("Controller", "Gaits beyond the
+shipped ones"): J, cycle time, cycles walked with / without re-timing, and
+"(local)" where the open-loop per-interval check failed.  Solutions are kept in ``--out`` and reused by a
+rerun (delete the folder to solve afresh); about 30 minutes for all 45 on the
 2-core machine.  Work is capped in IPOPT iterations, so the gaits do not depend
 on the machine's load.
 
@@ -32,6 +33,7 @@ import time
 from pathlib import Path
 
 from crutchenv.body import Body
+from crutchenv.closed_loop import closed_loop
 from crutchenv.solution import Solution
 from optimize.paths import solve_default
 from optimize.solve import Optimizer, SolveOptions
@@ -67,8 +69,9 @@ def cell(solution: Solution | None, cycles: int) -> str:
     if solution is None:
         return "no gait"
     report = validate(solution, closed_loop_cycles=cycles)
-    walked = (f"{cycles}" if report["closed_loop_passed"]
-              else f"**falls {report['closed_loop_cycles']:.2f}**")
+    plain = closed_loop(solution, cycles=cycles, retime=False)
+    walked = " / ".join(f"{cycles}" if r["passed"] else f"**{r['closed_loop_cycles']:.2f}**"
+                        for r in (report["closed_loop"], plain))
     local = "" if report["open_loop_passed"] else " (local)"
     return f"{solution.objective:.4f}, {solution.cycle_time:.2f} s: {walked}{local}"
 

@@ -39,7 +39,10 @@ reference:
 
 ``gain_scale`` multiplies the feedback gains (0 = feedforward only, no
 re-timing: the gait's own excitations, i.e. open loop in the environment's
-physics; it falls, and ``passed`` is False with the reason).
+physics; it falls, and ``passed`` is False with the reason).  ``retime=False``
+walks it under the controller without its re-timing clock (the reference at the
+environment's clock), which walks some gaits the default does not and fails
+others (README "Controller", "Gaits beyond the shipped ones").
 
 Units: m and mm, s, rad and deg as named; excitations 0..1.
 """
@@ -62,11 +65,12 @@ _TRANSLATIONS = (0, 1)     # root_x, root_z
 _ANGLES = (2, 3, 4)        # trunk, hip, shoulder
 
 
-def _controller_for(solution: Solution, dt: float, gain_scale: float, controller,
-                    cache_dir):
+def _controller_for(solution: Solution, dt: float, gain_scale: float, retime: bool,
+                    controller, cache_dir):
     from .controller import GaitController
     if controller is None:
-        return GaitController(solution, dt=dt, gain_scale=gain_scale, cache_dir=cache_dir)
+        return GaitController(solution, dt=dt, gain_scale=gain_scale, retime=retime,
+                              cache_dir=cache_dir)
     if abs(controller.gains.dt - dt) > 1e-12:
         raise ValueError(f"the controller's period {controller.gains.dt} s differs from the "
                          f"environment's control step {dt} s")
@@ -75,7 +79,7 @@ def _controller_for(solution: Solution, dt: float, gain_scale: float, controller
 
 def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
                 physics: dict | None = None, controller=None,
-                cache_dir=None) -> dict:
+                cache_dir=None, retime: bool = True) -> dict:
     """Walk ``solution`` for ``cycles`` cycles under its tracking controller.
 
     Args:
@@ -89,10 +93,14 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
             this gait at the environment's 10 ms control period (default: one
             designed for the gait's own body).
         cache_dir: folder of the controller's on-disk gains cache, or None.
+        retime: the controller's re-timing clock (default on; off, the
+            reference is indexed by the environment's clock: README
+            "Controller" has what each walks).  Ignored if ``controller`` is
+            given.
 
     Returns:
         A JSON-able dict: the keys of the module docstring, plus
-        ``closed_loop_cycles_asked``, ``gain_scale``, ``fell``,
+        ``closed_loop_cycles_asked``, ``gain_scale``, ``retime``, ``fell``,
         ``closed_loop_fall_time_s`` (gait time of the fall, s, or None),
         ``closed_loop_per_cycle`` (largest mm / deg deviation in each cycle
         walked), ``closed_loop_max_per_coordinate`` (mm for root_x, root_z;
@@ -116,11 +124,11 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
     t_start = time.perf_counter()
     env = CrutchGaitEnv(solution.body, reference=solution, reset_noise_scale=0.0,
                         **dict(physics or {}))
-    ctrl = _controller_for(solution, env.dt, gain_scale, controller, cache_dir)
+    ctrl = _controller_for(solution, env.dt, gain_scale, retime, controller, cache_dir)
     T = float(solution.cycle_time)
     walk = _walk(env, ctrl, cycles, T)
     env.close()
-    result = _summary(walk, cycles, T, float(solution.stride_length), env.dt, ctrl.gain_scale)
+    result = _summary(walk, cycles, T, float(solution.stride_length), env.dt, ctrl)
     g = ctrl.gains
     result.update({
         "physics": {"timestep": float(env.model.opt.timestep),
@@ -180,7 +188,7 @@ def _walk(env, ctrl, cycles: int, T: float) -> _Walk:
 
 
 def _summary(walk: _Walk, cycles: int, T: float, stride: float, dt: float,
-             gain_scale: float) -> dict:
+             ctrl) -> dict:
     """The result's figures and verdict (the keys of the module docstring)."""
     mm = np.abs(walk.dev[:, _TRANSLATIONS]) * 1000.0
     deg = np.degrees(np.abs(walk.dev[:, _ANGLES]))
@@ -214,8 +222,9 @@ def _summary(walk: _Walk, cycles: int, T: float, stride: float, dt: float,
         "closed_loop_fall_time_s": walk.end_time if fell else None,
         "last_cycle_progress_m": progress,
         "passed": not fell and not stalled,
-        "reason": _reason(walk, cycles, walked, progress, stalled, stride, gain_scale),
-        "gain_scale": float(gain_scale),
+        "reason": _reason(walk, cycles, walked, progress, stalled, stride, ctrl),
+        "gain_scale": float(ctrl.gain_scale),
+        "retime": bool(ctrl.retime),
     }
 
 
@@ -233,8 +242,10 @@ def _per_cycle(mm: np.ndarray, deg: np.ndarray, dt: float, T: float,
 
 
 def _reason(walk: _Walk, cycles: int, walked: float, progress: float | None,
-            stalled: bool, stride: float, gain_scale: float) -> str:
-    """The verdict's phrase: walks, FALLS (diverged or not) or stalls, and the gain scale."""
+            stalled: bool, stride: float, ctrl) -> str:
+    """The verdict's phrase: walks, FALLS (diverged or not) or stalls, and the
+    gain scale and re-timing where they are not the controller's defaults."""
+    gain_scale = ctrl.gain_scale
     if walk.terminated:
         finite = bool(walk.info.get("finite", True))
         reason = (f"FALLS at cycle {walked:.2f} of {cycles}"
@@ -248,6 +259,8 @@ def _reason(walk: _Walk, cycles: int, walked: float, progress: float | None,
         reason += " (gain scale 0: feedforward only)"
     elif gain_scale != 1:
         reason += f" (gain scale {gain_scale:g})"
+    if gain_scale > 0 and not ctrl.retime:
+        reason += " (re-timing off)"
     return reason
 
 

@@ -372,7 +372,8 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
              tolerances: dict | None = None, contact: str = "plugin",
              allow_mismatch: bool = False, fall: FallCriteria = FallCriteria(),
              local: bool = True, integrate: bool = True,
-             closed_loop_cycles: int | None = None, gain_scale: float = 1.0) -> dict:
+             closed_loop_cycles: int | None = None, gain_scale: float = 1.0,
+             retime: bool = True) -> dict:
     """Validate ``solution`` against its MuJoCo replay; return the report dict.
 
     Args:
@@ -393,6 +394,8 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
             cycles (:func:`closed_loop`); None (default): open loop only.
         gain_scale: the controller's feedback gain factor for the closed-loop
             walk (0 = feedforward only).
+        retime: the controller's re-timing clock in the closed-loop walk
+            (default on).
 
     Returns:
         dict with the keys described in the module docstring, ``checks``,
@@ -430,7 +433,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["closed_loop_passed"] = None
     if closed_loop_cycles is not None:
         _add_closed_loop(report, closed_loop(solution, cycles=closed_loop_cycles,
-                                             gain_scale=gain_scale))
+                                             gain_scale=gain_scale, retime=retime))
     report["passed"] = bool(report["open_loop_passed"]
                             and report["closed_loop_passed"] is not False)
     report["verdict"] = verdict(report)
@@ -539,10 +542,10 @@ def verdict(report: dict) -> str:
 def advice(report: dict, options: dict) -> list[str]:
     """What to try where a check failed, one sentence each (empty when none
     applies): a finer mesh where the per-interval error is above tolerance, a
-    finer mesh or a brisk cadence where the controller (at gain scale 1) could
-    not walk the gait.  The second quotes the map of 36 optimized low-SCI and 9
-    high-SCI gaits in the README ("Controller", "Gaits beyond the shipped
-    ones"); `options` are the solution's solve options."""
+    controller without (or with) re-timing, a brisk cadence or a finer mesh
+    where the controller (at gain scale 1) could not walk the gait.  The second
+    quotes the map of 42 optimized gaits in the README ("Controller", "Gaits
+    beyond the shipped ones"); `options` are the solution's solve options."""
     out = []
     nodes = int(options.get("nodes") or report["solution"]["nodes"] - 1)   # mesh intervals
     failed = {n for n, c in report.get("checks", {}).items() if not c["passed"]}
@@ -552,22 +555,28 @@ def advice(report: dict, options: dict) -> list[str]:
                    f"the error against the mesh).")
     cl = report.get("closed_loop")
     if cl is not None and not cl["passed"] and cl["gain_scale"] == 1:
-        if options.get("sci") == "high":
-            out.append("The controller did not walk this gait, and the README's map (\"Gaits "
-                       "beyond the shipped ones\") has no remedy for high SCI: its gaits at 0.4 "
-                       "and 0.45 m/s fell at 100 and at 200 nodes, and no gait with a 1.2 s cycle "
-                       "was found without hip muscles.")
-            return out
-        tries = []
-        if not options.get("max_cycle_time"):
-            tries.append("all 12 solved with a brisk cadence (--max-cycle-time 1.2 "
-                         "--min-clearance 0.02) walked 20 of 20 cycles")
-        if nodes < 200:
-            tries.append("11 of the 12 solved on a 200-node mesh (--nodes 200) walked 20 of 20")
-        if tries:
-            out.append(f"The controller did not walk this gait. Of the 36 low-SCI gaits the "
-                       f"README maps (\"Gaits beyond the shipped ones\"), {'; '.join(tries)}.")
+        out.append(_walking_advice(cl.get("retime", True), options, nodes))
     return out
+
+
+def _walking_advice(retime: bool, options: dict, nodes: int) -> str:
+    """What walked in the README's map of 42 optimized gaits where the
+    controller did not walk this one."""
+    head = ("The controller did not walk this gait. In the README's map of 42 optimized gaits "
+            "(\"Gaits beyond the shipped ones\"), ")
+    if not retime:
+        return head + ("each of the 9 that fell without re-timing walked 20 of 20 cycles with "
+                       "it (drop --no-retime).")
+    tries = ["each of the 7 that fell walked 20 of 20 cycles without re-timing (--no-retime; "
+             "9 of the other 35 fell without it)"]
+    if options.get("sci") != "high":
+        if not options.get("max_cycle_time"):
+            tries.append("every low-SCI gait solved with a brisk cadence (--max-cycle-time 1.2 "
+                         "--min-clearance 0.02) walked 20 of 20")
+        if nodes < 200:
+            tries.append("11 of the 12 low-SCI gaits solved on a 200-node mesh (--nodes 200) "
+                         "walked 20 of 20")
+    return head + "; ".join(tries) + "."
 
 
 def _fmt(v, spec="{:.3g}") -> str:
@@ -704,6 +713,7 @@ def _closed_loop_lines(cl: dict | None) -> list[str]:
     return ["",
             f"closed loop ({cl['closed_loop_cycles_asked']} cycles under the "
             f"tracking controller, gain scale {cl['gain_scale']:g}, "
+            f"{'' if cl.get('retime', True) or not cl['gain_scale'] else 're-timing off, '}"
             f"{_physics_label(cl['physics'])}):",
             f"  cycles walked                   {cl['closed_loop_cycles']:.2f}"
             f" of {cl['closed_loop_cycles_asked']}",

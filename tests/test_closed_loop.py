@@ -154,6 +154,7 @@ def test_a_gait_the_controller_cannot_walk_gets_advice(tmp_path, capsys):
     mesh, walk = doc["advice"]
     assert "--nodes 200" in mesh and "per-interval" in mesh
     assert "did not walk" in walk and "--max-cycle-time 1.2" in walk and "--nodes 200" in walk
+    assert "--no-retime" in walk
     advice = [i for i, line in enumerate(lines) if line.startswith("advice: ")]
     verdicts = [i for i, line in enumerate(lines) if line.startswith("FAILED: ")]
     assert len(advice) == 2 and verdicts and max(advice) < min(verdicts)
@@ -162,6 +163,24 @@ def test_a_gait_the_controller_cannot_walk_gets_advice(tmp_path, capsys):
 def test_validate_closed_loop_bad_input(first_gait):
     assert cli.main(["validate", str(first_gait), "--closed-loop", "--gain-scale", "-1"]) == 2
     assert cli.main(["validate", str(first_gait), "--gain-scale", "0.5"]) == 2  # no --closed-loop
+    assert cli.main(["validate", str(first_gait), "--no-retime"]) == 2          # no --closed-loop
+
+
+def test_validate_closed_loop_without_retiming(first_gait, tmp_path, capsys):
+    """--no-retime: the controller's clock is the environment's (the report
+    says so, and so does the verdict); the environment's low-SCI gait walks
+    either way (README "Gaits beyond the shipped ones")."""
+    out = tmp_path / "report.json"
+    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
+                     "--no-retime", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    doc = json.loads(out.read_text())
+    assert doc["closed_loop"]["retime"] is False and doc["closed_loop_cycles"] == 2
+    assert doc["closed_loop"]["closed_loop_clock_offset_s"] == {"final": 0.0, "min": 0.0,
+                                                                "max": 0.0}
+    assert printed.strip().splitlines()[-1].endswith("walks 2 of 2 cycles (re-timing off)")
+    assert "re-timing off, 1 ms implicitfast" in printed
 
 
 # ----------------------------------------------------------------------------- battery

@@ -17,9 +17,11 @@ MuJoCo at the environment's default physics (1 ms implicitfast) and reports the
 cycles walked before a fall, the RMS/max deviation from the periodic reference
 (root_x against the stride-shifted reference) and the feedback share (RMS of
 the feedback part of the excitations over the feedforward part's).
---gain-scale scales the feedback gains (0: feedforward only, which falls).
+--gain-scale scales the feedback gains (0: feedforward only, which falls);
+--no-retime walks it without the controller's re-timing clock.
 The last line says which check the gait passed: the open-loop consistency
-checks, the closed-loop walk, or both.
+checks, the closed-loop walk, or both; lines before it starting 'advice:' say
+what to try where a check failed.
 
 Exit code: 0 all checks passed (with --closed-loop: and it walks every cycle),
 1 a check failed or it falls, 2 bad input (unreadable solution file, a model
@@ -79,6 +81,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--gain-scale", type=float, default=1.0, metavar="G",
                         help="factor on the controller's feedback gains with --closed-loop "
                              "(default 1; 0 = feedforward only)")
+    parser.add_argument("--no-retime", action="store_true",
+                        help="with --closed-loop: the controller without its re-timing clock "
+                             "(the reference at the environment's clock; README 'Gaits "
+                             "beyond the shipped ones' has which gaits walk either way)")
     parser.add_argument("--refine", action="store_true",
                         help="also re-solve on several meshes and report the convergence")
     parser.add_argument("--nodes", type=str, default="50,100,200",
@@ -131,11 +137,13 @@ def run(args) -> int:
         raise ValueError(f"--gain-scale must be a finite number >= 0, got {args.gain_scale}")
     if args.gain_scale != 1.0 and not args.closed_loop:
         raise ValueError("--gain-scale applies to the closed-loop walk: add --closed-loop")
+    if args.no_retime and not args.closed_loop:
+        raise ValueError("--no-retime applies to the closed-loop walk: add --closed-loop")
     solution = Solution.load(args.solution)
     report = validate(solution, cycles=args.cycles, dt=args.dt, tolerances=_tolerances(args),
                       contact=args.contact, allow_mismatch=args.allow_mismatch,
                       closed_loop_cycles=args.cycles if args.closed_loop else None,
-                      gain_scale=args.gain_scale)
+                      gain_scale=args.gain_scale, retime=not args.no_retime)
     print(format_report(report))
     if args.refine:
         print()
