@@ -343,6 +343,22 @@ def test_perturb_command_quick_writes_json(tmp_path, capsys):
     assert summary["baseline_survived"] and summary["trials"] == 3
     printed = capsys.readouterr()
     assert "largest push survived" in printed.out and "[3/3]" in printed.err
+    assert doc["retime"] is True
+
+
+def test_perturb_command_without_retiming(tmp_path, capsys):
+    """--no-retime: the battery's controller runs on the environment's clock
+    (said on stderr and in the JSON); the environment's low-SCI gait still walks
+    its baseline (README "Gaits beyond the shipped ones": 20 of 20 either way)."""
+    out = tmp_path / "perturb.json"
+    code = cli.main(["perturb", str(default_reference_path("low")), "--quick", "--workers", "1",
+                     "--no-retime", "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert doc["retime"] is False
+    trials = doc["solutions"][default_reference_path("low").stem]["trials"]
+    assert {t["name"]: t for t in trials}["baseline"]["survived"]
+    assert "re-timing off" in capsys.readouterr().err
 
 
 def test_perturb_command_bad_input(tmp_path):

@@ -64,6 +64,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--fast-physics", action="store_true",
                         help="simulate with 2 ms implicitfast (crutchenv.env.FAST_PHYSICS: "
                              "faster, coarser) instead of the default 1 ms implicitfast")
+    parser.add_argument("--no-retime", action="store_true",
+                        help="the controller without its re-timing clock (the reference at "
+                             "the environment's clock; README 'Gaits beyond the shipped ones')")
     parser.add_argument("--gains-cache", type=Path, default=None, metavar="DIR",
                         help="keep the controller gains in DIR (gains_<hash>.npz) and "
                              "reuse them on later runs")
@@ -176,11 +179,12 @@ def run(args) -> int:
     solutions = {label: Solution.load(path) for label, path in zip(labels, paths)}
     trials = {label: pt.battery_trials(sol, impulses=impulses, quick=args.quick)
               for label, sol in solutions.items()}
-    controllers, gains_info = _controllers(solutions, args.gains_cache)
+    controllers, gains_info = _controllers(solutions, args.gains_cache, not args.no_retime)
     total = sum(len(t) for t in trials.values())
     print(f"crutchgait perturb: {total} trials, {workers} worker(s), "
           f"{'2 ms' if args.fast_physics else 'default 1 ms'} implicitfast physics, "
-          f"{pt.SETTLE_CYCLES} + 1 + {cycles} cycles each", file=sys.stderr, flush=True)
+          f"{pt.SETTLE_CYCLES} + 1 + {cycles} cycles each"
+          f"{', re-timing off' if args.no_retime else ''}", file=sys.stderr, flush=True)
 
     def progress(done, n, label, r):
         print(f"[{done:>{len(str(n))}}/{n}] {label}: {r['name']}: "
@@ -199,7 +203,7 @@ def run(args) -> int:
             "physics": physics or {"timestep": "model default", "integrator": "model default"},
             "settle_cycles": pt.SETTLE_CYCLES, "cycles_after": cycles,
             "push_duration_s": pt.PUSH_DURATION, "impulses_Ns": list(impulses),
-            "workers": workers, "wall_s": wall,
+            "workers": workers, "wall_s": wall, "retime": not args.no_retime,
             "solutions": {label: {"path": str(path), "controller": gains_info[label],
                                   "summary": pt.summarize(results[label]),
                                   "trials": results[label]}
@@ -222,16 +226,17 @@ def _solution_paths(named: list[Path]) -> list[Path]:
     return paths
 
 
-def _controllers(solutions: dict, cache_dir) -> tuple[dict, dict]:
+def _controllers(solutions: dict, cache_dir, retime: bool) -> tuple[dict, dict]:
     """A :class:`~crutchenv.controller.GaitController` per solution at the
-    environment's control period, and what its gains cost and do (reported to
-    stderr and in the JSON): ({label: controller}, {label: info})."""
+    environment's control period (with or without its re-timing clock), and
+    what its gains cost and do (reported to stderr and in the JSON):
+    ({label: controller}, {label: info})."""
     from crutchenv.controller import GaitController
     from crutchenv.env import CONTROL_PERIOD
     controllers, gains_info = {}, {}
     for label, sol in solutions.items():
         t0 = time.perf_counter()
-        ctrl = GaitController(sol, dt=CONTROL_PERIOD, cache_dir=cache_dir)
+        ctrl = GaitController(sol, dt=CONTROL_PERIOD, cache_dir=cache_dir, retime=retime)
         g = ctrl.gains
         controllers[label] = ctrl
         gains_info[label] = {"compute_s": g.compute_time, "wall_s": time.perf_counter() - t0,
