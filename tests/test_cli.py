@@ -107,6 +107,7 @@ def test_figure_command_error_paths(gait_file, tmp_path, capsys):
         (["figure", str(gait_file), str(gait_file), "--labels", "a", "-o", str(out)],
          "--labels"),
         (["figure", str(gait_file), "--poses", "0", "-o", str(out)], "--poses"),
+        (["figure", str(gait_file), "-o", str(tmp_path / "gait.png")], "--strobe gait.png"),
     ]
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a solution")
@@ -121,3 +122,4 @@ def test_figure_command_error_paths(gait_file, tmp_path, capsys):
     # nothing half-written next to the good figures
     assert sorted(p.name for p in out.iterdir()) == ["plots.png", "strobe.png"]
     assert blocker.read_text() == "x"
+    assert not (tmp_path / "gait.png").exists()      # no folder named like a figure

@@ -42,6 +42,11 @@ def run(args) -> int:
                          f"got {len(args.labels)}")
     if args.poses < 1:
         raise ValueError(f"--poses must be at least 1, got {args.poses}")
+    if args.output.suffix.lower() in (".png", ".jpg", ".jpeg", ".pdf", ".svg") \
+            and not args.output.is_dir():
+        raise ValueError(f"-o/--output is the folder of the two figures, got a file name "
+                         f"{args.output}; use -o {args.output.parent} --strobe "
+                         f"{args.output.name} (and --plots NAME) to name the files")
     sols = [Solution.load(p) for p in args.solutions]
     strobe = figures.strobe(sols, args.output / args.strobe, labels=args.labels,
                             n_poses=args.poses, spread=args.spread)
