@@ -2,7 +2,8 @@
 
 Without --guess, every case follows the default path (optimize/paths.py): a
 warm start from the shipped reference gait nearest in hip strength (low or
-high SCI, both at 0.5 m/s), then continuation in hip strength and speed.
+high SCI, both at 0.5 m/s), then continuation in hip strength and speed; a
+partial strength whose path stops starts once more from the other case's gait.
 --cold solves from the key-pose guess instead (a feasibility stage, then the
 cost; both reference cases converge so at 0.5 m/s on 40 nodes).  A reference
 case asked for outside its known speed range (see --outside-range) is refused
