@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from crutchenv import walking_map
+from crutchenv.atomic import write_json
 from crutchenv.body import Body
 from crutchenv.closed_loop import closed_loop
 from crutchenv.solution import Solution
@@ -39,13 +41,9 @@ from optimize.paths import solve_default
 from optimize.solve import Optimizer, SolveOptions
 from optimize.validate import validate
 
-VARIANTS = {"100 nodes": {}, "200 nodes": {"nodes": 200},
-            "brisk": {"max_cycle_time": 1.2, "min_clearance": 0.02}}
-
-
 def options(strength: float, speed: float, variant: str) -> SolveOptions:
     body = Body(sci="high") if strength == 0 else Body(hip_strength=strength)
-    return SolveOptions(body, speed=speed, **VARIANTS[variant])
+    return SolveOptions(body, speed=speed, **walking_map.VARIANTS[variant])
 
 
 def solved(path: Path, opts: SolveOptions) -> Solution | None:
@@ -65,36 +63,60 @@ def solved(path: Path, opts: SolveOptions) -> Solution | None:
     return solution
 
 
-def cell(solution: Solution | None, cycles: int) -> str:
+def measure(strength: float, speed: float, variant: str, solution: Solution | None,
+            cycles: int) -> dict:
+    """One record of the map (``crutchenv.walking_map``): the case, and for a
+    gait its J, cycle time, open-loop verdict and the cycles walked with and
+    without re-timing (`cycles` where the walk passed: every cycle walked and
+    still advancing; else the cycle of the fall, or `cycles` less 0.01 for a
+    walk that stalled)."""
+    record = {"strength": strength, "speed": speed, "variant": variant,
+              "sci": "high" if strength == 0 else "low"}
     if solution is None:
-        return "no gait"
+        return {**record, "gait": False}
     report = validate(solution, closed_loop_cycles=cycles)
     plain = closed_loop(solution, cycles=cycles, retime=False)
-    walked = " / ".join(f"{cycles}" if r["passed"] else f"**{r['closed_loop_cycles']:.2f}**"
-                        for r in (report["closed_loop"], plain))
-    local = "" if report["open_loop_passed"] else " (local)"
-    return f"{solution.objective:.4f}, {solution.cycle_time:.2f} s: {walked}{local}"
+    return {**record, "gait": True, "J": round(float(solution.objective), 6),
+            "cycle_time_s": round(float(solution.cycle_time), 4),
+            "open_loop_passed": bool(report["open_loop_passed"]),
+            "walked": _walked(report["closed_loop"], cycles),
+            "walked_without_retime": _walked(plain, cycles)}
+
+
+def _walked(result: dict, cycles: int) -> float:
+    if result["passed"]:
+        return cycles
+    return round(min(result["closed_loop_cycles"], cycles - 0.01), 4)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("user_gaits"))
+    parser.add_argument("--json", type=Path, default=None,
+                        help="write the map (crutchenv/data/walking_map.json is the one the "
+                             "README's table and validate's advice quote)")
     parser.add_argument("--cycles", type=int, default=20)
     parser.add_argument("--strengths", type=float, nargs="*", default=[1.0, 0.75, 0.5, 0.25, 0.0])
     parser.add_argument("--speeds", type=float, nargs="*", default=[0.4, 0.45, 0.5])
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f"| hip strength, speed | {' | '.join(VARIANTS)} |")
-    print("|---" * (1 + len(VARIANTS)) + "|")
+    records = []
     for strength in args.strengths:
         for speed in args.speeds:
             t0 = time.perf_counter()
-            cells = [cell(solved(args.out / f"s{strength:g}_v{speed:g}_{i}.npz",
-                                 options(strength, speed, variant)), args.cycles)
-                     for i, variant in enumerate(VARIANTS)]
-            name = "0 (high SCI)" if strength == 0 else f"{strength:g}"
-            print(f"| {name}, {speed:g} m/s | {' | '.join(cells)} |", flush=True)
-            print(f"# {name}, {speed:g} m/s: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            for i, variant in enumerate(walking_map.VARIANTS):
+                solution = solved(args.out / f"s{strength:g}_v{speed:g}_{i}.npz",
+                                  options(strength, speed, variant))
+                records.append(measure(strength, speed, variant, solution, args.cycles))
+            print(f"# {strength:g}, {speed:g} m/s: {time.perf_counter() - t0:.0f} s",
+                  file=sys.stderr, flush=True)
+    doc = {"kind": "crutchgait.walking_map", "version": 1, "cycles": args.cycles,
+           "gaits": records}
+    print(walking_map.table(doc))
+    print(walking_map.summary(doc))
+    if args.json is not None:
+        write_json(args.json, doc, indent=1)
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":

@@ -544,8 +544,9 @@ def advice(report: dict, options: dict) -> list[str]:
     applies): a finer mesh where the per-interval error is above tolerance, a
     controller without (or with) re-timing, a brisk cadence or a finer mesh
     where the controller (at gain scale 1) could not walk the gait.  The second
-    quotes the map of 42 optimized gaits in the README ("Controller", "Gaits
-    beyond the shipped ones"); `options` are the solution's solve options."""
+    quotes the measured map of optimized gaits (:mod:`crutchenv.walking_map`,
+    the README's "Gaits beyond the shipped ones"); `options` are the
+    solution's solve options."""
     out = []
     nodes = int(options.get("nodes") or report["solution"]["nodes"] - 1)   # mesh intervals
     failed = {n for n, c in report.get("checks", {}).items() if not c["passed"]}
@@ -560,22 +561,32 @@ def advice(report: dict, options: dict) -> list[str]:
 
 
 def _walking_advice(retime: bool, options: dict, nodes: int) -> str:
-    """What walked in the README's map of 42 optimized gaits where the
-    controller did not walk this one."""
-    head = ("The controller did not walk this gait. In the README's map of 42 optimized gaits "
-            "(\"Gaits beyond the shipped ones\"), ")
+    """What walked in the measured map of optimized gaits
+    (:mod:`crutchenv.walking_map`) where the controller did not walk this one."""
+    from crutchenv import walking_map
+    m = walking_map.summary(walking_map.load())
+    n = m["cycles"]
+
+    def of(k: int, total: int) -> str:
+        return f"{'each' if k == total else k} of the {total}"
+
+    head = (f"The controller did not walk this gait. In the README's map of {m['gaits']} "
+            f"optimized gaits (\"Gaits beyond the shipped ones\"), ")
     if not retime:
-        return head + ("each of the 9 that fell without re-timing walked 20 of 20 cycles with "
-                       "it (drop --no-retime).")
-    tries = ["each of the 7 that fell walked 20 of 20 cycles without re-timing (--no-retime; "
-             "9 of the other 35 fell without it)"]
+        return head + (f"{of(m['fell_without_walk_with'], m['fell_without_retime'])} that fell "
+                       f"without re-timing walked {n} of {n} cycles with it (drop --no-retime).")
+    tries = [f"{of(m['fell_walk_without_retime'], m['fell'])} that fell walked {n} of {n} cycles "
+             f"without re-timing (--no-retime; {m['fell_without_walk_with']} of the other "
+             f"{m['gaits'] - m['fell']} fell without it)"]
     if options.get("sci") != "high":
         if not options.get("max_cycle_time"):
-            tries.append("every low-SCI gait solved with a brisk cadence (--max-cycle-time 1.2 "
-                         "--min-clearance 0.02) walked 20 of 20")
+            walked, total = m["low_brisk"]
+            tries.append(f"{of(walked, total)} low-SCI gaits solved with a brisk cadence "
+                         f"(--max-cycle-time 1.2 --min-clearance 0.02) walked {n} of {n}")
         if nodes < 200:
-            tries.append("11 of the 12 low-SCI gaits solved on a 200-node mesh (--nodes 200) "
-                         "walked 20 of 20")
+            walked, total = m["low_200 nodes"]
+            tries.append(f"{of(walked, total)} low-SCI gaits solved on a 200-node mesh "
+                         f"(--nodes 200) walked {n} of {n}")
     return head + "; ".join(tries) + "."
 
 
