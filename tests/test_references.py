@@ -40,9 +40,11 @@ SHIPPED = sorted(DATA.glob("*.npz"))
 def test_the_data_folder_holds_exactly_the_known_references():
     assert SHIPPED, f"no reference gait in {DATA}"
     assert sorted(p.stem for p in SHIPPED) == sorted(references.NAMES)
-    # beside each gait only the table of its multistart (<name>.starts.csv, .json)
+    # beside each gait only the table of its multistart (<name>.starts.csv, .json),
+    # and the map of optimized gaits the controller walks (crutchenv.walking_map)
     tables = [f"{p.stem}.starts.{ext}" for p in SHIPPED for ext in ("csv", "json")]
-    assert sorted(p.name for p in DATA.iterdir()) == sorted([p.name for p in SHIPPED] + tables)
+    assert sorted(p.name for p in DATA.iterdir()) == sorted(
+        [p.name for p in SHIPPED] + tables + ["walking_map.json"])
     for name in references.NAMES:
         assert references.reference_path(name) == DATA / f"{name}.npz"
 
