@@ -16,13 +16,15 @@ controller (``optimize.validate.validate``, as ``crutchgait validate FILE
 --closed-loop``), walks it again without the controller's re-timing clock (as
 ``--no-retime``) and prints the README's table ("Controller", "Gaits beyond the
 shipped ones"): J, cycle time, cycles walked with / without re-timing, and
-"(local)" where the open-loop per-interval check failed.  Solutions are kept in ``--out`` and reused by a
-rerun (delete the folder to solve afresh); about 30 minutes for all 45 on the
+"(local)" where the open-loop per-interval check failed; ``--json`` writes the
+map (``crutchenv.walking_map``).  Solutions are kept in ``--out`` and reused by
+a rerun (delete the folder to solve afresh); 15-30 minutes for all 45 on the
 2-core machine.  Work is capped in IPOPT iterations, so the gaits do not depend
 on the machine's load.
 
     python benchmarks/bench_user_gaits.py [--out user_gaits] [--cycles 20]
                                           [--strengths 1 0.5] [--speeds 0.4 0.5]
+                                          [--json crutchenv/data/walking_map.json]
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from crutchenv.solution import Solution
 from optimize.paths import solve_default
 from optimize.solve import Optimizer, SolveOptions
 from optimize.validate import validate
+
 
 def options(strength: float, speed: float, variant: str) -> SolveOptions:
     body = Body(sci="high") if strength == 0 else Body(hip_strength=strength)

@@ -8,7 +8,7 @@ cycle time, open-loop verdict and the cycles it walked (of ``cycles``) under
 The README's table ("Controller", "Gaits beyond the shipped ones") is
 :func:`table` of that file, and ``crutchgait validate`` quotes :func:`summary`
 as advice where the controller does not walk a gait, so the three cannot
-disagree (``tests/test_docs.py`` checks the README).  Rerun the benchmark with
+disagree (``tests/test_walking_map.py`` checks the README).  Rerun the benchmark with
 ``--json crutchenv/data/walking_map.json`` after a change to the controller or
 the physics.
 """
@@ -44,9 +44,7 @@ def summary(doc: dict) -> dict:
     ``fell`` (with the shipped controller) and how many of them
     ``fell_walk_without_retime``; ``fell_without_retime`` and how many of them
     ``fell_without_walk_with`` (walk with re-timing); per variant of the
-    low-SCI gaits, ``low_<variant>`` = (walked, gaits); ``high_fell_speeds``
-    (m/s where a high-SCI gait fell) and ``high_no_gait`` (variants without a
-    high-SCI gait)."""
+    low-SCI gaits, ``low_<variant>`` = (walked, gaits)."""
     n = doc["cycles"]
     gaits = [r for r in doc["gaits"] if r["gait"]]
     fell = [r for r in gaits if not _walks(r, "walked", n)]
@@ -58,9 +56,6 @@ def summary(doc: dict) -> dict:
     for variant in VARIANTS:
         low = [r for r in gaits if r["sci"] == "low" and r["variant"] == variant]
         out[f"low_{variant}"] = (sum(_walks(r, "walked", n) for r in low), len(low))
-    out["high_fell_speeds"] = sorted({r["speed"] for r in fell if r["sci"] == "high"})
-    out["high_no_gait"] = sorted({r["variant"] for r in doc["gaits"]
-                                  if r["sci"] == "high" and not r["gait"]})
     return out
 
 
