@@ -359,6 +359,11 @@ def test_perturb_command_without_retiming(tmp_path, capsys):
     trials = doc["solutions"][default_reference_path("low").stem]["trials"]
     assert {t["name"]: t for t in trials}["baseline"]["survived"]
     assert "re-timing off" in capsys.readouterr().err
+    # the battery's controllers are built without the clock (trials carry no clock)
+    from crutchenv.commands.perturb import _controllers
+    sol = Solution.load(default_reference_path("low"))
+    ctrls, _ = _controllers({"g": sol}, None, False)
+    assert ctrls["g"].retime is False and _controllers({"g": sol}, None, True)[0]["g"].retime
 
 
 def test_perturb_command_bad_input(tmp_path):
