@@ -89,7 +89,8 @@ def test_broken_backend_is_reported_with_a_fix(gl, problem):
     assert "Traceback" not in res.stderr
     line = next(ln for ln in out.splitlines() if ln.startswith(f"rendering (MUJOCO_GL={gl})"))
     assert "FAIL" in line
-    assert problem in out
-    assert "fix:" in out and "MUJOCO_GL=" in out
-    assert "essential checks FAILED" in out
-    assert "plugins" in out  # the rest of the report still ran
+    text = " ".join(out.split())   # the table wraps at the terminal's width (COLUMNS)
+    assert problem in text
+    assert "fix:" in text and "MUJOCO_GL=" in text
+    assert "essential checks FAILED" in text
+    assert "plugins" in text  # the rest of the report still ran
