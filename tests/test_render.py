@@ -218,6 +218,26 @@ def test_odd_sizes(tmp_path, solution, model):
     assert mediapy.read_video(out).shape[1:3] == (120, 160)
 
 
+def test_containers_that_cannot_hold_h264_are_refused_before_encoding(tmp_path):
+    """A .gif (or .webm) name is refused up front with the .mp4 name to use,
+    instead of ffmpeg failing after every frame is rendered; the containers
+    named as alternatives really hold the video."""
+    import mediapy
+    frames = np.full((3, 32, 32, 3), 128, np.uint8)
+    for name in ("walk.gif", "walk.webm"):
+        with pytest.raises(ValueError, match=r"cannot hold h264.*walk\.mp4"):
+            render.write_video(tmp_path / name, iter(_never_called()), 10)
+    assert list(tmp_path.iterdir()) == []
+    for suffix in render.encoding.H264_CONTAINERS + (".MP4",):
+        out = render.write_video(tmp_path / f"walk{suffix}", frames, 10)
+        assert mediapy.read_video(out).shape == (3, 32, 32, 3)
+
+
+def _never_called():
+    raise AssertionError("rendered a frame for a video that cannot be written")
+    yield
+
+
 def test_failing_encoder_leaves_no_file_and_keeps_the_old_one(tmp_path):
     frames = np.full((3, 32, 32, 3), 128, np.uint8)
     path = tmp_path / "keep.mp4"

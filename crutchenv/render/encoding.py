@@ -20,6 +20,7 @@ from ..atomic import replacing
 from .backend import RenderError
 
 IMAGEIO_FFMPEG_SPEC = "imageio-ffmpeg>=0.5,<0.8"
+H264_CONTAINERS = (".mp4", ".mkv", ".mov", ".m4v", ".avi")   # hold h264; .mp4 first
 
 
 def even_size(width: int, height: int) -> tuple[int, int, str | None]:
@@ -77,8 +78,9 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
     """Encode RGB frames to a video file atomically (h264, yuv420p by default).
 
     Args:
-        path: output file; its extension picks the container (``.mp4``).
-            Parent folders are created.
+        path: output file; its extension picks the container (``.mp4``; with
+            h264 one of :data:`H264_CONTAINERS`, checked before any frame is
+            drawn).  Parent folders are created.
         frames: an (F, H, W, 3) uint8 array or an iterable of (H, W, 3) uint8
             images (e.g. :func:`iter_frames`: encoding overlaps rendering).
             H and W must be even (see :func:`even_size`).
@@ -94,13 +96,18 @@ def write_video(path, frames: Iterable[np.ndarray], fps: float, *, codec: str = 
     keeps an existing file at ``path``.  Returns the path.
 
     Raises:
-        ValueError: no frames, odd or inconsistent sizes, bad fps/path.
+        ValueError: no frames, odd or inconsistent sizes, bad fps/path (or a
+            container that cannot hold the codec).
         RenderError: ffmpeg is missing or failed (the message has its output).
     """
     import mediapy
     path = Path(path)
     if not path.suffix:
         raise ValueError(f"{path}: give the video file an extension, e.g. .mp4")
+    if codec in ("h264", "libx264") and path.suffix.lower() not in H264_CONTAINERS:
+        raise ValueError(f"{path}: a {path.suffix} file cannot hold h264 video; name it "
+                         f"{path.with_suffix('.mp4').name} (or use "
+                         f"{', '.join(H264_CONTAINERS[1:])})")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps!r}")
     first, frames = _peek(frames)
