@@ -48,6 +48,34 @@ def _on_sigint(signum, frame):
     raise KeyboardInterrupt
 
 
+def version_text() -> str:
+    """``crutchgait --version``: this package's version and those of the parts a
+    result depends on (read from the installed distributions, nothing imported),
+    for a bug report or a methods section."""
+    from importlib import metadata
+    from . import __version__
+
+    def installed(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    parts = ", ".join(f"{d} {installed(d)}" for d in ("mujoco", "casadi", "gymnasium", "numpy"))
+    return f"crutchgait {__version__} ({parts}; Python {sys.version.split()[0]})"
+
+
+class _PrintVersion(argparse.Action):
+    """``--version`` printed on one line (argparse's own action wraps it)."""
+
+    def __init__(self, option_strings, dest, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit()
+
+
 def _load(module: str):
     return importlib.import_module(f"crutchenv.commands.{module}")
 
@@ -60,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "Gymnasium experiments and headless videos.",
         epilog="Run 'crutchgait COMMAND --help' for the options of a command. "
                "Start with 'crutchgait demo'.")
+    parser.add_argument("--version", action=_PrintVersion,
+                        help="show the versions of crutchgait and its engines and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module, help_text in COMMANDS:
         try:

@@ -35,6 +35,23 @@ def test_unknown_command_and_help_exit_codes():
     assert res.returncode == 0 and "demo" in res.stdout
 
 
+def test_version_names_the_package_and_its_engines():
+    """``--version``: one line, exit 0, the installed distribution's version
+    (the same as ``crutchenv.__version__``) and the engines' versions."""
+    from importlib import metadata
+
+    import casadi
+    import mujoco
+    assert crutchenv.__version__ == metadata.version("crutchgait")
+    res = subprocess.run(CLI + ["--version"], capture_output=True, text=True, timeout=60,
+                         env=dict(os.environ, COLUMNS="40"))
+    assert res.returncode == 0, res.stderr
+    line, = res.stdout.splitlines()
+    assert line.startswith(f"crutchgait {crutchenv.__version__} (")
+    assert f"mujoco {mujoco.__version__}" in line and f"casadi {casadi.__version__}" in line
+    assert f"Python {sys.version.split()[0]}" in line
+
+
 def _interrupt_when(proc: subprocess.Popen, marker: str) -> tuple[str, str]:
     """Send SIGINT (Ctrl-C) once a line containing ``marker`` is on stderr; return
     (stdout, stderr)."""
