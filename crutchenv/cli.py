@@ -50,19 +50,14 @@ def _on_sigint(signum, frame):
 
 def version_text() -> str:
     """``crutchgait --version``: this package's version and those of the parts a
-    result depends on (read from the installed distributions, nothing imported),
-    for a bug report or a methods section."""
-    from importlib import metadata
+    result depends on (the ones a solution file records,
+    :func:`crutchenv.solution.package_versions`), for a bug report or a methods
+    section."""
     from . import __version__
-
-    def installed(dist: str) -> str:
-        try:
-            return metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            return "not installed"
-
-    parts = ", ".join(f"{d} {installed(d)}" for d in ("mujoco", "casadi", "gymnasium", "numpy"))
-    return f"crutchgait {__version__} ({parts}; Python {sys.version.split()[0]})"
+    from .solution import package_versions
+    v = package_versions(("mujoco", "casadi", "gymnasium", "numpy"))
+    parts = ", ".join(f"{name} {v[name]}" for name in ("mujoco", "casadi", "gymnasium", "numpy"))
+    return f"crutchgait {__version__} ({parts}; Python {v['python']})"
 
 
 class _PrintVersion(argparse.Action):
