@@ -9,6 +9,7 @@ converged reference is semi-implicit Euler at 0.01 ms.
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -270,15 +271,18 @@ def test_default_step_is_faithful_open_loop(name):
     assert fy < 0.02 and fx < (0.025 if sol.body.sci == "high" else 0.02)
 
 
-def _closed_loop_deviation(gait: Solution) -> tuple[float, float]:
+def _closed_loop_deviation(gait: Solution, physics: dict | None = None,
+                           env_class=CrutchGaitEnv) -> tuple[float, float]:
     """Largest difference (mm of root_x/root_z, deg of the angles) over one
-    cycle under the gait's controller between the default step and 0.01 ms
-    Euler, compared at the control steps; fails if either run falls."""
+    cycle under the gait's controller between the default step (or ``physics``
+    in ``env_class``) and 0.01 ms Euler, compared at the control steps; fails if
+    either run falls."""
     from crutchenv.controller import GaitController
     ctrl = GaitController(gait, dt=0.01)
     runs = []
-    for physics in ({"timestep": 1e-5, "integrator": "Euler"}, {}):
-        env = CrutchGaitEnv(gait.body, reference=gait, reset_noise_scale=0.0, **physics)
+    for physics, env_class in (({"timestep": 1e-5, "integrator": "Euler"}, CrutchGaitEnv),
+                               (physics or {}, env_class)):
+        env = env_class(gait.body, reference=gait, reset_noise_scale=0.0, **physics)
         env.reset(seed=0)
         ctrl.reset()
         q = []
@@ -314,6 +318,27 @@ def test_default_step_meets_the_closed_loop_bound(name):
     above the issue's 2% (README, "Physics step")."""
     mm, deg = _closed_loop_deviation(Solution.load(references.reference_path(name)))
     assert mm < 3.0 and deg < 0.2
+
+
+def test_a_second_order_step_outside_mj_step_meets_the_closed_loop_bound(monkeypatch):
+    """The prototype of ``benchmarks/bench_second_order_step.py`` (README, "A
+    second-order step, prototyped outside mj_step"): linearly implicit BDF2 at
+    1 ms, the whole ODE's Jacobian by differences, walks a closed-loop cycle of
+    the high-SCI gait within the issue's 3 mm / 0.2 deg of the converged run
+    (measured 0.42 mm / 0.05 deg; the default step 1.01 / 0.75), and BDF2 on
+    the velocities alone, in the form of MuJoCo's steps, does not (10.1 / 1.35)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    import bench_second_order_step as proto
+    gait = Solution.load(references.reference_path("high"))
+
+    def deviation(scheme: str, start: str) -> tuple[float, float]:
+        step = type("Step", (proto.PrototypeStep,), {"scheme": scheme})
+        return _closed_loop_deviation(gait, {"timestep": proto.STEP, "integrator": start}, step)
+
+    mm, deg = deviation("bdf2", "RK4")         # RK4: the reset keeps the gait's start
+    assert mm < 3.0 and deg < 0.2
+    mm, deg = deviation("bdf2 in MuJoCo's form", "implicitfast")
+    assert mm > 3.0 and deg > 0.2
 
 
 def test_replay_starts_half_a_step_back_except_with_rk4(gait):

@@ -1,0 +1,144 @@
+"""Would a second-order step meet the closed-loop faithfulness bounds at 1 ms?
+A prototype outside ``mj_step``, measured as ``bench_physics_step.py`` measures
+the default step (one cycle under ``GaitController`` against 0.01 ms Euler).
+
+Not a physics option of the package: each step here is Python around
+``mj_forward`` with a finite-difference Jacobian (16 evaluations per step),
+some 20x the default step's cost, and it runs outside ``mj_step``, so
+``mujoco.rollout`` and the viewer would not get it.  It answers one question
+for the README ("Physics step", "Why the closed loop misses"): which kind of
+integrator the bounds call for.
+
+The state is ``y = (qpos, qvel, act)``, ``F(y) = (qvel, qacc, act_dot)`` from
+``mj_forward`` (the ODE: the friction helpers' forces cancel there), ``J =
+dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
+
+- ``bdf2``: linearly implicit BDF2, ``(I - 2/3 h J) dy = (y_n - y_{n-1}) / 3
+  + 2/3 h F(y_n)`` (its first step linearly implicit Euler);
+- ``trapezoid``: ``(I - h/2 J) dy = h F(y_n)`` (second order, not L-stable);
+- ``euler``: ``(I - h J) dy = h F(y_n)`` (first order, fully implicit);
+- ``bdf2, velocity J only``: ``bdf2`` with the Jacobian's position and
+  activation columns zeroed;
+- ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
+  then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
+  them (started half a step back, as the environment starts those).
+
+Both runs of each gait use the same controller; positions compared at the
+100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
+normal ground force there in % of the converged run's peak force.  About a
+minute for every shipped gait on the 2-core machine.
+
+    python benchmarks/bench_second_order_step.py [--gaits low high ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+
+from bench_physics_step import _FrictionLog, closed_loop, closed_loop_errors
+from crutchenv import references
+from crutchenv.controller import GaitController
+from crutchenv.env import CrutchGaitEnv
+from crutchenv.gains import NA
+from crutchenv.solution import Solution
+
+STEP = 1e-3
+SCHEMES = ("bdf2", "trapezoid", "euler", "bdf2, velocity J only", "bdf2 in MuJoCo's form")
+
+
+def derivative(m, d, y: np.ndarray) -> np.ndarray:
+    """F(y) = (qvel, qacc, act_dot) at the state ``y`` (the held ``ctrl``)."""
+    nq, nv = m.nq, m.nv
+    d.qpos[:], d.qvel[:], d.act[:] = y[:nq], y[nq:nq + nv], y[nq + nv:]
+    mujoco.mj_forward(m, d)
+    return np.concatenate([d.qvel, d.qacc, d.act_dot])
+
+
+def jacobian(m, d, y: np.ndarray, f0: np.ndarray) -> np.ndarray:
+    """dF/dy by forward differences (relative step 1e-7)."""
+    J = np.empty((len(y), len(y)))
+    for i in range(len(y)):
+        e = 1e-7 * max(1.0, abs(y[i]))
+        yp = y.copy()
+        yp[i] += e
+        J[:, i] = (derivative(m, d, yp) - f0) / e
+    return J
+
+
+def increment(scheme: str, y, previous, f0, J, nq: int, nv: int) -> np.ndarray:
+    """The step's ``dy`` for ``scheme`` (``previous``: the last step's start)."""
+    h, n = STEP, len(y)
+    if scheme == "bdf2 in MuJoCo's form":
+        v = slice(nq, nq + nv)
+        A = np.eye(nv) - (h if previous is None else 2 * h / 3) * J[v, v]
+        rhs = h * f0[v] if previous is None else (y[v] - previous[v]) / 3 + 2 * h / 3 * f0[v]
+        dv = np.linalg.solve(A, rhs)
+        return np.concatenate([h * (y[v] + dv), dv, h * f0[nq + nv:]])
+    if scheme == "bdf2, velocity J only":
+        J = J.copy()
+        J[:, :nq] = 0.0
+        J[:, nq + nv:] = 0.0
+    if scheme == "trapezoid":
+        return np.linalg.solve(np.eye(n) - 0.5 * h * J, h * f0)
+    if scheme == "euler" or previous is None:
+        return np.linalg.solve(np.eye(n) - h * J, h * f0)
+    return np.linalg.solve(np.eye(n) - 2 * h / 3 * J, (y - previous) / 3 + 2 * h / 3 * f0)
+
+
+class PrototypeStep(CrutchGaitEnv):
+    """The environment, stepped by :func:`increment` instead of ``mj_step``
+    (no pushes: unperturbed runs only)."""
+
+    scheme = "bdf2"
+
+    def reset(self, *args, **kwargs):
+        self._previous = None          # a multistep scheme starts afresh
+        return super().reset(*args, **kwargs)
+
+    def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
+        m, d = self.model, self.data
+        d.ctrl[:NA] = ctrl
+        for _ in range(n_frames):
+            y = np.concatenate([d.qpos, d.qvel, d.act])
+            f0 = derivative(m, d, y)
+            dy = increment(self.scheme, y, self._previous, f0,
+                           jacobian(m, d, y, f0), m.nq, m.nv)
+            self._previous = y
+            y = y + dy
+            d.qpos[:], d.qvel[:], d.act[:] = y[:m.nq], y[m.nq:m.nq + m.nv], y[m.nq + m.nv:]
+            d.time += STEP
+        self._substep += n_frames
+        mujoco.mj_forward(m, d)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gaits", nargs="*", default=list(references.NAMES),
+                        help="shipped gaits (default: every one)")
+    args = parser.parse_args()
+    print("# closed loop, one cycle at 1 ms against 0.01 ms Euler: mm / deg / normal force %")
+    print(f"{'gait':<10} {'scheme':<28} {'mm':>7} {'deg':>6} {'Fy %':>6}")
+    for gait in args.gaits:
+        t0 = time.perf_counter()
+        sol = Solution.load(references.reference_path(gait))
+        ctrl = GaitController(sol, dt=0.01)
+        ref = closed_loop(sol, ctrl, {"timestep": 1e-5, "integrator": "Euler"}, _FrictionLog)
+        runs = [("implicitfast (the default)", CrutchGaitEnv, "implicitfast")]
+        for scheme in SCHEMES:      # RK4: the environment's reset leaves the start as it is
+            start = "implicitfast" if scheme == "bdf2 in MuJoCo's form" else "RK4"
+            runs.append((scheme, type("Step", (PrototypeStep,), {"scheme": scheme}), start))
+        for label, env_class, integrator in runs:
+            run = closed_loop(sol, ctrl, {"timestep": STEP, "integrator": integrator},
+                              env_class)
+            mm, deg, _, fy, fell = closed_loop_errors(run, ref, STEP)
+            print(f"{gait:<10} {label:<28} {mm:>7.2f} {deg:>6.2f} {fy:>6.1f}"
+                  f"{' (falls)' if fell else ''}", flush=True)
+        print(f"# {gait}: {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
