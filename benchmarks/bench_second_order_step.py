@@ -3,8 +3,9 @@ A prototype outside ``mj_step``, measured as ``bench_physics_step.py`` measures
 the default step (one cycle under ``GaitController`` against 0.01 ms Euler).
 
 Not a physics option of the package: each step here is Python around
-``mj_forward`` with a finite-difference Jacobian (16 evaluations per step),
-some 20x the default step's cost, and it runs outside ``mj_step``, so
+``mj_forward`` with a finite-difference Jacobian (18 model evaluations per
+step; `low`'s closed-loop cycle takes 0.86 s against the default step's
+0.054 s, controller included), and it runs outside ``mj_step``, so
 ``mujoco.rollout`` and the viewer would not get it.  It answers one question
 for the README ("Physics step", "Why the closed loop misses"): which kind of
 integrator the bounds call for.
@@ -17,8 +18,10 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
   + 2/3 h F(y_n)`` (its first step linearly implicit Euler);
 - ``trapezoid``: ``(I - h/2 J) dy = h F(y_n)`` (second order, not L-stable);
 - ``euler``: ``(I - h J) dy = h F(y_n)`` (first order, fully implicit);
-- ``bdf2, velocity J only``: ``bdf2`` with the Jacobian's position and
-  activation columns zeroed;
+- ``bdf2`` given part of the Jacobian (:func:`jacobian`): its velocity
+  columns only; the passive forces' (contact and joints) alone; without the
+  actuators' position and velocity derivatives; without the activations'
+  coupling into the accelerations;
 - ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
   then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
   them (started half a step back, as the environment starts those).
@@ -47,7 +50,17 @@ from crutchenv.gains import NA
 from crutchenv.solution import Solution
 
 STEP = 1e-3
-SCHEMES = ("bdf2", "trapezoid", "euler", "bdf2, velocity J only", "bdf2 in MuJoCo's form")
+# scheme -> (method, the part of the Jacobian it is given)
+SCHEMES = {
+    "bdf2": ("bdf2", "all"),
+    "trapezoid": ("trapezoid", "all"),
+    "euler": ("euler", "all"),
+    "bdf2, velocity J only": ("bdf2", "velocity"),
+    "bdf2, passive-force J": ("bdf2", "passive"),
+    "bdf2, no actuator q/v J": ("bdf2", "no actuator"),
+    "bdf2, no activation coupling": ("bdf2", "no activation coupling"),
+    "bdf2 in MuJoCo's form": ("bdf2 mujoco", "all"),
+}
 
 
 def derivative(m, d, y: np.ndarray) -> np.ndarray:
@@ -58,33 +71,62 @@ def derivative(m, d, y: np.ndarray) -> np.ndarray:
     return np.concatenate([d.qvel, d.qacc, d.act_dot])
 
 
-def jacobian(m, d, y: np.ndarray, f0: np.ndarray) -> np.ndarray:
-    """dF/dy by forward differences (relative step 1e-7)."""
-    J = np.empty((len(y), len(y)))
-    for i in range(len(y)):
+def jacobian(m, d, y: np.ndarray, f0: np.ndarray, part: str = "all") -> np.ndarray:
+    """dF/dy by forward differences (relative step 1e-7), or a part of it:
+
+    - ``velocity``: the velocity columns only;
+    - ``passive``: the accelerations' rows from the passive forces alone
+      (contact and joints: ``M^-1 d qfrc_passive / d(q, v)``), no actuator
+      and no activation terms; the kinematic and activation rows exact;
+    - ``no actuator``: the accelerations' position and velocity columns from
+      the passive forces alone (the activations' columns kept);
+    - ``no activation coupling``: the accelerations' activation columns zeroed.
+    """
+    nq, nv = m.nq, m.nv
+    n, a = len(y), slice(nq, nq + nv)
+    derivative(m, d, y)
+    p0 = d.qfrc_passive.copy()
+    J, dp = np.empty((n, n)), np.empty((nv, n))
+    for i in range(n):
         e = 1e-7 * max(1.0, abs(y[i]))
         yp = y.copy()
         yp[i] += e
         J[:, i] = (derivative(m, d, yp) - f0) / e
+        dp[:, i] = (d.qfrc_passive - p0) / e
+    derivative(m, d, y)                       # back at y (its mass matrix below)
+    passive = _solve_mass(m, d, dp)
+    if part == "velocity":
+        J[:, :nq] = 0.0
+        J[:, nq + nv:] = 0.0
+    elif part == "passive":
+        J[a, :nq + nv] = passive[:, :nq + nv]
+        J[a, nq + nv:] = 0.0
+    elif part == "no actuator":
+        J[a, :nq + nv] = passive[:, :nq + nv]
+    elif part == "no activation coupling":
+        J[a, nq + nv:] = 0.0
     return J
 
 
-def increment(scheme: str, y, previous, f0, J, nq: int, nv: int) -> np.ndarray:
-    """The step's ``dy`` for ``scheme`` (``previous``: the last step's start)."""
+def _solve_mass(m, d, forces: np.ndarray) -> np.ndarray:
+    """``M^-1 forces`` (columns) with the mass matrix factorized at ``d``."""
+    out = np.empty((forces.shape[1], forces.shape[0]))
+    mujoco.mj_solveM(m, d, out, np.ascontiguousarray(forces.T))
+    return out.T
+
+
+def increment(method: str, y, previous, f0, J, nq: int, nv: int) -> np.ndarray:
+    """The step's ``dy`` for ``method`` (``previous``: the last step's start)."""
     h, n = STEP, len(y)
-    if scheme == "bdf2 in MuJoCo's form":
+    if method == "bdf2 mujoco":
         v = slice(nq, nq + nv)
         A = np.eye(nv) - (h if previous is None else 2 * h / 3) * J[v, v]
         rhs = h * f0[v] if previous is None else (y[v] - previous[v]) / 3 + 2 * h / 3 * f0[v]
         dv = np.linalg.solve(A, rhs)
         return np.concatenate([h * (y[v] + dv), dv, h * f0[nq + nv:]])
-    if scheme == "bdf2, velocity J only":
-        J = J.copy()
-        J[:, :nq] = 0.0
-        J[:, nq + nv:] = 0.0
-    if scheme == "trapezoid":
+    if method == "trapezoid":
         return np.linalg.solve(np.eye(n) - 0.5 * h * J, h * f0)
-    if scheme == "euler" or previous is None:
+    if method == "euler" or previous is None:
         return np.linalg.solve(np.eye(n) - h * J, h * f0)
     return np.linalg.solve(np.eye(n) - 2 * h / 3 * J, (y - previous) / 3 + 2 * h / 3 * f0)
 
@@ -105,8 +147,9 @@ class PrototypeStep(CrutchGaitEnv):
         for _ in range(n_frames):
             y = np.concatenate([d.qpos, d.qvel, d.act])
             f0 = derivative(m, d, y)
-            dy = increment(self.scheme, y, self._previous, f0,
-                           jacobian(m, d, y, f0), m.nq, m.nv)
+            method, part = SCHEMES[self.scheme]
+            dy = increment(method, y, self._previous, f0, jacobian(m, d, y, f0, part),
+                           m.nq, m.nv)
             self._previous = y
             y = y + dy
             d.qpos[:], d.qvel[:], d.act[:] = y[:m.nq], y[m.nq:m.nq + m.nv], y[m.nq + m.nv:]
