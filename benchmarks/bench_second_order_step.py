@@ -22,14 +22,16 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
   columns only; the passive forces' (contact and joints) alone; without the
   actuators' position and velocity derivatives; without the activations'
   coupling into the accelerations;
+- ``bdf2, 3 Newton iterations``: the BDF2 equation solved by iterating with
+  the step's Jacobian (after its linearly implicit first step);
 - ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
   then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
   them (started half a step back, as the environment starts those).
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
-normal ground force there in % of the converged run's peak force.  About a
-minute for every shipped gait on the 2-core machine.
+normal ground force there in % of the converged run's peak force.  About 70 s
+for every shipped gait on the 2-core machine.
 
     python benchmarks/bench_second_order_step.py [--gaits low high ...]
 """
@@ -59,8 +61,10 @@ SCHEMES = {
     "bdf2, passive-force J": ("bdf2", "passive"),
     "bdf2, no actuator q/v J": ("bdf2", "no actuator"),
     "bdf2, no activation coupling": ("bdf2", "no activation coupling"),
+    "bdf2, 3 Newton iterations": ("bdf2 newton", "all"),
     "bdf2 in MuJoCo's form": ("bdf2 mujoco", "all"),
 }
+NEWTON_ITERATIONS = 3   # with the step's Jacobian; 2 diverge at the stiff friction
 
 
 def derivative(m, d, y: np.ndarray) -> np.ndarray:
@@ -115,9 +119,16 @@ def _solve_mass(m, d, forces: np.ndarray) -> np.ndarray:
     return out.T
 
 
-def increment(method: str, y, previous, f0, J, nq: int, nv: int) -> np.ndarray:
-    """The step's ``dy`` for ``method`` (``previous``: the last step's start)."""
+def increment(method: str, y, previous, f0, J, nq: int, nv: int, evaluate=None) -> np.ndarray:
+    """The step's ``dy`` for ``method`` (``previous``: the last step's start;
+    ``evaluate``: ``F`` at another state, for the Newton iterations)."""
     h, n = STEP, len(y)
+    if method == "bdf2 newton" and previous is not None:
+        A = np.eye(n) - 2 * h / 3 * J
+        z = y.copy()
+        for _ in range(NEWTON_ITERATIONS):
+            z -= np.linalg.solve(A, z - 4 / 3 * y + previous / 3 - 2 * h / 3 * evaluate(z))
+        return z - y
     if method == "bdf2 mujoco":
         v = slice(nq, nq + nv)
         A = np.eye(nv) - (h if previous is None else 2 * h / 3) * J[v, v]
@@ -149,7 +160,7 @@ class PrototypeStep(CrutchGaitEnv):
             f0 = derivative(m, d, y)
             method, part = SCHEMES[self.scheme]
             dy = increment(method, y, self._previous, f0, jacobian(m, d, y, f0, part),
-                           m.nq, m.nv)
+                           m.nq, m.nv, lambda z: derivative(m, d, z))
             self._previous = y
             y = y + dy
             d.qpos[:], d.qvel[:], d.act[:] = y[:m.nq], y[m.nq:m.nq + m.nv], y[m.nq + m.nv:]
