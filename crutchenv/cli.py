@@ -55,8 +55,9 @@ def version_text() -> str:
     section."""
     from . import __version__
     from .solution import package_versions
-    v = package_versions(("mujoco", "casadi", "gymnasium", "numpy"))
-    parts = ", ".join(f"{name} {v[name]}" for name in ("mujoco", "casadi", "gymnasium", "numpy"))
+    engines = ("mujoco", "casadi", "gymnasium", "numpy")
+    v = package_versions(engines)
+    parts = ", ".join(f"{name} {v[name]}" for name in engines)
     return f"crutchgait {__version__} ({parts}; Python {v['python']})"
 
 

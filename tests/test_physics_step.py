@@ -280,9 +280,9 @@ def _closed_loop_deviation(gait: Solution, physics: dict | None = None,
     from crutchenv.controller import GaitController
     ctrl = GaitController(gait, dt=0.01)
     runs = []
-    for physics, env_class in (({"timestep": 1e-5, "integrator": "Euler"}, CrutchGaitEnv),
-                               (physics or {}, env_class)):
-        env = env_class(gait.body, reference=gait, reset_noise_scale=0.0, **physics)
+    converged = ({"timestep": 1e-5, "integrator": "Euler"}, CrutchGaitEnv)
+    for settings, make_env in (converged, (physics or {}, env_class)):
+        env = make_env(gait.body, reference=gait, reset_noise_scale=0.0, **settings)
         env.reset(seed=0)
         ctrl.reset()
         q = []
