@@ -3,9 +3,9 @@ A prototype outside ``mj_step``, measured as ``bench_physics_step.py`` measures
 the default step (one cycle under ``GaitController`` against 0.01 ms Euler).
 
 Not a physics option of the package: each step here is Python around
-``mj_forward`` with a finite-difference Jacobian (18 model evaluations per
-step; `low`'s closed-loop cycle takes 0.86 s against the default step's
-0.054 s, controller included), and it runs outside ``mj_step``, so
+``mj_forward`` with a finite-difference Jacobian (17 model evaluations per
+step; `low`'s closed-loop cycle takes 0.80 s against the default step's
+0.057 s, controller included), and it runs outside ``mj_step``, so
 ``mujoco.rollout`` and the viewer would not get it.  It answers one question
 for the README ("Physics step", "Why the closed loop misses"): which kind of
 integrator the bounds call for.
@@ -30,7 +30,7 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
-normal ground force there in % of the converged run's peak force.  About 70 s
+normal ground force there in % of the converged run's peak force.  70-74 s
 for every shipped gait on the 2-core machine.
 
     python benchmarks/bench_second_order_step.py [--gaits low high ...]
@@ -75,8 +75,9 @@ def derivative(m, d, y: np.ndarray) -> np.ndarray:
     return np.concatenate([d.qvel, d.qacc, d.act_dot])
 
 
-def jacobian(m, d, y: np.ndarray, f0: np.ndarray, part: str = "all") -> np.ndarray:
-    """dF/dy by forward differences (relative step 1e-7), or a part of it:
+def jacobian(m, d, y: np.ndarray, part: str = "all") -> tuple[np.ndarray, np.ndarray]:
+    """``(F(y), dF/dy)``, the Jacobian by forward differences (relative step
+    1e-7, one model evaluation per column), or a part of it:
 
     - ``velocity``: the velocity columns only;
     - ``passive``: the accelerations' rows from the passive forces alone
@@ -88,7 +89,7 @@ def jacobian(m, d, y: np.ndarray, f0: np.ndarray, part: str = "all") -> np.ndarr
     """
     nq, nv = m.nq, m.nv
     n, a = len(y), slice(nq, nq + nv)
-    derivative(m, d, y)
+    f0 = derivative(m, d, y)
     p0 = d.qfrc_passive.copy()
     J, dp = np.empty((n, n)), np.empty((nv, n))
     for i in range(n):
@@ -97,8 +98,9 @@ def jacobian(m, d, y: np.ndarray, f0: np.ndarray, part: str = "all") -> np.ndarr
         yp[i] += e
         J[:, i] = (derivative(m, d, yp) - f0) / e
         dp[:, i] = (d.qfrc_passive - p0) / e
-    derivative(m, d, y)                       # back at y (its mass matrix below)
-    passive = _solve_mass(m, d, dp)
+    if part in ("passive", "no actuator"):
+        derivative(m, d, y)                   # back at y, for its mass matrix
+        passive = _solve_mass(m, d, dp)
     if part == "velocity":
         J[:, :nq] = 0.0
         J[:, nq + nv:] = 0.0
@@ -109,7 +111,7 @@ def jacobian(m, d, y: np.ndarray, f0: np.ndarray, part: str = "all") -> np.ndarr
         J[a, :nq + nv] = passive[:, :nq + nv]
     elif part == "no activation coupling":
         J[a, nq + nv:] = 0.0
-    return J
+    return f0, J
 
 
 def _solve_mass(m, d, forces: np.ndarray) -> np.ndarray:
@@ -157,10 +159,10 @@ class PrototypeStep(CrutchGaitEnv):
         d.ctrl[:NA] = ctrl
         for _ in range(n_frames):
             y = np.concatenate([d.qpos, d.qvel, d.act])
-            f0 = derivative(m, d, y)
             method, part = SCHEMES[self.scheme]
-            dy = increment(method, y, self._previous, f0, jacobian(m, d, y, f0, part),
-                           m.nq, m.nv, lambda z: derivative(m, d, z))
+            f0, J = jacobian(m, d, y, part)
+            dy = increment(method, y, self._previous, f0, J, m.nq, m.nv,
+                           lambda z: derivative(m, d, z))
             self._previous = y
             y = y + dy
             d.qpos[:], d.qvel[:], d.act[:] = y[:m.nq], y[m.nq:m.nq + m.nv], y[m.nq + m.nv:]
