@@ -26,11 +26,15 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
   the step's Jacobian (after its linearly implicit first step);
 - ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
   then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
-  them (started half a step back, as the environment starts those).
+  them (started half a step back, as the environment starts those);
+- ``bdf2, analytic J, 5x5 solve``: BDF2 as a C step would take it, the
+  derivatives analytic from the CasADi model (:class:`ResidualDerivatives`)
+  and two small solves (:func:`reduced_increment`; ``bench_bdf2_cost.py``
+  times it in C).
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
-normal ground force there in % of the converged run's peak force.  70-74 s
+normal ground force there in % of the converged run's peak force.  91 s
 for every shipped gait on the 2-core machine.
 
     python benchmarks/bench_second_order_step.py [--gaits low high ...]
@@ -41,6 +45,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import casadi as ca
 import mujoco
 import numpy as np
 
@@ -50,6 +55,7 @@ from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.gains import NA
 from crutchenv.solution import Solution
+from optimize.dynamics import model_functions
 
 STEP = 1e-3
 # scheme -> (method, the part of the Jacobian it is given)
@@ -63,6 +69,7 @@ SCHEMES = {
     "bdf2, no activation coupling": ("bdf2", "no activation coupling"),
     "bdf2, 3 Newton iterations": ("bdf2 newton", "all"),
     "bdf2 in MuJoCo's form": ("bdf2 mujoco", "all"),
+    "bdf2, analytic J, 5x5 solve": ("bdf2 reduced", "analytic"),
 }
 NEWTON_ITERATIONS = 3   # with the step's Jacobian; 2 diverge at the stiff friction
 
@@ -144,6 +151,52 @@ def increment(method: str, y, previous, f0, J, nq: int, nv: int, evaluate=None) 
     return np.linalg.solve(np.eye(n) - 2 * h / 3 * J, (y - previous) / 3 + 2 * h / 3 * f0)
 
 
+class ResidualDerivatives:
+    """The CasADi model's derivatives a BDF2 step needs, analytic (the model
+    ``optimize.dynamics`` builds from the compiled MuJoCo model):
+    ``R_y = d(M qdd + c - tau)/dy`` at a fixed ``qdd`` (nv x n: the implicit
+    residual's Jacobian in the state ``y = (qpos, qvel, act)``, N or N m per
+    unit) and ``D = d act_dot / d act`` (na x na, 1/s).  ``function`` is the
+    CasADi function ``[y, qdd, u] -> [R_y, D]`` (``u``: the excitations)."""
+
+    def __init__(self, model: mujoco.MjModel):
+        mf = model_functions(model)
+        y, qdd = ca.SX.sym("y", mf.nx), ca.SX.sym("qdd", mf.nv)
+        u = ca.SX.sym("u", mf.nu)
+        act = y[mf.nq + mf.nv:]
+        self.function = ca.Function(
+            "bdf2_derivatives", [y, qdd, u],
+            [ca.densify(ca.jacobian(mf.implicit_residual(y, qdd), y)),
+             ca.densify(ca.jacobian(mf.act_dot(act, u), act))], ["y", "qdd", "u"], ["R", "D"])
+
+    def __call__(self, y, qacc, u) -> tuple[np.ndarray, np.ndarray]:
+        R, D = self.function(y, qacc, u)
+        return np.array(R), np.array(D)
+
+
+def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int) -> np.ndarray:
+    """The linearly implicit BDF2 (first step: Euler) ``dy`` of :func:`increment`,
+    solved in two small systems instead of one of size n: with ``qacc =
+    M^-1 (tau - c)``, its Jacobian is ``-M^-1 R_y``, and ``dq = r_q + g dv``
+    leaves ``(I - g D) da = r_a`` and ``(M + g R_v + g^2 R_q) dv = M r_v -
+    g R_q r_q - g R_a da`` (``g = 2/3 h``, ``r`` the right-hand side of
+    :func:`increment`; needs ``nq == nv``, hinge and slide joints)."""
+    h = STEP
+    g = h if previous is None else 2 * h / 3
+    r = h * f0 if previous is None else (y - previous) / 3 + g * f0
+    q, v, a = slice(0, nq), slice(nq, nq + nv), slice(nq + nv, len(y))
+    da = np.linalg.solve(np.eye(len(r[a])) - g * D, r[a])
+    Rq, Rv, Ra = R[:, q], R[:, v], R[:, a]
+    dv = np.linalg.solve(M + g * Rv + g * g * Rq, M @ r[v] - g * Rq @ r[q] - g * Ra @ da)
+    return np.concatenate([r[q] + g * dv, dv, da])
+
+
+def _mass_matrix(m, d) -> np.ndarray:
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return M
+
+
 class PrototypeStep(CrutchGaitEnv):
     """The environment, stepped by :func:`increment` instead of ``mj_step``
     (no pushes: unperturbed runs only)."""
@@ -157,12 +210,20 @@ class PrototypeStep(CrutchGaitEnv):
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
         m, d = self.model, self.data
         d.ctrl[:NA] = ctrl
+        method, part = SCHEMES[self.scheme]
+        if part == "analytic" and not hasattr(self, "_derivatives"):
+            self._derivatives = ResidualDerivatives(m)
         for _ in range(n_frames):
             y = np.concatenate([d.qpos, d.qvel, d.act])
-            method, part = SCHEMES[self.scheme]
-            f0, J = jacobian(m, d, y, part)
-            dy = increment(method, y, self._previous, f0, J, m.nq, m.nv,
-                           lambda z: derivative(m, d, z))
+            if part == "analytic":
+                f0 = derivative(m, d, y)
+                R, D = self._derivatives(y, d.qacc, d.ctrl[:NA])
+                dy = reduced_increment(y, self._previous, f0, R, _mass_matrix(m, d), D,
+                                       m.nq, m.nv)
+            else:
+                f0, J = jacobian(m, d, y, part)
+                dy = increment(method, y, self._previous, f0, J, m.nq, m.nv,
+                               lambda z: derivative(m, d, z))
             self._previous = y
             y = y + dy
             d.qpos[:], d.qvel[:], d.act[:] = y[:m.nq], y[m.nq:m.nq + m.nv], y[m.nq + m.nv:]

@@ -341,6 +341,32 @@ def test_a_second_order_step_outside_mj_step_meets_the_closed_loop_bound(monkeyp
     assert mm > 3.0 and deg > 0.2
 
 
+def test_the_analytic_derivatives_give_the_finite_difference_bdf2_step(monkeypatch, gait):
+    """The BDF2 step of ``benchmarks/bench_second_order_step.py`` in the form a C
+    step would take (README, "What the analytic route would cost"): the
+    derivatives from the CasADi model (the implicit residual's Jacobian
+    ``R_y`` and ``d act_dot / d act``) and two small solves give the same
+    increment as the whole ODE's finite-difference Jacobian and one solve of
+    size 16, at every knot of the low-SCI gait (first step and later ones);
+    the two differ by the differences' truncation, below 1e-5 of the step."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    import bench_second_order_step as proto
+    m = load_model(gait.body)
+    d = mujoco.MjData(m)
+    derivatives = proto.ResidualDerivatives(m)
+    for k in range(0, len(gait.x), 10):
+        y, previous = gait.x[k], (None if k == 0 else gait.x[k - 1])
+        d.ctrl[:] = full_controls(m, gait.u[k])
+        f0, J = proto.jacobian(m, d, y)            # leaves d at y: its qacc and M
+        full = proto.increment("bdf2", y, previous, f0, J, m.nq, m.nv)
+        R, D = derivatives(y, d.qacc, gait.u[k])
+        assert np.count_nonzero(D - np.diag(np.diag(D))) == 0    # one activation each
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        reduced = proto.reduced_increment(y, previous, f0, R, M, D, m.nq, m.nv)
+        assert np.abs(reduced - full).max() < 1e-5 * np.abs(full).max()
+
+
 def test_replay_starts_half_a_step_back_except_with_rk4(gait):
     """The replay starts the Euler family with the gait's velocity moved half a
     step back (crutchenv.model.leapfrog_start: by half the first step's own
