@@ -11,7 +11,8 @@ moves little.  The default
 CrutchGait-v0 steps the model's implicitfast at 1 ms (10 steps per 10 ms
 control step, the friction implicit through the contact plugin's helpers; see
 the simulation paragraph of crutchenv/env.py); further rows run FAST_PHYSICS
-(2 ms implicitfast) and, on a fifth of the steps, ACCURATE_PHYSICS (the former
+(2 ms implicitfast), SECOND_ORDER_PHYSICS (1 ms BDF2 inside mj_step, the
+crutchgait.bdf2 plugin) and, on a fifth of the steps, ACCURATE_PHYSICS (the former
 default, 0.05 ms semi-implicit Euler, 200 steps per control step).  Also
 printed: the simulated time per wall second and the raw simulation speed of
 the crutch-gait model (``mj_step`` alone at the model's step, random
@@ -33,7 +34,7 @@ import mujoco
 import numpy as np
 
 import crutchenv  # noqa: F401  (registers CrutchGait-v0)
-from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS
+from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS, SECOND_ORDER_PHYSICS
 
 TARGET = 1.5
 # (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
@@ -43,6 +44,7 @@ TARGET = 1.5
 ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
         ("CrutchGait fast", "CrutchGait-v0", dict(FAST_PHYSICS), 1.0),
+        ("CrutchGait BDF2", "CrutchGait-v0", dict(SECOND_ORDER_PHYSICS), 1.0),
         ("CrutchGait 0.05ms", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2))
 
 
@@ -110,7 +112,7 @@ def main() -> None:
     h = crutchenv.load_model().opt.timestep
     print(f"raw mj_step of the crutch-gait model ({h * 1000:g} ms steps): {raw:.1f} "
           f"simulated s per wall s")
-    for label in (ENVS[0][0], ENVS[2][0], ENVS[3][0]):
+    for label in (ENVS[0][0], *(e[0] for e in ENVS[2:])):
         ratio = rate[label] / rate["Walker2d-v5"]
         verdict = "meets" if ratio >= TARGET else "misses"
         rounds = sorted(w / c * n_round[label] / n_round["Walker2d-v5"]

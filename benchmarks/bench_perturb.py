@@ -3,7 +3,7 @@
 Runs the battery of ``crutchgait perturb`` (for a full-strength low-SCI gait 48
 trials: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
 +-2 and +-5 cm steps, 3 hip-weakness levels; 1 + 1 + 5 cycles each) at the
-default physics (1 ms implicitfast) on a process pool (default one worker per
+default physics (1 ms implicitfast; ``--bdf2``: SECOND_ORDER_PHYSICS) on a process pool (default one worker per
 core) for every gait in ``crutchenv/data/*.npz`` (or the files named), and
 prints per gait the wall time against the target (<= 20 s for 48 trials on 2
 cores), the survival and the survival per phase.  ``--serial`` also runs each
@@ -12,7 +12,7 @@ deterministic).  It also times the controller's gain caches (in memory, on disk)
 against a fresh computation (moved here from tests/test_controller.py, where
 wall-time bounds failed at random on a loaded machine).
 
-    python benchmarks/bench_perturb.py [--workers N] [--serial] [--quick] [SOLUTION.npz ...]
+    python benchmarks/bench_perturb.py [--workers N] [--serial] [--quick] [--bdf2] [SOLUTION.npz ...]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import mujoco
 from crutchenv import battery as pt
 from crutchenv.battery import per_phase, run_battery
 from crutchenv.controller import GaitController
-from crutchenv.env import DEFAULT_PHYSICS
+from crutchenv.env import DEFAULT_PHYSICS, SECOND_ORDER_PHYSICS
 from crutchenv.gains import clear_cache, compute_gains
 from crutchenv.references import data_dir
 from crutchenv.solution import Solution
@@ -63,12 +63,15 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--serial", action="store_true", help="also run serially")
     parser.add_argument("--quick", action="store_true", help="3 trials, 2 cycles after")
+    parser.add_argument("--bdf2", action="store_true",
+                        help="at SECOND_ORDER_PHYSICS (1 ms BDF2) instead of the default")
     args = parser.parse_args()
+    physics = SECOND_ORDER_PHYSICS if args.bdf2 else DEFAULT_PHYSICS
     paths = args.solutions or sorted(data_dir().glob("*.npz"))
     cycles = 2 if args.quick else pt.BATTERY_CYCLES
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}; physics "
-          f"{DEFAULT_PHYSICS}; 1 + 1 + {cycles} cycles per trial; {args.workers} workers")
+          f"{physics}; 1 + 1 + {cycles} cycles per trial; {args.workers} workers")
     bench_gains_cache(Solution.load(paths[0]))
     for path in paths:
         solution = Solution.load(path)
@@ -81,7 +84,7 @@ def main() -> None:
         outcome = {}
         for label, workers in runs:
             t0 = time.perf_counter()
-            res = run_battery({"s": solution}, trials, {"s": controller}, DEFAULT_PHYSICS,
+            res = run_battery({"s": solution}, trials, {"s": controller}, physics,
                               cycles, workers)["s"]
             wall = time.perf_counter() - t0
             outcome[label] = [(r["name"], r["survived"]) for r in res]

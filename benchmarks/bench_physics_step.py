@@ -50,7 +50,8 @@ from crutchenv.solution import Solution
 SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
             ("implicitfast 0.5 ms", 5e-4, "implicitfast"),
             ("implicitfast 1 ms (default)", 1e-3, "implicitfast"),
-            ("implicitfast 2 ms", 2e-3, "implicitfast"))
+            ("implicitfast 2 ms", 2e-3, "implicitfast"),
+            ("BDF2 1 ms (SECOND_ORDER_PHYSICS)", 1e-3, "BDF2"))
 SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
 
 

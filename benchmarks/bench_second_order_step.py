@@ -2,7 +2,8 @@
 A prototype outside ``mj_step``, measured as ``bench_physics_step.py`` measures
 the default step (one cycle under ``GaitController`` against 0.01 ms Euler).
 
-Not a physics option of the package: each step here is Python around
+Not the package's physics option (that is ``SECOND_ORDER_PHYSICS``, the
+plugin built on what this found): each step here is Python around
 ``mj_forward`` with a finite-difference Jacobian (17 model evaluations per
 step; `low`'s closed-loop cycle takes 0.80 s against the default step's
 0.057 s, controller included), and it runs outside ``mj_step``, so
@@ -27,10 +28,10 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
 - ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
   then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
   them (started half a step back, as the environment starts those);
-- ``bdf2, analytic J, 5x5 solve``: BDF2 as a C step would take it, the
-  derivatives analytic from the CasADi model (:class:`ResidualDerivatives`)
-  and two small solves (:func:`reduced_increment`; ``bench_bdf2_cost.py``
-  times it in C).
+- ``bdf2, analytic J, 5x5 solve``: BDF2 in the form the ``crutchgait.bdf2``
+  plugin takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic
+  from the CasADi model (:class:`ResidualDerivatives`) and two small solves
+  (:func:`reduced_increment`).
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
@@ -45,17 +46,16 @@ from __future__ import annotations
 import argparse
 import time
 
-import casadi as ca
 import mujoco
 import numpy as np
 
 from bench_physics_step import _FrictionLog, closed_loop, closed_loop_errors
 from crutchenv import references
+from crutchenv.bdf2 import derivatives_function
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.gains import NA
 from crutchenv.solution import Solution
-from optimize.dynamics import model_functions
 
 STEP = 1e-3
 # scheme -> (method, the part of the Jacobian it is given)
@@ -152,22 +152,13 @@ def increment(method: str, y, previous, f0, J, nq: int, nv: int, evaluate=None) 
 
 
 class ResidualDerivatives:
-    """The CasADi model's derivatives a BDF2 step needs, analytic (the model
-    ``optimize.dynamics`` builds from the compiled MuJoCo model):
-    ``R_y = d(M qdd + c - tau)/dy`` at a fixed ``qdd`` (nv x n: the implicit
-    residual's Jacobian in the state ``y = (qpos, qvel, act)``, N or N m per
-    unit) and ``D = d act_dot / d act`` (na x na, 1/s).  ``function`` is the
-    CasADi function ``[y, qdd, u] -> [R_y, D]`` (``u``: the excitations)."""
+    """The derivatives the BDF2 step needs, analytic from the CasADi model
+    (``crutchenv.bdf2.derivatives_function``, the ones the plugin step
+    compiles): ``R_y = d(M qdd + c - tau)/dy`` at a fixed ``qdd`` (nv x n)
+    and ``D = d act_dot / d act`` (na x na)."""
 
     def __init__(self, model: mujoco.MjModel):
-        mf = model_functions(model)
-        y, qdd = ca.SX.sym("y", mf.nx), ca.SX.sym("qdd", mf.nv)
-        u = ca.SX.sym("u", mf.nu)
-        act = y[mf.nq + mf.nv:]
-        self.function = ca.Function(
-            "bdf2_derivatives", [y, qdd, u],
-            [ca.densify(ca.jacobian(mf.implicit_residual(y, qdd), y)),
-             ca.densify(ca.jacobian(mf.act_dot(act, u), act))], ["y", "qdd", "u"], ["R", "D"])
+        self.function = derivatives_function(model)
 
     def __call__(self, y, qacc, u) -> tuple[np.ndarray, np.ndarray]:
         R, D = self.function(y, qacc, u)

@@ -266,6 +266,10 @@ def _reason(walk: _Walk, cycles: int, walked: float, progress: float | None,
 
 def _integrator_name(m) -> str:
     import mujoco
+
+    from .bdf2 import SECOND_ORDER, has_step
+    if has_step(m):
+        return SECOND_ORDER
     return {int(mujoco.mjtIntegrator.mjINT_EULER): "Euler", int(mujoco.mjtIntegrator.mjINT_RK4):
             "RK4", int(mujoco.mjtIntegrator.mjINT_IMPLICIT): "implicit",
             int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST): "implicitfast"}.get(

@@ -48,6 +48,10 @@ tenths of a mm and of a degree of a converged simulation (figures: the README's
 "Physics step").  ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, the
 former default, 20x slower) and ``FAST_PHYSICS`` (2 ms implicitfast) name the
 alternatives; ``DEFAULT_PHYSICS`` names the default explicitly.
+``SECOND_ORDER_PHYSICS`` steps at 1 ms with linearly implicit BDF2 of the
+whole ODE inside ``mj_step`` (the ``crutchgait.bdf2`` plugin,
+:mod:`crutchenv.bdf2`): closer to the converged simulation in closed loop on
+four of the five shipped gaits, further on the fast ``low_fast`` (README).
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
@@ -156,7 +160,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
-| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default the model's implicitfast (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`, `FAST_PHYSICS` = `{"timestep": 2e-3, "integrator": "implicitfast"}`) |
+| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"`, `"implicitfast"` or `"BDF2"` (the second-order step, a plugin); default the model's implicitfast (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`, `FAST_PHYSICS` = `{"timestep": 2e-3, "integrator": "implicitfast"}`, `SECOND_ORDER_PHYSICS` = `{"timestep": 1e-3, "integrator": "BDF2"}`) |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -210,6 +214,7 @@ from . import model as _model
 from . import references as _references
 from .perturb import Push, ground_height, resolve_push
 from .registration import ENV_ID, register_envs
+from .bdf2 import SECOND_ORDER
 from .body import Body
 from .solution import Solution, SolutionError
 from .state import ACT, NA, NQ, NV, NX, QPOS, QVEL, get_state, set_state
@@ -223,6 +228,7 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
 DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
+SECOND_ORDER_PHYSICS = {"timestep": 1e-3, "integrator": SECOND_ORDER}   # BDF2 in mj_step
 DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
@@ -320,8 +326,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
             timestep = _finite("timestep", timestep)
             if not 0 < timestep <= 0.01:
                 raise ValueError(f"timestep must be in (0, 0.01] s, got {timestep!r}")
-        if integrator is not None and integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)} or None, "
+        if integrator is not None and integrator not in (*INTEGRATORS, SECOND_ORDER):
+            raise ValueError(f"integrator must be one of "
+                             f"{sorted([*INTEGRATORS, SECOND_ORDER])} or None, "
                              f"got {integrator!r}")
         self._physics = (timestep, integrator)
         if frame_skip is not None and (int(frame_skip) != frame_skip or frame_skip < 1):
@@ -386,11 +393,11 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         """The model from :func:`crutchenv.load_model` (plugins, MjSpec edits),
         with the ``timestep`` and ``integrator`` arguments applied and MuJoCo's
         automatic reset on divergence disabled."""
-        model = _model.load_model(self.body)
         timestep, integrator = self._physics
+        model = _model.load_model(self.body, second_order=integrator == SECOND_ORDER)
         if timestep is not None:
             model.opt.timestep = timestep
-        if integrator is not None:
+        if integrator in INTEGRATORS:
             model.opt.integrator = INTEGRATORS[integrator]
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
@@ -760,4 +767,5 @@ CrutchGaitEnv.__doc__ = __doc__
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
            "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "DEFAULT_PHYSICS",
-           "FAST_PHYSICS", "INTEGRATORS", "CONTROL_PERIOD"]
+           "FAST_PHYSICS", "SECOND_ORDER_PHYSICS", "INTEGRATORS", "SECOND_ORDER",
+           "CONTROL_PERIOD"]

@@ -31,7 +31,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from . import plugins
+from . import bdf2, plugins
 from .body import CONTACT_MODES, MUSCLES, REFERENCE_HEIGHT, REFERENCE_MASS, Body, _ground_config
 
 JOINTS = ("root_x", "root_z", "trunk", "hip", "shoulder")
@@ -156,7 +156,8 @@ def load_spec(body=None, *, xml_path: str | Path | None = None, **fields) -> muj
     return spec
 
 
-def load_model(body=None, *, xml_path: str | Path | None = None, **fields) -> mujoco.MjModel:
+def load_model(body=None, *, xml_path: str | Path | None = None, second_order: bool = False,
+               **fields) -> mujoco.MjModel:
     """Compile the crutch-gait model.
 
     Args:
@@ -172,6 +173,10 @@ def load_model(body=None, *, xml_path: str | Path | None = None, **fields) -> mu
             uses MuJoCo's own contacts at the foot and tip spheres (robustness
             checks), ``"none"`` no ground forces at all.
         xml_path: another MJCF file to start from (default: the packaged one).
+        second_order: step with linearly implicit BDF2 inside ``mj_step`` (the
+            ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`; the integrator
+            becomes Euler, whose result it replaces) instead of the MJCF's
+            implicitfast; its derivatives compile once per body (about 0.5 s).
 
     Returns:
         mujoco.MjModel with qpos = [root_x, root_z, trunk, hip, shoulder].
@@ -180,7 +185,11 @@ def load_model(body=None, *, xml_path: str | Path | None = None, **fields) -> mu
         ValueError: an argument is invalid (the message names it).
         crutchenv.plugins.PluginError: the plugin library cannot be built/loaded.
     """
-    return load_spec(body, xml_path=xml_path, **fields).compile()
+    spec = load_spec(body, xml_path=xml_path, **fields)
+    if second_order:
+        model = spec.compile()
+        bdf2.add_step(spec, bdf2.derivatives_library(model), n_excitations(model))
+    return spec.compile()
 
 
 
@@ -436,11 +445,13 @@ def leapfrog_start(model: mujoco.MjModel, data: mujoco.MjData,
     v) / 2``, ``v1`` the velocity one step of the model's own integrator gives
     from ``data`` (a scratch copy is stepped, so the stiff friction's implicit
     part is the integrator's own).  RK4 keeps its velocities at the positions'
-    time: with it nothing changes.  ``scratch``: an ``MjData`` of ``model`` to
-    step (overwritten; default a new one, which with the plugins costs about
-    0.5 ms: a caller that starts many runs keeps one).
+    time: with it nothing changes, nor with the BDF2 step (``load_model(...,
+    second_order=True)``), a multistep method of the whole state.  ``scratch``:
+    an ``MjData`` of ``model`` to step (overwritten; default a new one, which
+    with the plugins costs about 0.5 ms: a caller that starts many runs keeps
+    one).
     """
-    if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+    if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 or bdf2.has_step(model):
         return
     if scratch is None:
         scratch = mujoco.MjData(model)

@@ -54,6 +54,7 @@ from mujoco import rollout as _rollout
 
 from .model import (CONTACT_MODES, full_controls, leapfrog_start, load_model,
                     model_parameters)
+from .bdf2 import SECOND_ORDER, has_step
 from .solution import Solution, SolutionError, compare_params
 from .contacts import contact_outputs, step_friction
 from .state import NX, QPOS, QVEL, set_state, split
@@ -287,14 +288,18 @@ def _warnings_count(d: mujoco.MjData) -> int:
 def _prepare_model(solution, model, contact, integrator, allow_mismatch):
     if contact not in CONTACT_MODES:
         raise ValueError(f"contact must be one of {CONTACT_MODES}, got {contact!r}")
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got "
-                         f"{integrator!r}")
+    second_order = integrator == SECOND_ORDER
+    if integrator not in INTEGRATORS and not second_order:
+        raise ValueError(f"integrator must be one of {sorted([*INTEGRATORS, SECOND_ORDER])}, "
+                         f"got {integrator!r}")
     if model is None:
-        model = load_model(solution.body, contact=contact)
+        model = load_model(solution.body, contact=contact, second_order=second_order)
+    elif second_order and not has_step(model):
+        raise ValueError("integrator 'BDF2' needs a model with the BDF2 step: pass "
+                         "load_model(..., second_order=True) or no model")
     diffs = check_replay_model(solution, model, contact, allow_mismatch)
     m = copy.deepcopy(model)     # the caller's model keeps its timestep and integrator
-    m.opt.integrator = INTEGRATORS[integrator]
+    m.opt.integrator = INTEGRATORS["Euler" if second_order else integrator]
     return m, diffs
 
 
@@ -365,7 +370,9 @@ def replay(solution: Solution, model: mujoco.MjModel | None = None, cycles: int 
         cycles: number of cycles (the controls repeat with the cycle time).
         dt: largest integration step (s); each mesh interval gets an integer
             number of equal steps.
-        integrator: "RK4" (default), "Euler", "implicit" or "implicitfast".
+        integrator: "RK4" (default), "Euler", "implicit", "implicitfast" or "BDF2"
+            (the second-order step: the model must have it, see
+            ``crutchenv.load_model(second_order=True)``).
         contact: "plugin" (the optimizer's contact law) or "native" (MuJoCo's own
             contacts, a robustness check).
         allow_mismatch: replay even if the model's parameters differ from the
@@ -411,12 +418,13 @@ def step_forces(rep: Replay, model: mujoco.MjModel, samples: int | None = None) 
     tip Fx, Fy] (N) over its first ``samples`` samples (default all): the
     friction each step applied (:func:`crutchenv.contacts.step_friction`, with
     ``model`` stepping as the replay did: its integrator is set to the
-    replay's, on a copy) and the normal force at the step's end sample.  At an
+    replay's, on a copy; a BDF2 replay's is the Euler one it replaces, whose
+    friction is the start state's) and the normal force at the step's end sample.  At an
     implicit step this friction, not the one at the samples, is what a
     converged simulation's mean friction over the step
     (:func:`reference_step_forces`) is to be compared with (README "Physics step")."""
     m = copy.deepcopy(model)
-    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{rep.integrator.upper()}")
+    m.opt.integrator = INTEGRATORS["Euler" if rep.integrator == SECOND_ORDER else rep.integrator]
     n = len(rep.t) if samples is None else int(samples)
     x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]
     fx = step_friction(m, x, rep.ctrl[:n - 1])

@@ -66,13 +66,31 @@ def test_modules_import_only_what_the_map_lists_above_them():
     assert not wrong, wrong
 
 
+def _optimize_imports(tree: ast.AST) -> list[ast.AST]:
+    """The import statements of ``tree`` that name an optimize module."""
+    out = []
+    for node in ast.walk(tree):
+        names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                 [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0
+                 else [])
+        if any(n == "optimize" or n.startswith("optimize.") for n in names):
+            out.append(node)
+    return out
+
+
 def test_crutchenv_never_imports_optimize_below_the_cli():
+    """One exception (README, "For developers"): crutchenv/bdf2.py imports
+    optimize.dynamics inside its functions only, for the second-order step's
+    derivatives."""
     for path in (ROOT / "crutchenv").rglob("*.py"):
         if path.parent.name == "commands" or path.name == "cli.py":
             continue
         tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
-                     [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0
-                     else [])
-            assert not any(n == "optimize" or n.startswith("optimize.") for n in names), path
+        found = _optimize_imports(tree)
+        if path == ROOT / "crutchenv" / "bdf2.py":
+            in_functions = {id(n) for f in ast.walk(tree) if isinstance(f, ast.FunctionDef)
+                            for n in _optimize_imports(f)}
+            assert found and all(id(n) in in_functions for n in found), path
+            assert {n.module for n in found} == {"optimize.dynamics"}, path
+        else:
+            assert not found, path

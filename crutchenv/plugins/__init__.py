@@ -13,7 +13,9 @@ Environment variables:
     the C compiler (default: ``cc``, then ``gcc``, then ``clang``).
 
 Registered plugins: ``crutchgait.muscle`` and ``crutchgait.shoulder`` (actuators),
-``crutchgait.contact`` and ``crutchgait.joint_passive`` (passive forces).
+``crutchgait.contact`` and ``crutchgait.joint_passive`` (passive forces), and
+``crutchgait.bdf2`` (the second-order step, :mod:`crutchenv.bdf2`; its instance is
+added only by ``load_model(..., second_order=True)``).
 
 Importing this module (or ``crutchenv``) builds and loads nothing: the first
 ``crutchenv.load_model``/``load_spec`` calls :func:`load`.  :func:`is_loaded`
@@ -34,12 +36,14 @@ import mujoco
 from ..atomic import replacing
 
 SOURCE_DIR = Path(__file__).resolve().parent
-SOURCES = ("common.h", "muscle.c", "shoulder.c", "contact.c", "joint_passive.c", "register.c")
+SOURCES = ("common.h", "muscle.c", "shoulder.c", "contact.c", "joint_passive.c", "bdf2.c",
+           "register.c")
 PLUGIN_NAMES = (
     "crutchgait.muscle",
     "crutchgait.shoulder",
     "crutchgait.contact",
     "crutchgait.joint_passive",
+    "crutchgait.bdf2",
 )
 SUPPORTED_MUJOCO = ((4, 0), (4, 1))  # [lower, upper) on (major, minor)
 
@@ -152,7 +156,7 @@ def _compile(compiler: str, include: Path, libmujoco: Path, out: Path, verbose: 
         f"-I{include}",
         *[str(SOURCE_DIR / s) for s in SOURCES if s.endswith(".c")],
         f"-L{libmujoco.parent}", f"-l:{libmujoco.name}", f"-Wl,-rpath,{libmujoco.parent}",
-        "-lm", "-o", str(out),
+        "-lm", "-ldl", "-o", str(out),
     ]
     if verbose:
         print(" ".join(cmd))

@@ -1,0 +1,115 @@
+"""The second-order step: linearly implicit BDF2 inside ``mj_step``.
+
+``crutchenv.load_model(..., second_order=True)`` (and the environment's
+``integrator="BDF2"``, ``crutchenv.env.SECOND_ORDER_PHYSICS``) adds the
+``crutchgait.bdf2`` plugin instance (``crutchenv/plugins/bdf2.c``) to the model:
+after MuJoCo's Euler step it replaces ``qpos``, ``qvel`` and ``act`` by a BDF2
+step of the whole ODE, so ``mj_step``, ``mujoco.rollout`` and the viewer all
+take it.  The forces stay the other plugins'; the Jacobian the step needs
+comes from the model's analytic derivatives:
+
+- ``R_y = d(M qdd + c - tau) / dy`` at ``qdd = qacc`` (nv x nx; N or N m per
+  unit of the state ``y = (qpos, qvel, act)``), and
+- ``D = d act_dot / d act`` (na x na, 1/s),
+
+the CasADi model's (``optimize.dynamics``, built from the compiled MuJoCo
+model), generated as C by CasADi and compiled into a small shared library the
+plugin loads (config ``library``).  The library is cached beside the plugin
+library, keyed by a hash of its source, so each body compiles once (about
+0.5 s).  Why a second-order step and what it measures: README, "Physics step".
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import tempfile
+from pathlib import Path
+
+import mujoco
+
+from . import plugins
+from .atomic import replacing
+
+SECOND_ORDER = "BDF2"        # the step's name among the integrators (env, replay)
+PLUGIN = "crutchgait.bdf2"
+INSTANCE = "bdf2_step"
+FUNCTION = "bdf2_derivatives"
+
+
+def derivatives_function(model: mujoco.MjModel):
+    """The CasADi function ``[y, qdd, u] -> [R, D]`` of the module docstring
+    (``u``: the excitations, ``ctrl[:n_excitations]``; R and D dense).
+
+    The one import of ``optimize`` below the CLI (README, "For developers"): the
+    step's derivatives are the CasADi model's, built from the compiled model,
+    when a model asks for the step."""
+    import casadi as ca
+
+    from optimize.dynamics import model_functions
+
+    mf = model_functions(model)
+    y, qdd = ca.SX.sym("y", mf.nx), ca.SX.sym("qdd", mf.nv)
+    u = ca.SX.sym("u", mf.nu)
+    act = y[mf.nq + mf.nv:]
+    residual = mf.implicit_residual(y, qdd)
+    return ca.Function(FUNCTION, [y, qdd, u],
+                       [ca.densify(ca.jacobian(residual, y)),
+                        ca.densify(ca.jacobian(mf.act_dot(act, u), act))],
+                       ["y", "qdd", "u"], ["R", "D"])
+
+
+def generated_source(model: mujoco.MjModel) -> str:
+    """The C source CasADi generates for :func:`derivatives_function`."""
+    import casadi as ca
+
+    with tempfile.TemporaryDirectory() as tmp:
+        generator = ca.CodeGenerator(f"{FUNCTION}.c")
+        generator.add(derivatives_function(model))
+        generator.generate(f"{tmp}/")
+        return Path(tmp, f"{FUNCTION}.c").read_text()
+
+
+def derivatives_library(model: mujoco.MjModel) -> Path:
+    """The compiled derivatives of ``model`` (a cached shared library).
+    ValueError if the CasADi model does not cover ``model`` (e.g.
+    ``contact="native"``), with the reason."""
+    try:
+        source = generated_source(model)
+    except ValueError as err:
+        raise ValueError(f"the second-order step takes its derivatives from the CasADi "
+                         f"model, which does not cover this one: {err}") from None
+    key = hashlib.sha256(source.encode()).hexdigest()[:16]
+    target = plugins.cache_dir() / "bdf2" / f"{FUNCTION}-{key}.so"
+    if target.exists():
+        return target
+    compiler = plugins.find_compiler()
+    with tempfile.TemporaryDirectory() as tmp:
+        c_file = Path(tmp, f"{FUNCTION}.c")
+        c_file.write_text(source)
+        with replacing(target) as out:
+            built = subprocess.run([compiler, "-shared", "-fPIC", "-O2", str(c_file), "-lm",
+                                    "-o", str(out)], capture_output=True, text=True)
+            if built.returncode != 0:
+                raise plugins.PluginError(
+                    f"compiling the BDF2 step's derivatives failed ({compiler}, exit "
+                    f"{built.returncode}):\n{built.stderr.strip()}")
+    return target
+
+
+def add_step(spec: mujoco.MjSpec, library: str | Path, excitations: int) -> None:
+    """Add the BDF2 step to ``spec`` (in place) and set its integrator to Euler,
+    whose result the step replaces.  ``library``: :func:`derivatives_library`
+    of the model ``spec`` compiles to; ``excitations``: its number of
+    excitations (``ctrl[:excitations]``; ``crutchenv.model.n_excitations``)."""
+    spec.activate_plugin(PLUGIN)
+    plugin = spec.add_plugin()
+    plugin.name = INSTANCE
+    plugin.plugin_name = PLUGIN
+    plugin.config = {"library": str(library), "excitations": str(int(excitations))}
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+
+def has_step(model: mujoco.MjModel) -> bool:
+    """Whether ``model`` steps with the BDF2 plugin."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE) >= 0

@@ -1,0 +1,238 @@
+// crutchgait.bdf2: a second-order step inside mj_step (linearly implicit BDF2).
+//
+// MuJoCo's steps differentiate the forces in velocity only and move the
+// positions with the new velocities; at 1 ms the closed loop of a gait then
+// lies up to 3.6 mm / 1.4 deg from a converged run (README, "Physics step").
+// This plugin replaces the result of MuJoCo's Euler step by a linearly
+// implicit BDF2 step of the whole ODE y' = F(y), y = (qpos, qvel, act),
+// F = (qvel, qacc, act_dot):
+//
+//   (I - g J) dy = r,  r = (y_n - y_{n-1}) / 3 + g F(y_n),  g = 2h/3
+//
+// (the first step after a start, or after anything wrote the state, is
+// linearly implicit Euler: r = h F(y_n), g = h).  F(y_n) is the step's own
+// forward pass; the Jacobian comes from the model's analytic derivatives, a
+// shared library generated from the CasADi model (crutchenv.bdf2, config
+// `library`): R_y, the Jacobian of the implicit residual M qdd + c - tau in
+// the state at qdd = qacc, and D = d act_dot / d act.  As J = -M^-1 R_y, the
+// system of size nx falls into (I - g D) da = r_a and
+//   (M + g R_v + g^2 R_q) dv = M r_v - g R_q r_q - g R_a da,  dq = r_q + g dv.
+// The forces stay those of the other plugins (one force law, in C); only the
+// integration changes.
+//
+// plugin_state: the step's start y_n (written by compute, at the forward pass
+// of every step), y_{n-1}, the state the last step wrote, and a flag (1 once
+// a step has run).  A start other than the state the last step wrote (a
+// reset, a push, a state set from outside) restarts with the Euler step.
+#include <dlfcn.h>
+#include <stdio.h>
+
+#include "common.h"
+
+#define BDF2_NAME "crutchgait.bdf2"
+
+typedef long long cg_int;     // casadi_int
+typedef int (*cg_derivatives)(const double** arg, double** res, cg_int* iw, double* w,
+                              int mem);
+typedef int (*cg_work)(cg_int* sz_arg, cg_int* sz_res, cg_int* sz_iw, cg_int* sz_w);
+
+typedef struct {
+  void* library;
+  cg_derivatives derivatives;
+  cg_int* iw;
+  double* w;
+  int nu;                     // excitations: ctrl[:nu] (the friction helpers follow)
+} Bdf2;
+
+static const char* bdf2_attributes[] = {"library", "excitations"};
+#define BDF2_NATTR (sizeof(bdf2_attributes) / sizeof(bdf2_attributes[0]))
+
+static int bdf2_nx(const mjModel* m) { return m->nq + m->nv + m->na; }
+
+static int bdf2_nstate(const mjModel* m, int instance) { return 3 * bdf2_nx(m) + 1; }
+
+static int bdf2_check_model(const mjModel* m, int instance) {
+  for (int j = 0; j < m->njnt; j++) {
+    if (m->jnt_type[j] != mjJNT_HINGE && m->jnt_type[j] != mjJNT_SLIDE) {
+      mju_warning(BDF2_NAME " (plugin instance %d): needs hinge and slide joints only "
+                  "(joint %d is neither)", instance, j);
+      return -1;
+    }
+  }
+  return 0;
+}
+
+static void bdf2_destroy(mjData* d, int instance) {
+  Bdf2* p = (Bdf2*)d->plugin_data[instance];
+  if (p) {
+    if (p->library) dlclose(p->library);
+    free(p->iw);
+    free(p->w);
+    free(p);
+  }
+  d->plugin_data[instance] = 0;
+}
+
+static int bdf2_init(const mjModel* m, mjData* d, int instance) {
+  if (bdf2_check_model(m, instance)) return -1;
+  mjtNum nu;
+  if (cg_read_number(m, instance, BDF2_NAME, "excitations", &nu)) return -1;
+  const char* path = mj_getPluginConfig(m, instance, "library");
+  if (!path || !path[0]) {
+    mju_warning(BDF2_NAME " (plugin instance %d): missing config 'library'", instance);
+    return -1;
+  }
+  Bdf2* p = (Bdf2*)calloc(1, sizeof(Bdf2));
+  if (!p) return -1;
+  d->plugin_data[instance] = (uintptr_t)p;
+  p->nu = (int)nu;
+  p->library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+  cg_work work = NULL;
+  if (p->library) {
+    p->derivatives = (cg_derivatives)dlsym(p->library, "bdf2_derivatives");
+    work = (cg_work)dlsym(p->library, "bdf2_derivatives_work");
+  }
+  if (!p->derivatives || !work || p->nu < 0 || p->nu > m->nu) {
+    mju_warning(BDF2_NAME " (plugin instance %d): cannot use the derivatives library "
+                "'%s' (%s)", instance, path, p->library ? "no bdf2_derivatives" : dlerror());
+    bdf2_destroy(d, instance);
+    return -1;
+  }
+  cg_int sz_arg, sz_res, sz_iw, sz_w;
+  work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  p->iw = (cg_int*)calloc(sz_iw + 1, sizeof(cg_int));
+  p->w = (double*)calloc(sz_w + 1, sizeof(double));
+  if (!p->iw || !p->w) {
+    bdf2_destroy(d, instance);
+    return -1;
+  }
+  return 0;
+}
+
+static void bdf2_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data,
+                       int instance) {
+  mju_zero(plugin_state, bdf2_nstate(m, instance));
+}
+
+// At the forward pass (of every step, and of mj_forward): keep the state.
+static void bdf2_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
+  mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
+  mju_copy(start, d->qpos, m->nq);
+  mju_copy(start + m->nq, d->qvel, m->nv);
+  mju_copy(start + m->nq + m->nv, d->act, m->na);
+}
+
+// A x = b in place (A row-major n x n, Gaussian elimination, partial pivoting).
+static void bdf2_solve(int n, mjtNum* A, mjtNum* b) {
+  for (int c = 0; c < n; c++) {
+    int piv = c;
+    for (int r = c + 1; r < n; r++) {
+      if (mju_abs(A[r * n + c]) > mju_abs(A[piv * n + c])) piv = r;
+    }
+    if (piv != c) {
+      for (int j = 0; j < n; j++) {
+        mjtNum t = A[c * n + j];
+        A[c * n + j] = A[piv * n + j];
+        A[piv * n + j] = t;
+      }
+      mjtNum t = b[c];
+      b[c] = b[piv];
+      b[piv] = t;
+    }
+    for (int r = c + 1; r < n; r++) {
+      mjtNum l = A[r * n + c] / A[c * n + c];
+      for (int j = c; j < n; j++) A[r * n + j] -= l * A[c * n + j];
+      b[r] -= l * b[c];
+    }
+  }
+  for (int r = n - 1; r >= 0; r--) {
+    mjtNum v = b[r];
+    for (int j = r + 1; j < n; j++) v -= A[r * n + j] * b[j];
+    b[r] = v / A[r * n + r];
+  }
+}
+
+// dy of the step from the start y (r: the right-hand side, g), R (nv x nx)
+// and D (na x na), both column-major as CasADi writes them, M (nv x nv).
+static void bdf2_increment(const mjModel* m, mjData* d, const mjtNum* r, mjtNum g,
+                           const mjtNum* R, const mjtNum* D, const mjtNum* M, mjtNum* dy) {
+  int nq = m->nq, nv = m->nv, na = m->na;
+  mjtNum* A = mj_stackAllocNum(d, nv * nv > na * na ? nv * nv : na * na);
+  mjtNum* da = dy + nq + nv;
+  mjtNum* dv = dy + nq;
+  mju_copy(da, r + nq + nv, na);
+  for (int i = 0; i < na; i++) {
+    for (int j = 0; j < na; j++) A[i * na + j] = (i == j) - g * D[i + na * j];
+  }
+  bdf2_solve(na, A, da);
+  for (int i = 0; i < nv; i++) {
+    dv[i] = 0;
+    for (int j = 0; j < nv; j++) {
+      mjtNum Rq = R[i + nv * j], Rv = R[i + nv * (nq + j)];
+      A[i * nv + j] = M[i * nv + j] + g * Rv + g * g * Rq;
+      dv[i] += M[i * nv + j] * r[nq + j] - g * Rq * r[j];
+    }
+    for (int j = 0; j < na; j++) dv[i] -= g * R[i + nv * (nq + nv + j)] * da[j];
+  }
+  bdf2_solve(nv, A, dv);
+  for (int i = 0; i < nq; i++) dy[i] = r[i] + g * dv[i];
+}
+
+// After MuJoCo's Euler step: replace its qpos, qvel and act by the BDF2 step.
+static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
+  const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
+  if (!p) return;
+  if (m->opt.integrator != mjINT_EULER) {
+    mju_error(BDF2_NAME ": the BDF2 step replaces MuJoCo's Euler step; set "
+              "opt.integrator to Euler (crutchenv.load_model(..., second_order=True) does)");
+    return;
+  }
+  int nq = m->nq, nv = m->nv, na = m->na, nx = bdf2_nx(m);
+  mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
+  mjtNum *previous = start + nx, *written = start + 2 * nx, *running = start + 3 * nx;
+  int restart = *running == 0 || memcmp(start, written, nx * sizeof(mjtNum)) != 0;
+  mjtNum h = m->opt.timestep, g = restart ? h : 2 * h / 3;
+
+  mj_markStack(d);
+  mjtNum* r = mj_stackAllocNum(d, nx);
+  mjtNum* R = mj_stackAllocNum(d, nv * nx);
+  mjtNum* D = mj_stackAllocNum(d, na * na);
+  mjtNum* M = mj_stackAllocNum(d, nv * nv);
+  mjtNum* dy = mj_stackAllocNum(d, nx);
+  const mjtNum* f[3] = {start + nq, d->qacc, d->act_dot};       // F(y_n)
+  int size[3] = {nv, nv, na};
+  for (int part = 0, i = 0; part < 3; part++) {
+    for (int k = 0; k < size[part]; k++, i++) {
+      r[i] = restart ? h * f[part][k] : (start[i] - previous[i]) / 3 + g * f[part][k];
+    }
+  }
+  const double* arg[3] = {start, d->qacc, d->ctrl};
+  double* res[2] = {R, D};
+  p->derivatives(arg, res, p->iw, p->w, 0);
+  mj_fullM(m, d, M);                        // the start's: nothing recomputed it yet
+  bdf2_increment(m, d, r, g, R, D, M, dy);
+
+  mju_copy(previous, start, nx);
+  for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
+  mju_copy(d->qpos, written, nq);
+  mju_copy(d->qvel, written + nq, nv);
+  mju_copy(d->act, written + nq + nv, na);
+  *running = 1;
+  mj_freeStack(d);
+}
+
+void crutchgait_register_bdf2(void) {
+  mjpPlugin plugin;
+  mjp_defaultPlugin(&plugin);
+  plugin.name = BDF2_NAME;
+  plugin.capabilityflags |= mjPLUGIN_PASSIVE;     // compute: keeps the start; no force
+  plugin.nattribute = BDF2_NATTR;
+  plugin.attributes = bdf2_attributes;
+  plugin.nstate = bdf2_nstate;
+  plugin.init = bdf2_init;
+  plugin.destroy = bdf2_destroy;
+  plugin.reset = bdf2_reset;
+  plugin.compute = bdf2_compute;
+  plugin.advance = bdf2_advance;
+  mjp_registerPlugin(&plugin);
+}

@@ -1,0 +1,195 @@
+"""The second-order step (``crutchenv.bdf2``, ``crutchenv/plugins/bdf2.c``):
+linearly implicit BDF2 of the whole ODE inside ``mj_step``, its derivatives
+generated from the CasADi model.  Real MuJoCo with the compiled plugins, real
+generated and compiled derivatives; README, "Physics step"."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from mujoco import rollout
+
+from crutchenv import load_model, references
+from crutchenv.bdf2 import add_step, derivatives_library, has_step
+from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
+from crutchenv.model import full_controls, leapfrog_start, load_spec
+from crutchenv.replay import replay
+from crutchenv.solution import Solution
+from crutchenv.state import set_state
+
+from test_physics_step import _closed_loop_deviation
+
+
+@pytest.fixture(scope="module")
+def gait() -> Solution:
+    return Solution.load(references.reference_path("low"))
+
+
+@pytest.fixture(scope="module")
+def model(gait) -> mujoco.MjModel:
+    return load_model(gait.body, second_order=True)
+
+
+@pytest.fixture(scope="module")
+def proto(request):
+    """``benchmarks/bench_second_order_step.py``: the NumPy form of the step."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        import bench_second_order_step
+    finally:
+        sys.path.pop(0)
+    return bench_second_order_step
+
+
+def _state(d) -> np.ndarray:
+    return np.concatenate([d.qpos, d.qvel, d.act])
+
+
+def _numpy_step(proto, plain, derivatives, y, previous, u) -> np.ndarray:
+    """The state after one BDF2 step from ``y`` in NumPy (``previous``: the
+    last step's start, None for a first step), on a model without the plugin
+    (``derivatives``: the prototype's ``ResidualDerivatives`` of it)."""
+    d = mujoco.MjData(plain)
+    d.ctrl[:] = full_controls(plain, u)
+    f0 = proto.derivative(plain, d, y)
+    R, D = derivatives(y, d.qacc, u)
+    M = np.zeros((plain.nv, plain.nv))
+    mujoco.mj_fullM(plain, d, M)
+    return y + proto.reduced_increment(y, previous, f0, R, M, D, plain.nq, plain.nv)
+
+
+def test_the_model_steps_under_euler_with_the_plugin(model):
+    assert has_step(model)
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert model.opt.timestep == 1e-3
+    assert not has_step(load_model())
+
+
+def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(model, gait, proto):
+    """Stepped by ``mj_step``, the model follows the NumPy step of the
+    prototype (``reduced_increment``, derivatives from CasADi) to rounding:
+    the first step linearly implicit Euler, then BDF2 with the last step's
+    start; 60 steps of the low-SCI gait's excitations from its first knot."""
+    plain = load_model(gait.body)
+    derivatives = proto.ResidualDerivatives(plain)
+    d = mujoco.MjData(model)
+    set_state(d, gait.x[0])
+    previous, worst = None, 0.0
+    for k in range(60):
+        u = gait.u[k // 10]
+        d.ctrl[:] = full_controls(model, u)
+        y = _state(d)
+        expected = _numpy_step(proto, plain, derivatives, y, previous, u)
+        mujoco.mj_step(model, d)
+        worst = max(worst, np.abs(_state(d) - expected).max() / np.abs(expected - y).max())
+        previous = y
+    assert worst < 1e-10
+
+
+def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, proto):
+    """A push (``qvel`` written between steps) is not the state the last step
+    left: the next step starts afresh (its first-step form), as after a reset."""
+    plain = load_model(gait.body)
+    d = mujoco.MjData(model)
+    set_state(d, gait.x[0])
+    d.ctrl[:] = full_controls(model, gait.u[0])
+    for _ in range(5):
+        mujoco.mj_step(model, d)
+    d.qvel[0] += 0.05
+    y = _state(d)
+    fresh = _numpy_step(proto, plain, proto.ResidualDerivatives(plain), y, None, gait.u[0])
+    mujoco.mj_step(model, d)
+    np.testing.assert_allclose(_state(d), fresh, rtol=0, atol=1e-12)
+
+
+def test_rollout_takes_the_same_step(model, gait):
+    """``mujoco.rollout`` (its own loop in C) gives the ``mj_step`` loop's
+    states bit for bit, and not those of the model without the step."""
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    controls = full_controls(model, np.repeat(gait.u[:5], 10, axis=0))
+
+    def start(m):
+        d = mujoco.MjData(m)
+        set_state(d, gait.x[0])
+        mujoco.mj_forward(m, d)
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        return d, state
+
+    d, state = start(model)
+    rolled = rollout.rollout(model, mujoco.MjData(model), state[None], controls[None])[0][0]
+    for u in controls:
+        d.ctrl[:] = u
+        mujoco.mj_step(model, d)
+    qpos = slice(1, 1 + model.nq)            # after the time in the full state
+    np.testing.assert_array_equal(rolled[-1, qpos], d.qpos)
+    plain = load_model(gait.body)
+    plain.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    d_plain, state_plain = start(plain)
+    rolled_plain = rollout.rollout(plain, d_plain, state_plain[None], controls[None])[0][0]
+    assert np.abs(rolled_plain[-1, qpos] - d.qpos).max() > 1e-6
+
+
+def test_another_integrator_is_refused_with_the_fix(model):
+    m = load_model(second_order=True)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    with pytest.raises(mujoco.FatalError, match="set opt.integrator to Euler"):
+        mujoco.mj_step(m, d)
+
+
+def test_native_contacts_are_refused_with_the_reason():
+    with pytest.raises(ValueError, match="native MuJoCo contacts"):
+        load_model(contact="native", second_order=True)
+
+
+def test_a_missing_library_is_named(tmp_path):
+    spec = load_spec()
+    add_step(spec, tmp_path / "gone.so", 6)
+    with pytest.raises(ValueError, match="cannot use the derivatives library .*gone.so"):
+        spec.compile()
+
+
+def test_the_derivatives_compile_once_per_body(gait):
+    a = derivatives_library(load_model(gait.body))
+    b = derivatives_library(load_model(gait.body))
+    c = derivatives_library(load_model(sci="high"))
+    assert a == b and a.exists()
+    assert c != a
+
+
+def test_runs_start_at_the_gait_state_itself(model, gait):
+    """The half-step start (``leapfrog_start``) is for MuJoCo's own steps, whose
+    velocities lag the positions; BDF2's are at the positions' time, so it
+    leaves the state alone, and the environment steps with the plugin."""
+    d = mujoco.MjData(model)
+    set_state(d, gait.x[0])
+    leapfrog_start(model, d)
+    np.testing.assert_array_equal(d.qvel, gait.x[0][5:10])
+    env = CrutchGaitEnv(gait.body, reference=gait, **SECOND_ORDER_PHYSICS)
+    assert has_step(env.model) and env.frame_skip == 10
+    env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert np.all(np.isfinite(obs))
+    env.close()
+
+
+def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
+    rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False, cycles=1)
+    assert rep.integrator == "BDF2" and len(rep.t) > 100
+    with pytest.raises(ValueError, match="second_order=True"):
+        replay(gait, dt=1e-3, integrator="BDF2", model=load_model(gait.body))
+
+
+def test_the_bdf2_step_meets_the_closed_loop_bound_on_the_high_sci_gait():
+    """A whole closed-loop cycle of the high-SCI gait at ``SECOND_ORDER_PHYSICS``
+    lies within the issue's 3 mm / 0.2 deg of the converged run (measured 0.42
+    mm / 0.05 deg; the default step 1.01 / 0.75)."""
+    gait = Solution.load(references.reference_path("high"))
+    mm, deg = _closed_loop_deviation(gait, SECOND_ORDER_PHYSICS)
+    assert mm < 3.0 and deg < 0.2
