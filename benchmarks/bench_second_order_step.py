@@ -165,16 +165,20 @@ class ResidualDerivatives:
         return np.array(R), np.array(D)
 
 
-def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int) -> np.ndarray:
+def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STEP,
+                      ratio: float = 1.0) -> np.ndarray:
     """The linearly implicit BDF2 (first step: Euler) ``dy`` of :func:`increment`,
     solved in two small systems instead of one of size n: with ``qacc =
     M^-1 (tau - c)``, its Jacobian is ``-M^-1 R_y``, and ``dq = r_q + g dv``
     leaves ``(I - g D) da = r_a`` and ``(M + g R_v + g^2 R_q) dv = M r_v -
-    g R_q r_q - g R_a da`` (``g = 2/3 h``, ``r`` the right-hand side of
-    :func:`increment`; needs ``nq == nv``, hinge and slide joints)."""
-    h = STEP
-    g = h if previous is None else 2 * h / 3
-    r = h * f0 if previous is None else (y - previous) / 3 + g * f0
+    g R_q r_q - g R_a da`` (needs ``nq == nv``, hinge and slide joints).
+    Variable steps: ``h`` this step's length, ``ratio`` = h / the last step's
+    (w), ``g = h (1 + w) / (1 + 2 w)``, ``r = w^2 / (1 + 2 w) (y - previous) +
+    g F`` (w = 1: ``g = 2/3 h``, :func:`increment`'s ``r``).  The plugin's
+    step (``crutchenv/plugins/bdf2.c``) in NumPy."""
+    w = ratio
+    g = h if previous is None else h * (1 + w) / (1 + 2 * w)
+    r = h * f0 if previous is None else w * w / (1 + 2 * w) * (y - previous) + g * f0
     q, v, a = slice(0, nq), slice(nq, nq + nv), slice(nq + nv, len(y))
     da = np.linalg.solve(np.eye(len(r[a])) - g * D, r[a])
     Rq, Rv, Ra = R[:, q], R[:, v], R[:, a]

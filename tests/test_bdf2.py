@@ -49,17 +49,18 @@ def _state(d) -> np.ndarray:
     return np.concatenate([d.qpos, d.qvel, d.act])
 
 
-def _numpy_step(proto, plain, derivatives, y, previous, u) -> np.ndarray:
+def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0) -> np.ndarray:
     """The state after one BDF2 step from ``y`` in NumPy (``previous``: the
-    last step's start, None for a first step), on a model without the plugin
-    (``derivatives``: the prototype's ``ResidualDerivatives`` of it)."""
+    last step's start, None for a first step; ``h`` s, ``ratio`` to the last
+    step's length), on a model without the plugin (``derivatives``: the
+    prototype's ``ResidualDerivatives`` of it)."""
     d = mujoco.MjData(plain)
     d.ctrl[:] = full_controls(plain, u)
     f0 = proto.derivative(plain, d, y)
     R, D = derivatives(y, d.qacc, u)
     M = np.zeros((plain.nv, plain.nv))
     mujoco.mj_fullM(plain, d, M)
-    return y + proto.reduced_increment(y, previous, f0, R, M, D, plain.nq, plain.nv)
+    return y + proto.reduced_increment(y, previous, f0, R, M, D, plain.nq, plain.nv, h, ratio)
 
 
 def test_the_model_steps_under_euler_with_the_plugin(model):
@@ -69,24 +70,33 @@ def test_the_model_steps_under_euler_with_the_plugin(model):
     assert not has_step(load_model())
 
 
-def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(model, gait, proto):
+def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(gait, proto):
     """Stepped by ``mj_step``, the model follows the NumPy step of the
     prototype (``reduced_increment``, derivatives from CasADi) to rounding:
     the first step linearly implicit Euler, then BDF2 with the last step's
-    start; 60 steps of the low-SCI gait's excitations from its first knot."""
+    start, variable-step BDF2 where the step changes (1 ms, then 0.6 ms as a
+    replay's intervals may have it, then 1.3 ms) and Euler again after a
+    growth beyond BDF2's zero-stability (3.5 ms after 1.3 ms); 60 steps of the
+    low-SCI gait's excitations from its first knot."""
+    model = load_model(gait.body, second_order=True)
     plain = load_model(gait.body)
     derivatives = proto.ResidualDerivatives(plain)
     d = mujoco.MjData(model)
     set_state(d, gait.x[0])
-    previous, worst = None, 0.0
+    previous, last_h, worst = None, None, 0.0
     for k in range(60):
+        h = 1e-3 if k < 20 else 6e-4 if k < 40 else 1.3e-3 if k < 59 else 3.5e-3
+        model.opt.timestep = h
         u = gait.u[k // 10]
         d.ctrl[:] = full_controls(model, u)
         y = _state(d)
-        expected = _numpy_step(proto, plain, derivatives, y, previous, u)
+        ratio = 1.0 if last_h is None else h / last_h
+        fresh = previous is None or ratio > 2.4
+        expected = _numpy_step(proto, plain, derivatives, y, None if fresh else previous,
+                               u, h, ratio)
         mujoco.mj_step(model, d)
         worst = max(worst, np.abs(_state(d) - expected).max() / np.abs(expected - y).max())
-        previous = y
+        previous, last_h = y, h
     assert worst < 1e-10
 
 

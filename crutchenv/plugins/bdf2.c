@@ -7,10 +7,12 @@
 // implicit BDF2 step of the whole ODE y' = F(y), y = (qpos, qvel, act),
 // F = (qvel, qacc, act_dot):
 //
-//   (I - g J) dy = r,  r = (y_n - y_{n-1}) / 3 + g F(y_n),  g = 2h/3
+//   (I - g J) dy = r,  r = w^2 / (1 + 2w) (y_n - y_{n-1}) + g F(y_n),
+//   g = h (1 + w) / (1 + 2w),  w = h / h_prev
 //
-// (the first step after a start, or after anything wrote the state, is
-// linearly implicit Euler: r = h F(y_n), g = h).  F(y_n) is the step's own
+// (variable-step BDF2; w = 1: g = 2h/3 and r = (y_n - y_{n-1}) / 3 + g F.  The
+// first step after a start, or after anything wrote the state, is linearly
+// implicit Euler: r = h F(y_n), g = h).  F(y_n) is the step's own
 // forward pass; the Jacobian comes from the model's analytic derivatives, a
 // shared library generated from the CasADi model (crutchenv.bdf2, config
 // `library`): R_y, the Jacobian of the implicit residual M qdd + c - tau in
@@ -21,9 +23,10 @@
 // integration changes.
 //
 // plugin_state: the step's start y_n (written by compute, at the forward pass
-// of every step), y_{n-1}, the state the last step wrote, and a flag (1 once
-// a step has run).  A start other than the state the last step wrote (a
-// reset, a push, a state set from outside) restarts with the Euler step.
+// of every step), y_{n-1}, the state the last step wrote, and the last step's
+// length h_prev (s; 0 before the first step).  A start other than the state
+// the last step wrote (a reset, a push, a state set from outside) restarts
+// with the Euler step.
 #include <dlfcn.h>
 #include <stdio.h>
 
@@ -50,6 +53,9 @@ static const char* bdf2_attributes[] = {"library", "excitations"};
 static int bdf2_nx(const mjModel* m) { return m->nq + m->nv + m->na; }
 
 static int bdf2_nstate(const mjModel* m, int instance) { return 3 * bdf2_nx(m) + 1; }
+// Variable-step BDF2 is zero-stable for w < 1 + sqrt(2); a step that grows more
+// than this restarts (Euler).
+#define BDF2_MAX_RATIO 2.4
 
 static int bdf2_check_model(const mjModel* m, int instance) {
   for (int j = 0; j < m->njnt; j++) {
@@ -189,9 +195,11 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   }
   int nq = m->nq, nv = m->nv, na = m->na, nx = bdf2_nx(m);
   mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
-  mjtNum *previous = start + nx, *written = start + 2 * nx, *running = start + 3 * nx;
-  int restart = *running == 0 || memcmp(start, written, nx * sizeof(mjtNum)) != 0;
-  mjtNum h = m->opt.timestep, g = restart ? h : 2 * h / 3;
+  mjtNum *previous = start + nx, *written = start + 2 * nx, *h_prev = start + 3 * nx;
+  mjtNum h = m->opt.timestep, w = *h_prev > 0 ? h / *h_prev : 0;
+  int restart = w <= 0 || w > BDF2_MAX_RATIO ||
+                memcmp(start, written, nx * sizeof(mjtNum)) != 0;
+  mjtNum g = restart ? h : h * (1 + w) / (1 + 2 * w), c = restart ? 0 : w * w / (1 + 2 * w);
 
   mj_markStack(d);
   mjtNum* r = mj_stackAllocNum(d, nx);
@@ -203,7 +211,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   int size[3] = {nv, nv, na};
   for (int part = 0, i = 0; part < 3; part++) {
     for (int k = 0; k < size[part]; k++, i++) {
-      r[i] = restart ? h * f[part][k] : (start[i] - previous[i]) / 3 + g * f[part][k];
+      r[i] = c * (start[i] - previous[i]) + g * f[part][k];
     }
   }
   const double* arg[3] = {start, d->qacc, d->ctrl};
@@ -217,7 +225,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   mju_copy(d->qpos, written, nq);
   mju_copy(d->qvel, written + nq, nv);
   mju_copy(d->act, written + nq + nv, na);
-  *running = 1;
+  *h_prev = h;
   mj_freeStack(d);
 }
 
