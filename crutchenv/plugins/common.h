@@ -81,6 +81,23 @@ static inline int cg_split_names(const mjModel* m, int instance, const char* key
   return n;
 }
 
+// Read one value per item (site, joint) of config `key` into `out`: `n` values, or
+// one broadcast to all.  Returns 0, or -1 with a warning naming the plugin.
+static inline int cg_read_per_item(const mjModel* m, int instance, const char* plugin,
+                                   const char* key, mjtNum* out, int n) {
+  int got = cg_read_numbers(m, instance, plugin, key, out, n);
+  if (got == 1) {
+    for (int s = 1; s < n; s++) out[s] = out[0];
+    return 0;
+  }
+  if (got != n) {
+    mju_warning("%s (plugin instance %d): '%s' needs 1 or %d values", plugin, instance,
+                key, n);
+    return -1;
+  }
+  return 0;
+}
+
 // Smooth maximum of y and 0: 0.5*(y + sqrt(y^2 + eps^2)).  Always > 0 for eps > 0,
 // tends to max(0, y) as eps -> 0.  The CasADi side uses the same formula.
 static inline mjtNum cg_softplus(mjtNum y, mjtNum eps) {

@@ -95,17 +95,7 @@ static int contact_nstate(const mjModel* m, int instance) {
 // Read one value per site for key (a single value is broadcast to all sites).
 static int contact_per_site(const mjModel* m, int instance, const char* key, mjtNum* out,
                             int nsite) {
-  int got = cg_read_numbers(m, instance, CONTACT_NAME, key, out, nsite);
-  if (got == 1) {
-    for (int s = 1; s < nsite; s++) out[s] = out[0];
-    return 0;
-  }
-  if (got != nsite) {
-    mju_warning(CONTACT_NAME " (plugin instance %d): '%s' needs 1 or %d values", instance,
-                key, nsite);
-    return -1;
-  }
-  return 0;
+  return cg_read_per_item(m, instance, CONTACT_NAME, key, out, nsite);
 }
 
 // Check that actuator `name` is a helper of site `site` (see the header); `gain`
