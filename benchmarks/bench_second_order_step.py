@@ -28,14 +28,15 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
 - ``bdf2 in MuJoCo's form``: BDF2 on the velocities alone (their Jacobian),
   then ``q += h v`` and Euler activations, as MuJoCo's implicit steps update
   them (started half a step back, as the environment starts those);
-- ``bdf2, analytic J, 5x5 solve``: BDF2 in the form the ``crutchgait.bdf2``
-  plugin takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic
-  from the CasADi model (:class:`ResidualDerivatives`) and two small solves
-  (:func:`reduced_increment`).
+- ``bdf2, analytic J, 5x5 solve``: BDF2 as the ``crutchgait.bdf2`` plugin
+  takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic from the
+  CasADi model (:class:`ResidualDerivatives`), two small solves
+  (:func:`reduced_increment`) and the friction's secant iteration
+  (:func:`chord_increment`).
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
-normal ground force there in % of the converged run's peak force.  91 s
+normal ground force there in % of the converged run's peak force.  104 s
 for every shipped gait on the 2-core machine.
 
     python benchmarks/bench_second_order_step.py [--gaits low high ...]
@@ -55,6 +56,7 @@ from crutchenv.bdf2 import derivatives_function
 from crutchenv.controller import GaitController
 from crutchenv.env import CrutchGaitEnv
 from crutchenv.gains import NA
+from crutchenv.model import contact_parameters, plugin_state_layout
 from crutchenv.solution import Solution
 
 STEP = 1e-3
@@ -186,6 +188,53 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     return np.concatenate([r[q] + g * dv, dv, da])
 
 
+CHORD_TOL, CHORD_ITERATIONS = 0.1, 10      # as crutchenv/plugins/bdf2.c
+
+
+def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
+                    ratio: float = 1.0) -> np.ndarray:
+    """:func:`reduced_increment` with the plugin's secant iteration of the
+    contact friction (``crutchenv/plugins/bdf2.c``): where the chord of a loaded
+    site's law ``-mu Fy tanh(vx / 2 v0)`` between its start velocity and its
+    velocity after the step differs from the tangent by more than 10%, the step
+    is solved again with the chords in ``R_v`` (``-= Jx' Jx (chord -
+    tangent)``), up to 10 times.  ``d``: the model's data at ``y`` (after
+    :func:`derivative`), whose kinematics and contact forces are the start's."""
+    nq, nv = m.nq, m.nv
+    params = contact_parameters(m)
+    layout = plugin_state_layout(m)
+    sites = params["sites"]
+    mu = np.broadcast_to(params["friction"], len(sites))
+    w0 = 2 * np.broadcast_to(params["v0"], len(sites))
+    jac = np.zeros((3, nv))
+    J, fy = [], []
+    for name in sites:
+        mujoco.mj_jacSite(m, d, jac, None, mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name))
+        J.append(jac[0].copy())
+        fy.append(float(d.plugin_state[layout[f"grf_{name}"]][1]))
+    va = np.array([j @ y[nq:nq + nv] for j in J])
+    dy = reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio)
+    for _ in range(CHORD_ITERATIONS):
+        delta, over = np.zeros(len(sites)), False
+        for s in range(len(sites)):
+            if fy[s] <= 0:                                  # off the ground
+                continue
+            th = np.tanh(va[s] / w0[s])
+            tangent = -mu[s] * fy[s] * (1 - th * th) / w0[s]
+            vb = va[s] + J[s] @ dy[nq:nq + nv]
+            chord = (tangent if abs(vb - va[s]) <= 1e-12 else
+                     -mu[s] * fy[s] * (np.tanh(vb / w0[s]) - th) / (vb - va[s]))
+            delta[s] = chord - tangent
+            over |= abs(delta[s]) > CHORD_TOL * abs(tangent) + 1e-9
+        if not over:
+            break
+        Rk = R.copy()
+        for s in range(len(sites)):
+            Rk[:, nq:nq + nv] -= np.outer(J[s], J[s]) * delta[s]
+        dy = reduced_increment(y, previous, f0, Rk, M, D, nq, nv, h, ratio)
+    return dy
+
+
 def _mass_matrix(m, d) -> np.ndarray:
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
@@ -213,8 +262,7 @@ class PrototypeStep(CrutchGaitEnv):
             if part == "analytic":
                 f0 = derivative(m, d, y)
                 R, D = self._derivatives(y, d.qacc, d.ctrl[:NA])
-                dy = reduced_increment(y, self._previous, f0, R, _mass_matrix(m, d), D,
-                                       m.nq, m.nv)
+                dy = chord_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D)
             else:
                 f0, J = jacobian(m, d, y, part)
                 dy = increment(method, y, self._previous, f0, J, m.nq, m.nv,

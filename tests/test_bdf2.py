@@ -16,7 +16,7 @@ from crutchenv import load_model, references
 from crutchenv.bdf2 import add_step, derivatives_library, has_step
 from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
 from crutchenv.model import full_controls, leapfrog_start, load_spec
-from crutchenv.replay import replay
+from crutchenv.replay import reference_step_forces, replay
 from crutchenv.solution import Solution
 from crutchenv.state import set_state
 
@@ -52,15 +52,16 @@ def _state(d) -> np.ndarray:
 def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0) -> np.ndarray:
     """The state after one BDF2 step from ``y`` in NumPy (``previous``: the
     last step's start, None for a first step; ``h`` s, ``ratio`` to the last
-    step's length), on a model without the plugin (``derivatives``: the
-    prototype's ``ResidualDerivatives`` of it)."""
+    step's length; the friction's secant iteration included), on a model
+    without the plugin (``derivatives``: the prototype's ``ResidualDerivatives``
+    of it)."""
     d = mujoco.MjData(plain)
     d.ctrl[:] = full_controls(plain, u)
     f0 = proto.derivative(plain, d, y)
     R, D = derivatives(y, d.qacc, u)
     M = np.zeros((plain.nv, plain.nv))
     mujoco.mj_fullM(plain, d, M)
-    return y + proto.reduced_increment(y, previous, f0, R, M, D, plain.nq, plain.nv, h, ratio)
+    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio)
 
 
 def test_the_model_steps_under_euler_with_the_plugin(model):
@@ -70,14 +71,17 @@ def test_the_model_steps_under_euler_with_the_plugin(model):
     assert not has_step(load_model())
 
 
-def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(gait, proto):
+@pytest.mark.parametrize("name", ["low", "high"])
+def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
     """Stepped by ``mj_step``, the model follows the NumPy step of the
     prototype (``reduced_increment``, derivatives from CasADi) to rounding:
     the first step linearly implicit Euler, then BDF2 with the last step's
     start, variable-step BDF2 where the step changes (1 ms, then 0.6 ms as a
     replay's intervals may have it, then 1.3 ms) and Euler again after a
     growth beyond BDF2's zero-stability (3.5 ms after 1.3 ms); 60 steps of the
-    low-SCI gait's excitations from its first knot."""
+    gait's excitations from its first knot (the high-SCI gait's crutch tip
+    comes to rest 22 ms in: the friction's secant iteration)."""
+    gait = Solution.load(references.reference_path(name))
     model = load_model(gait.body, second_order=True)
     plain = load_model(gait.body)
     derivatives = proto.ResidualDerivatives(plain)
@@ -98,6 +102,23 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(gait, proto):
         worst = max(worst, np.abs(_state(d) - expected).max() / np.abs(expected - y).max())
         previous, last_h = y, h
     assert worst < 1e-10
+
+
+def test_the_friction_does_not_ring_where_a_slide_ends():
+    """Open loop from the high-SCI gait's crutch strike, the crutch tip slides
+    and comes to rest 22 ms in.  Linearized there, the saturated friction made
+    the BDF2 step overshoot through zero (+62 N for one step where the
+    converged run's mean is -54 N, 7.8% of the peak force); with the secant
+    iteration every step's friction stays within the issue's 2% of the peak
+    of the converged run's mean over the step (measured 1.12%) over 0.1 s."""
+    gait = Solution.load(references.reference_path("high"))
+    ref = replay(gait, dt=1e-5, integrator="Euler", stop_on_fall=False)
+    rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False)
+    n = int(np.sum(rep.t <= 0.1 + 1e-12))
+    applied = np.column_stack([rep.grf_foot[:n - 1, 0], rep.grf_tip[:n - 1, 0]])
+    converged = reference_step_forces(ref, rep.t[:n])[:, ::2]
+    peak = np.abs(np.hstack([ref.grf_foot, ref.grf_tip])[ref.t <= 0.3 + 1e-12]).max()
+    assert np.abs(applied - converged).max() < 0.02 * peak
 
 
 def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, proto):
@@ -198,8 +219,8 @@ def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
 
 def test_the_bdf2_step_meets_the_closed_loop_bound_on_the_high_sci_gait():
     """A whole closed-loop cycle of the high-SCI gait at ``SECOND_ORDER_PHYSICS``
-    lies within the issue's 3 mm / 0.2 deg of the converged run (measured 0.42
-    mm / 0.05 deg; the default step 1.01 / 0.75)."""
+    lies within the issue's 3 mm / 0.2 deg of the converged run (measured 0.67
+    mm / 0.07 deg; the default step 1.01 / 0.75)."""
     gait = Solution.load(references.reference_path("high"))
     mm, deg = _closed_loop_deviation(gait, SECOND_ORDER_PHYSICS)
     assert mm < 3.0 and deg < 0.2

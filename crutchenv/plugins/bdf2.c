@@ -22,6 +22,16 @@
 // The forces stay those of the other plugins (one force law, in C); only the
 // integration changes.
 //
+// The contact friction Fx = -mu Fy tanh(vx / 2 v0) saturates: linearized at a
+// sliding point, its tangent is nearly flat, and at the step where the point
+// comes to rest the linear step overshoots through zero (one step of friction
+// the wrong way).  So the friction's velocity dependence is solved exactly per
+// contact point (Fy and the Jacobian at the start): where the chord of the law
+// between the point's start velocity and its velocity after the step differs
+// from the tangent by more than BDF2_CHORD_TOL, the step is solved again with
+// the chord in place of the tangent, up to BDF2_CHORD_ITERATIONS times (a
+// secant iteration; the contact's sites, mu and v0 are read from its config).
+//
 // plugin_state: the step's start y_n (written by compute, at the forward pass
 // of every step), y_{n-1}, the state the last step wrote, and the last step's
 // length h_prev (s; 0 before the first step).  A start other than the state
@@ -39,12 +49,20 @@ typedef int (*cg_derivatives)(const double** arg, double** res, cg_int* iw, doub
                               int mem);
 typedef int (*cg_work)(cg_int* sz_arg, cg_int* sz_res, cg_int* sz_iw, cg_int* sz_w);
 
+#define BDF2_MAXSITES 8
+#define BDF2_CHORD_TOL 0.1
+#define BDF2_CHORD_ITERATIONS 10
+
 typedef struct {
   void* library;
   cg_derivatives derivatives;
   cg_int* iw;
   double* w;
   int nu;                     // excitations: ctrl[:nu] (the friction helpers follow)
+  int nsite;                  // the contact's sites (0: no contact instance)
+  int site[BDF2_MAXSITES];
+  int fy_adr[BDF2_MAXSITES];  // plugin_state address of each site's Fy
+  mjtNum mu[BDF2_MAXSITES], w0[BDF2_MAXSITES];     // friction, 2 v0 (m/s)
 } Bdf2;
 
 static const char* bdf2_attributes[] = {"library", "excitations"};
@@ -64,6 +82,36 @@ static int bdf2_check_model(const mjModel* m, int instance) {
                   "(joint %d is neither)", instance, j);
       return -1;
     }
+  }
+  return 0;
+}
+
+// The contact instance's sites, friction and v0 (its config) into p; 0 on
+// success, also when the model has no contact instance (nsite = 0).
+static int bdf2_read_contact(const mjModel* m, int instance, Bdf2* p) {
+  for (int i = 0; i < m->nplugin; i++) {
+    const mjpPlugin* plugin = mjp_getPluginAtSlot(m->plugin[i]);
+    if (!plugin || strcmp(plugin->name, "crutchgait.contact") != 0) continue;
+    char names[BDF2_MAXSITES][64];
+    int n = cg_split_names(m, i, "sites", names, BDF2_MAXSITES);
+    if (n < 1 || n > BDF2_MAXSITES) {
+      mju_warning(BDF2_NAME " (plugin instance %d): the contact needs 1 to %d sites",
+                  instance, BDF2_MAXSITES);
+      return -1;
+    }
+    mjtNum v0[BDF2_MAXSITES];
+    if (cg_read_per_item(m, i, BDF2_NAME, "friction", p->mu, n) ||
+        cg_read_per_item(m, i, BDF2_NAME, "v0", v0, n)) {
+      return -1;
+    }
+    for (int s = 0; s < n; s++) {
+      p->site[s] = mj_name2id(m, mjOBJ_SITE, names[s]);
+      p->fy_adr[s] = m->plugin_stateadr[i] + 4 * s + 1;     // per site: Fx, Fy, y, Fxs
+      p->w0[s] = 2 * v0[s];
+      if (p->site[s] < 0 || v0[s] <= 0) return -1;
+    }
+    p->nsite = n;
+    return 0;
   }
   return 0;
 }
@@ -101,6 +149,10 @@ static int bdf2_init(const mjModel* m, mjData* d, int instance) {
   if (!p->derivatives || !work || p->nu < 0 || p->nu > m->nu) {
     mju_warning(BDF2_NAME " (plugin instance %d): cannot use the derivatives library "
                 "'%s' (%s)", instance, path, p->library ? "no bdf2_derivatives" : dlerror());
+    bdf2_destroy(d, instance);
+    return -1;
+  }
+  if (bdf2_read_contact(m, instance, p)) {
     bdf2_destroy(d, instance);
     return -1;
   }
@@ -184,6 +236,42 @@ static void bdf2_increment(const mjModel* m, mjData* d, const mjtNum* r, mjtNum 
   for (int i = 0; i < nq; i++) dy[i] = r[i] + g * dv[i];
 }
 
+// The friction law of site s at velocity v (N), Fy = fy held.
+static mjtNum bdf2_friction(const Bdf2* p, int s, mjtNum fy, mjtNum v) {
+  return -p->mu[s] * fy * mju_tanh(v / p->w0[s]);
+}
+
+// One secant pass: R (from R0) with the chord of each site's friction between
+// its start velocity va[s] and its velocity after the step (Jx dv added) in
+// place of the tangent.  Returns whether any chord differs from the tangent by
+// more than BDF2_CHORD_TOL (else R is left as it is).
+static int bdf2_chord(const mjModel* m, const mjData* d, const Bdf2* p, const mjtNum* jx,
+                      const mjtNum* va, const mjtNum* dv, const mjtNum* R0, mjtNum* R) {
+  int nq = m->nq, nv = m->nv, changed = 0;
+  mjtNum delta[BDF2_MAXSITES];
+  for (int s = 0; s < p->nsite; s++) {
+    mjtNum fy = d->plugin_state[p->fy_adr[s]], th = mju_tanh(va[s] / p->w0[s]);
+    delta[s] = 0;
+    if (fy <= 0) continue;                    // off the ground
+    mjtNum tangent = -p->mu[s] * fy * (1 - th * th) / p->w0[s];
+    mjtNum vb = va[s] + mju_dot(jx + s * nv, dv, nv);
+    mjtNum chord = mju_abs(vb - va[s]) > 1e-12 ?
+        (bdf2_friction(p, s, fy, vb) - bdf2_friction(p, s, fy, va[s])) / (vb - va[s]) :
+        tangent;
+    delta[s] = chord - tangent;
+    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(tangent) + 1e-9) changed = 1;
+  }
+  if (!changed) return 0;
+  mju_copy(R, R0, nv * (nq + nv + m->na));
+  for (int s = 0; s < p->nsite; s++) {      // R_v -= Jx' Jx (chord - tangent)
+    const mjtNum* J = jx + s * nv;
+    for (int i = 0; i < nv; i++) {
+      for (int j = 0; j < nv; j++) R[i + nv * (nq + j)] -= J[i] * J[j] * delta[s];
+    }
+  }
+  return 1;
+}
+
 // After MuJoCo's Euler step: replace its qpos, qvel and act by the BDF2 step.
 static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
@@ -219,6 +307,22 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   p->derivatives(arg, res, p->iw, p->w, 0);
   mj_fullM(m, d, M);                        // the start's: nothing recomputed it yet
   bdf2_increment(m, d, r, g, R, D, M, dy);
+  if (p->nsite) {
+    mjtNum* R0 = mj_stackAllocNum(d, nv * nx);
+    mjtNum* jx = mj_stackAllocNum(d, p->nsite * nv);
+    mjtNum* jacp = mj_stackAllocNum(d, 3 * nv);
+    mjtNum va[BDF2_MAXSITES];
+    mju_copy(R0, R, nv * nx);
+    for (int s = 0; s < p->nsite; s++) {        // the start's kinematics
+      mj_jacSite(m, d, jacp, NULL, p->site[s]);
+      mju_copy(jx + s * nv, jacp, nv);          // row x
+      va[s] = mju_dot(jx + s * nv, start + nq, nv);
+    }
+    for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
+      if (!bdf2_chord(m, d, p, jx, va, dy + nq, R0, R)) break;
+      bdf2_increment(m, d, r, g, R, D, M, dy);
+    }
+  }
 
   mju_copy(previous, start, nx);
   for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
