@@ -366,6 +366,26 @@ def test_perturb_command_without_retiming(tmp_path, capsys):
     assert ctrls["g"].retime is False and _controllers({"g": sol}, None, True)[0]["g"].retime
 
 
+def test_perturb_command_with_the_second_order_step(tmp_path, capsys):
+    """--second-order: the battery at SECOND_ORDER_PHYSICS (1 ms BDF2), said on
+    stderr and in the JSON; the environment's low-SCI gait walks its baseline.
+    With --fast-physics as well it is refused (exit 2, the two named)."""
+    out = tmp_path / "perturb.json"
+    code = cli.main(["perturb", str(default_reference_path("low")), "--quick", "--workers", "1",
+                     "--second-order", "--json", str(out)])
+    assert code == 0
+    doc = json.loads(out.read_text())
+    assert doc["physics"] == {"timestep": 1e-3, "integrator": "BDF2"}
+    trials = doc["solutions"][default_reference_path("low").stem]["trials"]
+    assert {t["name"]: t for t in trials}["baseline"]["survived"]
+    assert "1 ms BDF2 physics" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["perturb", str(default_reference_path("low")), "--second-order",
+                  "--fast-physics"])
+    assert exit_info.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
 def test_perturb_command_bad_input(tmp_path):
     assert cli.main(["perturb", str(tmp_path / "missing.npz"), "--quick"]) == 2
     assert cli.main(["perturb", str(default_reference_path("low")), "--workers", "0"]) == 2

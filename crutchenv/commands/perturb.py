@@ -26,8 +26,9 @@ per core by default (--workers 1: serially).
 
 The simulation is the environment's default (implicitfast at 1 ms, the
 friction implicit, crutchenv.env.DEFAULT_PHYSICS); --fast-physics uses 2 ms
-implicitfast (FAST_PHYSICS), coarser (see the simulation paragraph of
-crutchenv/env.py and the README's "Physics step").  The full battery of one low-SCI solution is 48
+implicitfast (FAST_PHYSICS), coarser, --second-order 1 ms BDF2 inside mj_step
+(SECOND_ORDER_PHYSICS) (see the simulation paragraph of crutchenv/env.py and the
+README's "Physics step").  The full battery of one low-SCI solution is 48
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
@@ -61,9 +62,14 @@ def add_arguments(parser) -> None:
                              "2 with --quick)")
     parser.add_argument("--impulses", type=str, default=None, metavar="J,J,...",
                         help="push impulses, N s (default 5,10,20,40,80)")
-    parser.add_argument("--fast-physics", action="store_true",
-                        help="simulate with 2 ms implicitfast (crutchenv.env.FAST_PHYSICS: "
-                             "faster, coarser) instead of the default 1 ms implicitfast")
+    physics = parser.add_mutually_exclusive_group()
+    physics.add_argument("--fast-physics", action="store_true",
+                         help="simulate with 2 ms implicitfast (crutchenv.env.FAST_PHYSICS: "
+                              "faster, coarser) instead of the default 1 ms implicitfast")
+    physics.add_argument("--second-order", action="store_true",
+                         help="simulate with 1 ms BDF2 inside mj_step "
+                              "(crutchenv.env.SECOND_ORDER_PHYSICS: closer to a converged "
+                              "simulation, about 10%% slower) instead of 1 ms implicitfast")
     parser.add_argument("--no-retime", action="store_true",
                         help="the controller without its re-timing clock (the reference at "
                              "the environment's clock; README 'Gaits beyond the shipped ones')")
@@ -163,7 +169,7 @@ def run(args) -> int:
     from crutchenv import battery as pt
     from crutchenv.atomic import write_json
     from crutchenv.battery import run_battery
-    from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS
+    from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS, SECOND_ORDER_PHYSICS
     from crutchenv.solution import Solution
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -173,7 +179,10 @@ def run(args) -> int:
     if cycles < 1:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
-    physics = dict(FAST_PHYSICS if args.fast_physics else DEFAULT_PHYSICS)
+    physics = dict(FAST_PHYSICS if args.fast_physics else
+                   SECOND_ORDER_PHYSICS if args.second_order else DEFAULT_PHYSICS)
+    physics_label = ("2 ms implicitfast" if args.fast_physics else
+                     "1 ms BDF2" if args.second_order else "default 1 ms implicitfast")
     paths = _solution_paths(args.solutions)
     labels = _labels(paths)
     solutions = {label: Solution.load(path) for label, path in zip(labels, paths)}
@@ -182,7 +191,7 @@ def run(args) -> int:
     controllers, gains_info = _controllers(solutions, args.gains_cache, not args.no_retime)
     total = sum(len(t) for t in trials.values())
     print(f"crutchgait perturb: {total} trials, {workers} worker(s), "
-          f"{'2 ms' if args.fast_physics else 'default 1 ms'} implicitfast physics, "
+          f"{physics_label} physics, "
           f"{pt.SETTLE_CYCLES} + 1 + {cycles} cycles each"
           f"{', re-timing off' if args.no_retime else ''}", file=sys.stderr, flush=True)
 
