@@ -31,8 +31,9 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
 - ``bdf2, analytic J, 5x5 solve``: BDF2 as the ``crutchgait.bdf2`` plugin
   takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic from the
   CasADi model (:class:`ResidualDerivatives`), two small solves
-  (:func:`reduced_increment`) and the friction's secant iteration
-  (:func:`chord_increment`).
+  (:func:`reduced_increment`), the friction's secant iteration
+  (:func:`chord_increment`) and the Euler step of the activations where the
+  excitations change.
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
@@ -168,7 +169,7 @@ class ResidualDerivatives:
 
 
 def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STEP,
-                      ratio: float = 1.0) -> np.ndarray:
+                      ratio: float = 1.0, kink: bool = False) -> np.ndarray:
     """The linearly implicit BDF2 (first step: Euler) ``dy`` of :func:`increment`,
     solved in two small systems instead of one of size n: with ``qacc =
     M^-1 (tau - c)``, its Jacobian is ``-M^-1 R_y``, and ``dq = r_q + g dv``
@@ -176,13 +177,18 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     g R_q r_q - g R_a da`` (needs ``nq == nv``, hinge and slide joints).
     Variable steps: ``h`` this step's length, ``ratio`` = h / the last step's
     (w), ``g = h (1 + w) / (1 + 2 w)``, ``r = w^2 / (1 + 2 w) (y - previous) +
-    g F`` (w = 1: ``g = 2/3 h``, :func:`increment`'s ``r``).  The plugin's
-    step (``crutchenv/plugins/bdf2.c``) in NumPy."""
+    g F`` (w = 1: ``g = 2/3 h``, :func:`increment`'s ``r``).  ``kink``: the
+    excitations changed since the last step (``act_dot`` jumps): the
+    activations' rows take the Euler step.  The plugin's step
+    (``crutchenv/plugins/bdf2.c``) in NumPy."""
     w = ratio
     g = h if previous is None else h * (1 + w) / (1 + 2 * w)
     r = h * f0 if previous is None else w * w / (1 + 2 * w) * (y - previous) + g * f0
     q, v, a = slice(0, nq), slice(nq, nq + nv), slice(nq + nv, len(y))
-    da = np.linalg.solve(np.eye(len(r[a])) - g * D, r[a])
+    ga = h if kink else g
+    if kink:
+        r[a] = h * f0[a]
+    da = np.linalg.solve(np.eye(len(r[a])) - ga * D, r[a])
     Rq, Rv, Ra = R[:, q], R[:, v], R[:, a]
     dv = np.linalg.solve(M + g * Rv + g * g * Rq, M @ r[v] - g * Rq @ r[q] - g * Ra @ da)
     return np.concatenate([r[q] + g * dv, dv, da])
@@ -192,7 +198,7 @@ CHORD_TOL, CHORD_ITERATIONS = 0.1, 10      # as crutchenv/plugins/bdf2.c
 
 
 def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
-                    ratio: float = 1.0) -> np.ndarray:
+                    ratio: float = 1.0, kink: bool = False) -> np.ndarray:
     """:func:`reduced_increment` with the plugin's secant iteration of the
     contact friction (``crutchenv/plugins/bdf2.c``): where the chord of a loaded
     site's law ``-mu Fy tanh(vx / 2 v0)`` between its start velocity and its
@@ -213,7 +219,7 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
         J.append(jac[0].copy())
         fy.append(float(d.plugin_state[layout[f"grf_{name}"]][1]))
     va = np.array([j @ y[nq:nq + nv] for j in J])
-    dy = reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio)
+    dy = reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink)
     for _ in range(CHORD_ITERATIONS):
         delta, over = np.zeros(len(sites)), False
         for s in range(len(sites)):
@@ -231,7 +237,7 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
         Rk = R.copy()
         for s in range(len(sites)):
             Rk[:, nq:nq + nv] -= np.outer(J[s], J[s]) * delta[s]
-        dy = reduced_increment(y, previous, f0, Rk, M, D, nq, nv, h, ratio)
+        dy = reduced_increment(y, previous, f0, Rk, M, D, nq, nv, h, ratio, kink)
     return dy
 
 
@@ -249,6 +255,7 @@ class PrototypeStep(CrutchGaitEnv):
 
     def reset(self, *args, **kwargs):
         self._previous = None          # a multistep scheme starts afresh
+        self._last_u = None
         return super().reset(*args, **kwargs)
 
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
@@ -262,7 +269,11 @@ class PrototypeStep(CrutchGaitEnv):
             if part == "analytic":
                 f0 = derivative(m, d, y)
                 R, D = self._derivatives(y, d.qacc, d.ctrl[:NA])
-                dy = chord_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D)
+                kink = self._previous is not None and not np.array_equal(
+                    self._last_u, d.ctrl[:NA])
+                dy = chord_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D,
+                                     kink=kink)
+                self._last_u = d.ctrl[:NA].copy()
             else:
                 f0, J = jacobian(m, d, y, part)
                 dy = increment(method, y, self._previous, f0, J, m.nq, m.nv,

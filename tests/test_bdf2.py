@@ -49,10 +49,12 @@ def _state(d) -> np.ndarray:
     return np.concatenate([d.qpos, d.qvel, d.act])
 
 
-def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0) -> np.ndarray:
+def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0,
+                kink=False) -> np.ndarray:
     """The state after one BDF2 step from ``y`` in NumPy (``previous``: the
     last step's start, None for a first step; ``h`` s, ``ratio`` to the last
-    step's length; the friction's secant iteration included), on a model
+    step's length; ``kink``: new excitations since the last step; the
+    friction's secant iteration included), on a model
     without the plugin (``derivatives``: the prototype's ``ResidualDerivatives``
     of it)."""
     d = mujoco.MjData(plain)
@@ -61,7 +63,7 @@ def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0) ->
     R, D = derivatives(y, d.qacc, u)
     M = np.zeros((plain.nv, plain.nv))
     mujoco.mj_fullM(plain, d, M)
-    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio)
+    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink)
 
 
 def test_the_model_steps_under_euler_with_the_plugin(model):
@@ -78,7 +80,8 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
     the first step linearly implicit Euler, then BDF2 with the last step's
     start, variable-step BDF2 where the step changes (1 ms, then 0.6 ms as a
     replay's intervals may have it, then 1.3 ms) and Euler again after a
-    growth beyond BDF2's zero-stability (3.5 ms after 1.3 ms); 60 steps of the
+    growth beyond BDF2's zero-stability (3.5 ms after 1.3 ms), the activations'
+    Euler step where the excitations change (every 10 steps); 60 steps of the
     gait's excitations from its first knot (the high-SCI gait's crutch tip
     comes to rest 22 ms in: the friction's secant iteration)."""
     gait = Solution.load(references.reference_path(name))
@@ -97,7 +100,7 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
         ratio = 1.0 if last_h is None else h / last_h
         fresh = previous is None or ratio > 2.4
         expected = _numpy_step(proto, plain, derivatives, y, None if fresh else previous,
-                               u, h, ratio)
+                               u, h, ratio, kink=not fresh and k % 10 == 0)
         mujoco.mj_step(model, d)
         worst = max(worst, np.abs(_state(d) - expected).max() / np.abs(expected - y).max())
         previous, last_h = y, h
@@ -110,7 +113,7 @@ def test_the_friction_does_not_ring_where_a_slide_ends():
     the BDF2 step overshoot through zero (+62 N for one step where the
     converged run's mean is -54 N, 7.8% of the peak force); with the secant
     iteration every step's friction stays within the issue's 2% of the peak
-    of the converged run's mean over the step (measured 1.12%) over 0.1 s."""
+    of the converged run's mean over the step over 0.1 s (1.2% over 0.3 s)."""
     gait = Solution.load(references.reference_path("high"))
     ref = replay(gait, dt=1e-5, integrator="Euler", stop_on_fall=False)
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False)
@@ -217,10 +220,14 @@ def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
         replay(gait, dt=1e-3, integrator="BDF2", model=load_model(gait.body))
 
 
-def test_the_bdf2_step_meets_the_closed_loop_bound_on_the_high_sci_gait():
-    """A whole closed-loop cycle of the high-SCI gait at ``SECOND_ORDER_PHYSICS``
-    lies within the issue's 3 mm / 0.2 deg of the converged run (measured 0.67
-    mm / 0.07 deg; the default step 1.01 / 0.75)."""
-    gait = Solution.load(references.reference_path("high"))
+@pytest.mark.parametrize("name", ["low", "high", "low_fast"])
+def test_the_bdf2_step_meets_the_closed_loop_bound(name):
+    """A whole closed-loop cycle at ``SECOND_ORDER_PHYSICS`` lies within the
+    issue's 3 mm / 0.2 deg of the converged run: the gait the default step
+    misses worst (``low``: measured 0.36 mm / 0.14 deg, the default step 3.61 /
+    1.42), the high-SCI gait (0.79 / 0.12; 1.01 / 0.75) and the fast gait,
+    which misses without the activations' Euler step at new excitations
+    (``low_fast``: 0.42 / 0.12; without it 1.43 / 0.49)."""
+    gait = Solution.load(references.reference_path(name))
     mm, deg = _closed_loop_deviation(gait, SECOND_ORDER_PHYSICS)
     assert mm < 3.0 and deg < 0.2

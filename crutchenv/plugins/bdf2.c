@@ -12,7 +12,9 @@
 //
 // (variable-step BDF2; w = 1: g = 2h/3 and r = (y_n - y_{n-1}) / 3 + g F.  The
 // first step after a start, or after anything wrote the state, is linearly
-// implicit Euler: r = h F(y_n), g = h).  F(y_n) is the step's own
+// implicit Euler: r = h F(y_n), g = h.  Where the excitations changed since the
+// last step, act_dot jumps, and BDF2 across that kink is first order in h: the
+// activations' rows take the Euler step there, the rest BDF2).  F(y_n) is the step's own
 // forward pass; the Jacobian comes from the model's analytic derivatives, a
 // shared library generated from the CasADi model (crutchenv.bdf2, config
 // `library`): R_y, the Jacobian of the implicit residual M qdd + c - tau in
@@ -33,8 +35,8 @@
 // secant iteration; the contact's sites, mu and v0 are read from its config).
 //
 // plugin_state: the step's start y_n (written by compute, at the forward pass
-// of every step), y_{n-1}, the state the last step wrote, and the last step's
-// length h_prev (s; 0 before the first step).  A start other than the state
+// of every step), y_{n-1}, the state the last step wrote, the last step's
+// length h_prev (s; 0 before the first step) and its excitations.  A start other than the state
 // the last step wrote (a reset, a push, a state set from outside) restarts
 // with the Euler step.
 #include <dlfcn.h>
@@ -70,7 +72,12 @@ static const char* bdf2_attributes[] = {"library", "excitations"};
 
 static int bdf2_nx(const mjModel* m) { return m->nq + m->nv + m->na; }
 
-static int bdf2_nstate(const mjModel* m, int instance) { return 3 * bdf2_nx(m) + 1; }
+// start, previous, written (nx each), h_prev, the last step's excitations (nu)
+static int bdf2_nstate(const mjModel* m, int instance) {
+  mjtNum nu = 0;
+  cg_read_number(m, instance, BDF2_NAME, "excitations", &nu);
+  return 3 * bdf2_nx(m) + 1 + (nu > 0 && nu <= m->nu ? (int)nu : 0);
+}
 // Variable-step BDF2 is zero-stable for w < 1 + sqrt(2); a step that grows more
 // than this restarts (Euler).
 #define BDF2_MAX_RATIO 2.4
@@ -210,17 +217,19 @@ static void bdf2_solve(int n, mjtNum* A, mjtNum* b) {
   }
 }
 
-// dy of the step from the start y (r: the right-hand side, g), R (nv x nx)
-// and D (na x na), both column-major as CasADi writes them, M (nv x nv).
+// dy of the step from the start y (r: the right-hand side, g; ga the
+// activations' g), R (nv x nx) and D (na x na), both column-major as CasADi
+// writes them, M (nv x nv).
 static void bdf2_increment(const mjModel* m, mjData* d, const mjtNum* r, mjtNum g,
-                           const mjtNum* R, const mjtNum* D, const mjtNum* M, mjtNum* dy) {
+                           mjtNum ga, const mjtNum* R, const mjtNum* D, const mjtNum* M,
+                           mjtNum* dy) {
   int nq = m->nq, nv = m->nv, na = m->na;
   mjtNum* A = mj_stackAllocNum(d, nv * nv > na * na ? nv * nv : na * na);
   mjtNum* da = dy + nq + nv;
   mjtNum* dv = dy + nq;
   mju_copy(da, r + nq + nv, na);
   for (int i = 0; i < na; i++) {
-    for (int j = 0; j < na; j++) A[i * na + j] = (i == j) - g * D[i + na * j];
+    for (int j = 0; j < na; j++) A[i * na + j] = (i == j) - ga * D[i + na * j];
   }
   bdf2_solve(na, A, da);
   for (int i = 0; i < nv; i++) {
@@ -288,6 +297,11 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   int restart = w <= 0 || w > BDF2_MAX_RATIO ||
                 memcmp(start, written, nx * sizeof(mjtNum)) != 0;
   mjtNum g = restart ? h : h * (1 + w) / (1 + 2 * w), c = restart ? 0 : w * w / (1 + 2 * w);
+  // new excitations: act_dot jumps, and BDF2 across the kink is first order in
+  // h; the activations take the Euler step there (the rest stays BDF2)
+  mjtNum* u_prev = start + 3 * nx + 1;
+  int kink = !restart && memcmp(u_prev, d->ctrl, p->nu * sizeof(mjtNum)) != 0;
+  mjtNum ga = kink ? h : g, ca = kink ? 0 : c;
 
   mj_markStack(d);
   mjtNum* r = mj_stackAllocNum(d, nx);
@@ -298,15 +312,16 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   const mjtNum* f[3] = {start + nq, d->qacc, d->act_dot};       // F(y_n)
   int size[3] = {nv, nv, na};
   for (int part = 0, i = 0; part < 3; part++) {
+    mjtNum cp = part == 2 ? ca : c, gp = part == 2 ? ga : g;
     for (int k = 0; k < size[part]; k++, i++) {
-      r[i] = c * (start[i] - previous[i]) + g * f[part][k];
+      r[i] = cp * (start[i] - previous[i]) + gp * f[part][k];
     }
   }
   const double* arg[3] = {start, d->qacc, d->ctrl};
   double* res[2] = {R, D};
   p->derivatives(arg, res, p->iw, p->w, 0);
   mj_fullM(m, d, M);                        // the start's: nothing recomputed it yet
-  bdf2_increment(m, d, r, g, R, D, M, dy);
+  bdf2_increment(m, d, r, g, ga, R, D, M, dy);
   if (p->nsite) {
     mjtNum* R0 = mj_stackAllocNum(d, nv * nx);
     mjtNum* jx = mj_stackAllocNum(d, p->nsite * nv);
@@ -320,7 +335,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
     }
     for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
       if (!bdf2_chord(m, d, p, jx, va, dy + nq, R0, R)) break;
-      bdf2_increment(m, d, r, g, R, D, M, dy);
+      bdf2_increment(m, d, r, g, ga, R, D, M, dy);
     }
   }
 
@@ -330,6 +345,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   mju_copy(d->qvel, written + nq, nv);
   mju_copy(d->act, written + nq + nv, na);
   *h_prev = h;
+  mju_copy(u_prev, d->ctrl, p->nu);
   mj_freeStack(d);
 }
 
