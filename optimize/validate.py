@@ -373,7 +373,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
              allow_mismatch: bool = False, fall: FallCriteria = FallCriteria(),
              local: bool = True, integrate: bool = True,
              closed_loop_cycles: int | None = None, gain_scale: float = 1.0,
-             retime: bool = True) -> dict:
+             retime: bool = True, physics: dict | None = None) -> dict:
     """Validate ``solution`` against its MuJoCo replay; return the report dict.
 
     Args:
@@ -396,6 +396,9 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
             walk (0 = feedforward only).
         retime: the controller's re-timing clock in the closed-loop walk
             (default on).
+        physics: the environment's ``timestep``/``integrator`` for the
+            closed-loop walk (default its own, 1 ms implicitfast;
+            ``crutchenv.env.SECOND_ORDER_PHYSICS``: the BDF2 step).
 
     Returns:
         dict with the keys described in the module docstring, ``checks``,
@@ -433,7 +436,8 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
     report["closed_loop_passed"] = None
     if closed_loop_cycles is not None:
         _add_closed_loop(report, closed_loop(solution, cycles=closed_loop_cycles,
-                                             gain_scale=gain_scale, retime=retime))
+                                             gain_scale=gain_scale, retime=retime,
+                                             physics=physics))
     report["passed"] = bool(report["open_loop_passed"]
                             and report["closed_loop_passed"] is not False)
     report["verdict"] = verdict(report)

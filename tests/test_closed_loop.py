@@ -164,6 +164,21 @@ def test_validate_closed_loop_bad_input(first_gait):
     assert cli.main(["validate", str(first_gait), "--closed-loop", "--gain-scale", "-1"]) == 2
     assert cli.main(["validate", str(first_gait), "--gain-scale", "0.5"]) == 2  # no --closed-loop
     assert cli.main(["validate", str(first_gait), "--no-retime"]) == 2          # no --closed-loop
+    assert cli.main(["validate", str(first_gait), "--second-order"]) == 2       # no --closed-loop
+
+
+def test_validate_closed_loop_at_the_second_order_step(first_gait, tmp_path, capsys):
+    """--second-order: the closed-loop walk at SECOND_ORDER_PHYSICS (1 ms BDF2,
+    README "Physics step"); the report and its text name the step."""
+    out = tmp_path / "report.json"
+    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
+                     "--second-order", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    doc = json.loads(out.read_text())
+    assert doc["closed_loop_cycles"] == 2 and doc["closed_loop"]["passed"]
+    assert doc["closed_loop"]["physics"]["integrator"] == "BDF2"
+    assert "1 ms BDF2" in printed
 
 
 def test_validate_closed_loop_without_retiming(first_gait, tmp_path, capsys):
