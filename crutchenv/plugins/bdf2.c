@@ -281,6 +281,44 @@ static int bdf2_chord(const mjModel* m, const mjData* d, const Bdf2* p, const mj
   return 1;
 }
 
+// The right-hand side r = c (y_n - y_{n-1}) + g F(y_n), with the activations'
+// rows' own coefficients (ca, ga).
+static void bdf2_rhs(const mjModel* m, const mjData* d, const mjtNum* start,
+                     const mjtNum* previous, mjtNum c, mjtNum g, mjtNum ca, mjtNum ga,
+                     mjtNum* r) {
+  const mjtNum* f[3] = {start + m->nq, d->qacc, d->act_dot};       // F(y_n)
+  int size[3] = {m->nv, m->nv, m->na};
+  for (int part = 0, i = 0; part < 3; part++) {
+    mjtNum cp = part == 2 ? ca : c, gp = part == 2 ? ga : g;
+    for (int k = 0; k < size[part]; k++, i++) {
+      r[i] = cp * (start[i] - previous[i]) + gp * f[part][k];
+    }
+  }
+}
+
+// The secant iteration of the contact friction (see the header): dy solved
+// again with the chords in R while any differs from its tangent.
+static void bdf2_friction_iterations(const mjModel* m, mjData* d, const Bdf2* p,
+                                     const mjtNum* start, const mjtNum* r, mjtNum g,
+                                     mjtNum ga, mjtNum* R, const mjtNum* D,
+                                     const mjtNum* M, mjtNum* dy) {
+  int nq = m->nq, nv = m->nv, nx = bdf2_nx(m);
+  mjtNum* R0 = mj_stackAllocNum(d, nv * nx);
+  mjtNum* jx = mj_stackAllocNum(d, p->nsite * nv);
+  mjtNum* jacp = mj_stackAllocNum(d, 3 * nv);
+  mjtNum va[BDF2_MAXSITES];
+  mju_copy(R0, R, nv * nx);
+  for (int s = 0; s < p->nsite; s++) {          // the start's kinematics
+    mj_jacSite(m, d, jacp, NULL, p->site[s]);
+    mju_copy(jx + s * nv, jacp, nv);            // row x
+    va[s] = mju_dot(jx + s * nv, start + nq, nv);
+  }
+  for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
+    if (!bdf2_chord(m, d, p, jx, va, dy + nq, R0, R)) break;
+    bdf2_increment(m, d, r, g, ga, R, D, M, dy);
+  }
+}
+
 // After MuJoCo's Euler step: replace its qpos, qvel and act by the BDF2 step.
 static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
@@ -293,13 +331,13 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   int nq = m->nq, nv = m->nv, na = m->na, nx = bdf2_nx(m);
   mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
   mjtNum *previous = start + nx, *written = start + 2 * nx, *h_prev = start + 3 * nx;
+  mjtNum* u_prev = start + 3 * nx + 1;
   mjtNum h = m->opt.timestep, w = *h_prev > 0 ? h / *h_prev : 0;
   int restart = w <= 0 || w > BDF2_MAX_RATIO ||
                 memcmp(start, written, nx * sizeof(mjtNum)) != 0;
   mjtNum g = restart ? h : h * (1 + w) / (1 + 2 * w), c = restart ? 0 : w * w / (1 + 2 * w);
   // new excitations: act_dot jumps, and BDF2 across the kink is first order in
   // h; the activations take the Euler step there (the rest stays BDF2)
-  mjtNum* u_prev = start + 3 * nx + 1;
   int kink = !restart && memcmp(u_prev, d->ctrl, p->nu * sizeof(mjtNum)) != 0;
   mjtNum ga = kink ? h : g, ca = kink ? 0 : c;
 
@@ -309,35 +347,13 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   mjtNum* D = mj_stackAllocNum(d, na * na);
   mjtNum* M = mj_stackAllocNum(d, nv * nv);
   mjtNum* dy = mj_stackAllocNum(d, nx);
-  const mjtNum* f[3] = {start + nq, d->qacc, d->act_dot};       // F(y_n)
-  int size[3] = {nv, nv, na};
-  for (int part = 0, i = 0; part < 3; part++) {
-    mjtNum cp = part == 2 ? ca : c, gp = part == 2 ? ga : g;
-    for (int k = 0; k < size[part]; k++, i++) {
-      r[i] = cp * (start[i] - previous[i]) + gp * f[part][k];
-    }
-  }
+  bdf2_rhs(m, d, start, previous, c, g, ca, ga, r);
   const double* arg[3] = {start, d->qacc, d->ctrl};
   double* res[2] = {R, D};
   p->derivatives(arg, res, p->iw, p->w, 0);
   mj_fullM(m, d, M);                        // the start's: nothing recomputed it yet
   bdf2_increment(m, d, r, g, ga, R, D, M, dy);
-  if (p->nsite) {
-    mjtNum* R0 = mj_stackAllocNum(d, nv * nx);
-    mjtNum* jx = mj_stackAllocNum(d, p->nsite * nv);
-    mjtNum* jacp = mj_stackAllocNum(d, 3 * nv);
-    mjtNum va[BDF2_MAXSITES];
-    mju_copy(R0, R, nv * nx);
-    for (int s = 0; s < p->nsite; s++) {        // the start's kinematics
-      mj_jacSite(m, d, jacp, NULL, p->site[s]);
-      mju_copy(jx + s * nv, jacp, nv);          // row x
-      va[s] = mju_dot(jx + s * nv, start + nq, nv);
-    }
-    for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
-      if (!bdf2_chord(m, d, p, jx, va, dy + nq, R0, R)) break;
-      bdf2_increment(m, d, r, g, ga, R, D, M, dy);
-    }
-  }
+  if (p->nsite) bdf2_friction_iterations(m, d, p, start, r, g, ga, R, D, M, dy);
 
   mju_copy(previous, start, nx);
   for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
