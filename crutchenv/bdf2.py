@@ -110,6 +110,29 @@ def add_step(spec: mujoco.MjSpec, library: str | Path, excitations: int) -> None
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
 
 
+def step_friction(fx, steps, max_ratio: float = 2.4):
+    """The friction each BDF2 step of a run applied, as the plugin records it
+    (``crutchenv.contacts.StepFriction``), from the friction at the run's
+    states: ``fx`` (M, nsite) N at the M states of a run started afresh,
+    ``steps`` (M - 1,) their step lengths (s).  The mean over step n
+    consistent with BDF2's velocity update: ``mean_n = w/(1+2w) mean_{n-1} +
+    (1+w)/(1+2w) fx[n+1]`` (w the ratio of the step to the last; the first
+    step, and one more than ``max_ratio`` times the last, ``fx[n+1]``).
+    Returns (M - 1, nsite)."""
+    import numpy as np
+
+    fx = np.asarray(fx, dtype=float)
+    steps = np.asarray(steps, dtype=float)
+    out = np.empty((len(steps), fx.shape[1]))
+    for n, h in enumerate(steps):
+        w = h / steps[n - 1] if n > 0 else 0.0
+        if n == 0 or w > max_ratio:
+            out[n] = fx[n + 1]
+        else:
+            out[n] = (w * out[n - 1] + (1 + w) * fx[n + 1]) / (1 + 2 * w)
+    return out
+
+
 def has_step(model: mujoco.MjModel) -> bool:
     """Whether ``model`` steps with the BDF2 plugin."""
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PLUGIN, INSTANCE) >= 0

@@ -55,6 +55,7 @@ from mujoco import rollout as _rollout
 from .model import (CONTACT_MODES, full_controls, leapfrog_start, load_model,
                     model_parameters)
 from .bdf2 import SECOND_ORDER, has_step
+from .bdf2 import step_friction as bdf2_step_friction
 from .solution import Solution, SolutionError, compare_params
 from .contacts import contact_outputs, step_friction
 from .state import NX, QPOS, QVEL, set_state, split
@@ -418,16 +419,22 @@ def step_forces(rep: Replay, model: mujoco.MjModel, samples: int | None = None) 
     tip Fx, Fy] (N) over its first ``samples`` samples (default all): the
     friction each step applied (:func:`crutchenv.contacts.step_friction`, with
     ``model`` stepping as the replay did: its integrator is set to the
-    replay's, on a copy; a BDF2 replay's is the Euler one it replaces, whose
-    friction is the start state's) and the normal force at the step's end sample.  At an
-    implicit step this friction, not the one at the samples, is what a
-    converged simulation's mean friction over the step
-    (:func:`reference_step_forces`) is to be compared with (README "Physics step")."""
-    m = copy.deepcopy(model)
-    m.opt.integrator = INTEGRATORS["Euler" if rep.integrator == SECOND_ORDER else rep.integrator]
+    replay's, on a copy; for a BDF2 replay its mean over the step,
+    :func:`crutchenv.bdf2.step_friction`) and the normal force at the step's
+    end sample.  At an implicit step this friction, not the one at the
+    samples, is what a converged simulation's mean friction over the step
+    (:func:`reference_step_forces`) is to be compared with (README "Physics
+    step")."""
     n = len(rep.t) if samples is None else int(samples)
-    x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]
-    fx = step_friction(m, x, rep.ctrl[:n - 1])
+    if rep.integrator == SECOND_ORDER:
+        at_states = np.column_stack([rep.grf_foot[:n, 0], rep.grf_tip[:n, 0]])
+        means = bdf2_step_friction(at_states, np.diff(rep.t[:n]))
+        fx = {"foot": means[:, 0], "crutch_tip": means[:, 1]}
+    else:
+        m = copy.deepcopy(model)
+        m.opt.integrator = INTEGRATORS[rep.integrator]
+        x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]
+        fx = step_friction(m, x, rep.ctrl[:n - 1])
     return np.column_stack([fx["foot"], rep.grf_foot[1:n, 1],
                             fx["crutch_tip"], rep.grf_tip[1:n, 1]])
 

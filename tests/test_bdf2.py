@@ -14,9 +14,11 @@ from mujoco import rollout
 
 from crutchenv import load_model, references
 from crutchenv.bdf2 import add_step, derivatives_library, has_step
+from crutchenv.bdf2 import step_friction as bdf2_step_friction
+from crutchenv.contacts import SITES, StepFriction
 from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
-from crutchenv.model import full_controls, leapfrog_start, load_spec
-from crutchenv.replay import reference_step_forces, replay
+from crutchenv.model import full_controls, leapfrog_start, load_spec, plugin_state_layout
+from crutchenv.replay import reference_step_forces, replay, step_forces
 from crutchenv.solution import Solution
 from crutchenv.state import set_state
 
@@ -112,16 +114,45 @@ def test_the_friction_does_not_ring_where_a_slide_ends():
     and comes to rest 22 ms in.  Linearized there, the saturated friction made
     the BDF2 step overshoot through zero (+62 N for one step where the
     converged run's mean is -54 N, 7.8% of the peak force); with the secant
-    iteration every step's friction stays within the issue's 2% of the peak
-    of the converged run's mean over the step over 0.1 s (1.2% over 0.3 s)."""
+    iteration the friction each step applied (``step_forces``: BDF2's mean over
+    the step) stays within the issue's 2% of the peak of the converged run's
+    mean over the step, over 0.3 s (measured 1.1%), and so does the friction at
+    the steps' start states (1.2%)."""
     gait = Solution.load(references.reference_path("high"))
     ref = replay(gait, dt=1e-5, integrator="Euler", stop_on_fall=False)
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False)
-    n = int(np.sum(rep.t <= 0.1 + 1e-12))
-    applied = np.column_stack([rep.grf_foot[:n - 1, 0], rep.grf_tip[:n - 1, 0]])
+    n = int(np.sum(rep.t <= 0.3 + 1e-12))
     converged = reference_step_forces(ref, rep.t[:n])[:, ::2]
     peak = np.abs(np.hstack([ref.grf_foot, ref.grf_tip])[ref.t <= 0.3 + 1e-12]).max()
+    applied = step_forces(rep, load_model(gait.body, second_order=True), samples=n)[:, ::2]
+    at_starts = np.column_stack([rep.grf_foot[:n - 1, 0], rep.grf_tip[:n - 1, 0]])
     assert np.abs(applied - converged).max() < 0.02 * peak
+    assert np.abs(at_starts - converged).max() < 0.02 * peak
+
+
+def test_the_friction_record_is_the_mean_bdf2_applied(model, gait):
+    """After each step (and the forward at its end state) the contact's record
+    ``StepFriction`` holds the BDF2 step's mean friction, ``1/3`` of the last
+    step's plus ``2/3`` of the friction at the end state (the first step: the
+    end state's), as ``crutchenv.bdf2.step_friction`` computes it from a run's
+    states; a reset starts it afresh."""
+    d = mujoco.MjData(model)
+    reader, layout = StepFriction(model), plugin_state_layout(model)
+    for _ in range(2):
+        mujoco.mj_resetData(model, d)
+        set_state(d, gait.x[0])
+        mujoco.mj_forward(model, d)
+        at_states, records = [], []
+        for k in range(30):
+            at_states.append([d.plugin_state[layout[f"grf_{s}"]][0] for s in SITES])
+            d.ctrl[:] = full_controls(model, gait.u[k // 10])
+            mujoco.mj_step(model, d)
+            mujoco.mj_forward(model, d)
+            records.append(reader.read(model, d).copy())
+        at_states.append([d.plugin_state[layout[f"grf_{s}"]][0] for s in SITES])
+        expected = bdf2_step_friction(np.array(at_states), np.full(30, model.opt.timestep))
+        np.testing.assert_allclose(np.array(records), expected, rtol=1e-12, atol=1e-9)
+        assert np.abs(expected[1:] - np.array(at_states)[1:-1]).max() > 1e-3   # not the start's
 
 
 def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, proto):

@@ -63,7 +63,9 @@ typedef struct {
   int nu;                     // excitations: ctrl[:nu] (the friction helpers follow)
   int nsite;                  // the contact's sites (0: no contact instance)
   int site[BDF2_MAXSITES];
-  int fy_adr[BDF2_MAXSITES];  // plugin_state address of each site's Fy
+  int fx_adr[BDF2_MAXSITES];  // plugin_state addresses of each site's Fx, Fy (at the
+  int fy_adr[BDF2_MAXSITES];  // state) and Fxs (the step's friction record)
+  int fxs_adr[BDF2_MAXSITES];
   mjtNum mu[BDF2_MAXSITES], w0[BDF2_MAXSITES];     // friction, 2 v0 (m/s)
 } Bdf2;
 
@@ -72,11 +74,18 @@ static const char* bdf2_attributes[] = {"library", "excitations"};
 
 static int bdf2_nx(const mjModel* m) { return m->nq + m->nv + m->na; }
 
-// start, previous, written (nx each), h_prev, the last step's excitations (nu)
-static int bdf2_nstate(const mjModel* m, int instance) {
+// The number of excitations in the config (0 if malformed: init then fails).
+static int bdf2_nu(const mjModel* m, int instance) {
   mjtNum nu = 0;
   cg_read_number(m, instance, BDF2_NAME, "excitations", &nu);
-  return 3 * bdf2_nx(m) + 1 + (nu > 0 && nu <= m->nu ? (int)nu : 0);
+  return nu > 0 && nu <= m->nu ? (int)nu : 0;
+}
+
+// plugin_state: start, previous, written (nx each), h_prev, the last step's
+// excitations (nu), the friction record's weights (2) and per site the last
+// step's mean friction and the one before (BDF2_MAXSITES each).
+static int bdf2_nstate(const mjModel* m, int instance) {
+  return 3 * bdf2_nx(m) + 1 + bdf2_nu(m, instance) + 2 + 2 * BDF2_MAXSITES;
 }
 // Variable-step BDF2 is zero-stable for w < 1 + sqrt(2); a step that grows more
 // than this restarts (Euler).
@@ -113,7 +122,9 @@ static int bdf2_read_contact(const mjModel* m, int instance, Bdf2* p) {
     }
     for (int s = 0; s < n; s++) {
       p->site[s] = mj_name2id(m, mjOBJ_SITE, names[s]);
-      p->fy_adr[s] = m->plugin_stateadr[i] + 4 * s + 1;     // per site: Fx, Fy, y, Fxs
+      p->fx_adr[s] = m->plugin_stateadr[i] + 4 * s;        // per site: Fx, Fy, y, Fxs
+      p->fy_adr[s] = p->fx_adr[s] + 1;
+      p->fxs_adr[s] = p->fx_adr[s] + 3;
       p->w0[s] = 2 * v0[s];
       if (p->site[s] < 0 || v0[s] <= 0) return -1;
     }
@@ -179,12 +190,35 @@ static void bdf2_reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data
   mju_zero(plugin_state, bdf2_nstate(m, instance));
 }
 
-// At the forward pass (of every step, and of mj_forward): keep the state.
+// Where the friction record lies in plugin_state (after the excitations).
+static mjtNum* bdf2_record(const mjModel* m, mjData* d, int instance, const Bdf2* p) {
+  return d->plugin_state + m->plugin_stateadr[instance] + 3 * bdf2_nx(m) + 1 + p->nu;
+}
+
+// At the forward pass (of every step, and of mj_forward): keep the state.  At
+// the end state of a BDF2 step, also write the friction that step applied into
+// the contact's record (Fxs): the mean over the step consistent with BDF2's
+// velocity update, v_{n+1} - v_n = h (w_prev mean_{n-1} + w_end a(y_{n+1})), so
+// mean_n = w_prev mean_{n-1} + w_end Fx(y_{n+1}) (w = 1/3, 2/3 at equal steps;
+// 0, 1 after a restart).  The contact's compute, which runs first, has just
+// evaluated Fx at this state; forwards repeated at the state give the same.
 static void bdf2_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
+  const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
+  int nx = bdf2_nx(m);
   mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
   mju_copy(start, d->qpos, m->nq);
   mju_copy(start + m->nq, d->qvel, m->nv);
   mju_copy(start + m->nq + m->nv, d->act, m->na);
+  if (!p || !p->nsite || start[3 * nx] <= 0 ||
+      memcmp(start, start + 2 * nx, nx * sizeof(mjtNum)) != 0) {
+    return;                                 // not the end state of a BDF2 step
+  }
+  mjtNum* record = bdf2_record(m, d, instance, p);
+  mjtNum *mean = record + 2, *mean_before = mean + BDF2_MAXSITES;
+  for (int s = 0; s < p->nsite; s++) {
+    mean[s] = record[0] * mean_before[s] + record[1] * d->plugin_state[p->fx_adr[s]];
+    d->plugin_state[p->fxs_adr[s]] = mean[s];
+  }
 }
 
 // A x = b in place (A row-major n x n, Gaussian elimination, partial pivoting).
@@ -355,6 +389,12 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   bdf2_increment(m, d, r, g, ga, R, D, M, dy);
   if (p->nsite) bdf2_friction_iterations(m, d, p, start, r, g, ga, R, D, M, dy);
 
+  if (p->nsite) {                           // the friction record's weights
+    mjtNum* record = bdf2_record(m, d, instance, p);
+    record[0] = restart ? 0 : w / (1 + 2 * w);
+    record[1] = restart ? 1 : (1 + w) / (1 + 2 * w);
+    mju_copy(record + 2 + BDF2_MAXSITES, record + 2, BDF2_MAXSITES);
+  }
   mju_copy(previous, start, nx);
   for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
   mju_copy(d->qpos, written, nq);
