@@ -244,6 +244,23 @@ def test_runs_start_at_the_gait_state_itself(model, gait):
     env.close()
 
 
+def test_the_environment_at_the_second_order_step_passes_gymnasiums_checker():
+    """``gym.make("CrutchGait-v0", **SECOND_ORDER_PHYSICS)``: Gymnasium's
+    ``check_env`` (headless), and two runs of the same seed and actions give
+    the same observations bit for bit (the step carries state across steps)."""
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    check_env(CrutchGaitEnv(**SECOND_ORDER_PHYSICS), skip_render_check=True)
+    runs = []
+    for _ in range(2):
+        env = gym.make("CrutchGait-v0", **SECOND_ORDER_PHYSICS)
+        env.reset(seed=3)
+        env.action_space.seed(3)
+        runs.append([env.step(env.action_space.sample())[0] for _ in range(30)])
+        env.close()
+    np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+
+
 def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False, cycles=1)
     assert rep.integrator == "BDF2" and len(rep.t) > 100
