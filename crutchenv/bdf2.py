@@ -16,7 +16,11 @@ the CasADi model's (``optimize.dynamics``, built from the compiled MuJoCo
 model), generated as C by CasADi and compiled into a small shared library the
 plugin loads (config ``library``).  The library is cached beside the plugin
 library, keyed by a hash of its source, so each body compiles once (about
-0.5 s).  Why a second-order step and what it measures: README, "Physics step".
+0.5 s).  The header of ``crutchenv/plugins/bdf2.c`` has the rest of the step:
+variable step lengths, restarts, the activations' Euler step where the
+excitations change, the friction's secant iteration and the friction record
+(:func:`step_friction` here).  Why a second-order step and what it measures:
+README, "Physics step".
 """
 
 from __future__ import annotations

@@ -10,16 +10,17 @@
 //   (I - g J) dy = r,  r = w^2 / (1 + 2w) (y_n - y_{n-1}) + g F(y_n),
 //   g = h (1 + w) / (1 + 2w),  w = h / h_prev
 //
-// (variable-step BDF2; w = 1: g = 2h/3 and r = (y_n - y_{n-1}) / 3 + g F.  The
+// (variable-step BDF2; w = 1: g = 2h/3 and r = (y_n - y_{n-1}) / 3 + g F).  The
 // first step after a start, or after anything wrote the state, is linearly
 // implicit Euler: r = h F(y_n), g = h.  Where the excitations changed since the
 // last step, act_dot jumps, and BDF2 across that kink is first order in h: the
-// activations' rows take the Euler step there, the rest BDF2).  F(y_n) is the step's own
-// forward pass; the Jacobian comes from the model's analytic derivatives, a
-// shared library generated from the CasADi model (crutchenv.bdf2, config
-// `library`): R_y, the Jacobian of the implicit residual M qdd + c - tau in
-// the state at qdd = qacc, and D = d act_dot / d act.  As J = -M^-1 R_y, the
-// system of size nx falls into (I - g D) da = r_a and
+// activations' rows take the Euler step there, the rest BDF2.
+//
+// F(y_n) is the step's own forward pass; the Jacobian comes from the model's
+// analytic derivatives, a shared library generated from the CasADi model
+// (crutchenv.bdf2, config `library`): R_y, the Jacobian of the implicit
+// residual M qdd + c - tau in the state at qdd = qacc, and D = d act_dot / d act.
+// As J = -M^-1 R_y, the system of size nx falls into (I - g D) da = r_a and
 //   (M + g R_v + g^2 R_q) dv = M r_v - g R_q r_q - g R_a da,  dq = r_q + g dv.
 // The forces stay those of the other plugins (one force law, in C); only the
 // integration changes.
@@ -34,11 +35,16 @@
 // the chord in place of the tangent, up to BDF2_CHORD_ITERATIONS times (a
 // secant iteration; the contact's sites, mu and v0 are read from its config).
 //
+// The friction a step applied (the contact's record, Fxs) is the mean over the
+// step consistent with BDF2's velocity update, written at the forward pass at
+// the step's end state (bdf2_compute).
+//
 // plugin_state: the step's start y_n (written by compute, at the forward pass
 // of every step), y_{n-1}, the state the last step wrote, the last step's
-// length h_prev (s; 0 before the first step) and its excitations.  A start other than the state
-// the last step wrote (a reset, a push, a state set from outside) restarts
-// with the Euler step.
+// length h_prev (s; 0 before the first step), its excitations and the friction
+// record's weights and means.  A start other than the state the last step
+// wrote (a reset, a push, a state set from outside) restarts with the Euler
+// step.
 #include <dlfcn.h>
 #include <stdio.h>
 
