@@ -244,6 +244,8 @@ def test_runs_start_at_the_gait_state_itself(model, gait):
     env.close()
 
 
+# the observation space is unbounded, as Walker2d's: check_env warns of it
+@pytest.mark.filterwarnings("ignore:.*A Box observation space:UserWarning")
 def test_the_environment_at_the_second_order_step_passes_gymnasiums_checker():
     """``gym.make("CrutchGait-v0", **SECOND_ORDER_PHYSICS)``: Gymnasium's
     ``check_env`` (headless), and two runs of the same seed and actions give
