@@ -51,7 +51,7 @@ alternatives; ``DEFAULT_PHYSICS`` names the default explicitly.
 ``SECOND_ORDER_PHYSICS`` steps at 1 ms with linearly implicit BDF2 of the
 whole ODE inside ``mj_step`` (the ``crutchgait.bdf2`` plugin,
 :mod:`crutchenv.bdf2`): within 3 mm / 0.2 deg of the converged simulation
-over a closed-loop cycle of every shipped gait, about 10% slower (README).
+over a closed-loop cycle of every shipped gait, 5-10% slower (README).
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.

@@ -175,7 +175,8 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
         xml_path: another MJCF file to start from (default: the packaged one).
         second_order: step with linearly implicit BDF2 inside ``mj_step`` (the
             ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`; the integrator
-            becomes Euler, whose result it replaces) instead of the MJCF's
+            becomes Euler, whose result it replaces; the friction helpers,
+            which it does not use, are removed) instead of the MJCF's
             implicitfast; its derivatives compile once per body (about 0.5 s).
 
     Returns:
@@ -187,10 +188,31 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
     """
     spec = load_spec(body, xml_path=xml_path, **fields)
     if second_order:
+        _remove_friction_helpers(spec)
         model = spec.compile()
         bdf2.add_step(spec, bdf2.derivatives_library(model), n_excitations(model))
     return spec.compile()
 
+
+def _remove_friction_helpers(spec: mujoco.MjSpec) -> None:
+    """Remove the contact plugin's friction helpers and their world refsite
+    (in place): the BDF2 step, under Euler, does not use them (their slope is
+    0 there and their forces exactly 0), and they cost a step about 5% of the
+    environment's rate.  :func:`model_parameters`, which leaves them out, is
+    the same with or without them."""
+    contact = _spec_plugin(spec, CONTACT_INSTANCE)
+    cfg = dict(contact.config)
+    names = cfg.get("friction_actuators", "").split()
+    cfg["friction_actuators"] = ""
+    contact.config = cfg
+    helpers = [a for a in spec.actuators if a.name in names]
+    refsites = {a.refsite for a in helpers}
+    for act in helpers:
+        spec.delete(act)
+    used = {a.refsite for a in spec.actuators} | {a.target for a in spec.actuators}
+    for site in list(spec.sites):
+        if site.name in refsites - used:
+            spec.delete(site)
 
 
 # ----------------------------------------------------------------------------- reading

@@ -17,7 +17,8 @@ from crutchenv.bdf2 import add_step, derivatives_library, has_step
 from crutchenv.bdf2 import step_friction as bdf2_step_friction
 from crutchenv.contacts import SITES, StepFriction
 from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
-from crutchenv.model import full_controls, leapfrog_start, load_spec, plugin_state_layout
+from crutchenv.model import (friction_helpers, full_controls, leapfrog_start, load_spec,
+                             model_parameters, n_excitations, plugin_state_layout)
 from crutchenv.replay import reference_step_forces, replay, step_forces
 from crutchenv.solution import Solution
 from crutchenv.state import set_state
@@ -68,11 +69,16 @@ def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0,
     return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink)
 
 
-def test_the_model_steps_under_euler_with_the_plugin(model):
+def test_the_model_steps_under_euler_with_the_plugin(model, gait):
+    """The BDF2 model: the plugin, Euler at 1 ms, no friction helpers (unused
+    by the step; ``ctrl`` holds the six excitations only), and the same
+    ``model_parameters`` as the default model's (solutions replay on it)."""
     assert has_step(model)
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert model.opt.timestep == 1e-3
     assert not has_step(load_model())
+    assert friction_helpers(model) == () and model.nu == n_excitations(model) == 6
+    assert model_parameters(model) == model_parameters(load_model(gait.body))
 
 
 @pytest.mark.parametrize("name", ["low", "high"])
@@ -175,7 +181,8 @@ def test_rollout_takes_the_same_step(model, gait):
     """``mujoco.rollout`` (its own loop in C) gives the ``mj_step`` loop's
     states bit for bit, and not those of the model without the step."""
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    controls = full_controls(model, np.repeat(gait.u[:5], 10, axis=0))
+    excitations = np.repeat(gait.u[:5], 10, axis=0)
+    controls = full_controls(model, excitations)
 
     def start(m):
         d = mujoco.MjData(m)
@@ -195,7 +202,8 @@ def test_rollout_takes_the_same_step(model, gait):
     plain = load_model(gait.body)
     plain.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     d_plain, state_plain = start(plain)
-    rolled_plain = rollout.rollout(plain, d_plain, state_plain[None], controls[None])[0][0]
+    rolled_plain = rollout.rollout(plain, d_plain, state_plain[None],
+                                   full_controls(plain, excitations)[None])[0][0]
     assert np.abs(rolled_plain[-1, qpos] - d.qpos).max() > 1e-6
 
 

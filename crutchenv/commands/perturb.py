@@ -69,7 +69,7 @@ def add_arguments(parser) -> None:
     physics.add_argument("--second-order", action="store_true",
                          help="simulate with 1 ms BDF2 inside mj_step "
                               "(crutchenv.env.SECOND_ORDER_PHYSICS: closer to a converged "
-                              "simulation, about 10%% slower) instead of 1 ms implicitfast")
+                              "simulation, 5-10%% slower) instead of 1 ms implicitfast")
     parser.add_argument("--no-retime", action="store_true",
                         help="the controller without its re-timing clock (the reference at "
                              "the environment's clock; README 'Gaits beyond the shipped ones')")
