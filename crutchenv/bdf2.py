@@ -31,6 +31,7 @@ import tempfile
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 from . import plugins
 from .atomic import replacing
@@ -39,6 +40,7 @@ SECOND_ORDER = "BDF2"        # the step's name among the integrators (env, repla
 PLUGIN = "crutchgait.bdf2"
 INSTANCE = "bdf2_step"
 FUNCTION = "bdf2_derivatives"
+MAX_STEP_RATIO = 2.4         # a step longer than this x the last restarts (BDF2_MAX_RATIO)
 
 
 def derivatives_function(model: mujoco.MjModel):
@@ -114,7 +116,7 @@ def add_step(spec: mujoco.MjSpec, library: str | Path, excitations: int) -> None
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
 
 
-def step_friction(fx, steps, max_ratio: float = 2.4):
+def step_friction(fx, steps, max_ratio: float = MAX_STEP_RATIO) -> np.ndarray:
     """The friction each BDF2 step of a run applied, as the plugin records it
     (``crutchenv.contacts.StepFriction``), from the friction at the run's
     states: ``fx`` (M, nsite) N at the M states of a run started afresh,
@@ -123,8 +125,6 @@ def step_friction(fx, steps, max_ratio: float = 2.4):
     (1+w)/(1+2w) fx[n+1]`` (w the ratio of the step to the last; the first
     step, and one more than ``max_ratio`` times the last, ``fx[n+1]``).
     Returns (M - 1, nsite)."""
-    import numpy as np
-
     fx = np.asarray(fx, dtype=float)
     steps = np.asarray(steps, dtype=float)
     out = np.empty((len(steps), fx.shape[1]))

@@ -13,7 +13,7 @@ import pytest
 from mujoco import rollout
 
 from crutchenv import load_model, references
-from crutchenv.bdf2 import add_step, derivatives_library, has_step
+from crutchenv.bdf2 import MAX_STEP_RATIO, add_step, derivatives_library, has_step
 from crutchenv.bdf2 import step_friction as bdf2_step_friction
 from crutchenv.contacts import SITES, StepFriction
 from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
@@ -106,7 +106,7 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
         d.ctrl[:] = full_controls(model, u)
         y = _state(d)
         ratio = 1.0 if last_h is None else h / last_h
-        fresh = previous is None or ratio > 2.4
+        fresh = previous is None or ratio > MAX_STEP_RATIO
         expected = _numpy_step(proto, plain, derivatives, y, None if fresh else previous,
                                u, h, ratio, kink=not fresh and k % 10 == 0)
         mujoco.mj_step(model, d)

@@ -94,7 +94,7 @@ static int bdf2_nstate(const mjModel* m, int instance) {
   return 3 * bdf2_nx(m) + 1 + bdf2_nu(m, instance) + 2 + 2 * BDF2_MAXSITES;
 }
 // Variable-step BDF2 is zero-stable for w < 1 + sqrt(2); a step that grows more
-// than this restarts (Euler).
+// than this restarts (Euler).  crutchenv.bdf2.MAX_STEP_RATIO is the same.
 #define BDF2_MAX_RATIO 2.4
 
 static int bdf2_check_model(const mjModel* m, int instance) {
