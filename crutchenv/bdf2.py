@@ -16,7 +16,7 @@ the CasADi model's (``optimize.dynamics``, built from the compiled MuJoCo
 model), generated as C by CasADi and compiled into a small shared library the
 plugin loads (config ``library``).  The library is cached beside the plugin
 library, keyed by a hash of its source, so each body compiles once (about
-0.5 s).  The header of ``crutchenv/plugins/bdf2.c`` has the rest of the step:
+0.5 s); within a process a model seen before is looked up by its own hash.  The header of ``crutchenv/plugins/bdf2.c`` has the rest of the step:
 variable step lengths, restarts, the activations' Euler step where the
 excitations change, the friction's secant iteration and the friction record
 (:func:`step_friction` here).  Why a second-order step and what it measures:
@@ -76,10 +76,31 @@ def generated_source(model: mujoco.MjModel) -> str:
         return Path(tmp, f"{FUNCTION}.c").read_text()
 
 
+_LIBRARIES: dict[str, Path] = {}      # this process's: compiled model's hash -> library
+
+
+def _model_key(model: mujoco.MjModel) -> str:
+    """A hash of the compiled model (its MJB bytes; about 0.1 ms)."""
+    buffer = np.empty(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buffer)
+    return hashlib.sha256(buffer.tobytes()).hexdigest()
+
+
 def derivatives_library(model: mujoco.MjModel) -> Path:
     """The compiled derivatives of ``model`` (a cached shared library).
     ValueError if the CasADi model does not cover ``model`` (e.g.
-    ``contact="native"``), with the reason."""
+    ``contact="native"``), with the reason.  Within a process a model already
+    seen is looked up by its hash, without generating the code again (which
+    takes about 70 ms: the environment is built once per battery trial)."""
+    key = _model_key(model)
+    if key not in _LIBRARIES:
+        _LIBRARIES[key] = _build_library(model)
+    return _LIBRARIES[key]
+
+
+def _build_library(model: mujoco.MjModel) -> Path:
+    """Generate the derivatives' C and compile it, unless the disk cache has
+    the library of that source already."""
     try:
         source = generated_source(model)
     except ValueError as err:

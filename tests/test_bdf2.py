@@ -228,12 +228,23 @@ def test_a_missing_library_is_named(tmp_path):
         spec.compile()
 
 
-def test_the_derivatives_compile_once_per_body(gait):
+def test_the_derivatives_compile_once_per_body(gait, monkeypatch):
+    """One library per body: on disk, the same source is not compiled again
+    (the file is untouched), and within a process a model seen before is not
+    even generated again; another body gets another library."""
+    from crutchenv import bdf2
     a = derivatives_library(load_model(gait.body))
-    b = derivatives_library(load_model(gait.body))
-    c = derivatives_library(load_model(sci="high"))
-    assert a == b and a.exists()
-    assert c != a
+    written = a.stat().st_mtime_ns
+    monkeypatch.setattr(bdf2, "_LIBRARIES", {})           # a fresh process's memo
+    assert derivatives_library(load_model(gait.body)) == a
+    assert a.stat().st_mtime_ns == written                # the disk cache's hit
+
+    def not_again(model):
+        raise AssertionError("the derivatives were generated again")
+    monkeypatch.setattr(bdf2, "generated_source", not_again)
+    assert derivatives_library(load_model(gait.body)) == a        # the memo's hit
+    monkeypatch.undo()
+    assert derivatives_library(load_model(sci="high")) != a
 
 
 def test_runs_start_at_the_gait_state_itself(model, gait):
