@@ -113,7 +113,7 @@ static int bdf2_check_model(const mjModel* m, int instance) {
 static int bdf2_read_contact(const mjModel* m, int instance, Bdf2* p) {
   for (int i = 0; i < m->nplugin; i++) {
     const mjpPlugin* plugin = mjp_getPluginAtSlot(m->plugin[i]);
-    if (!plugin || strcmp(plugin->name, "crutchgait.contact") != 0) continue;
+    if (!plugin || strcmp(plugin->name, CONTACT_NAME) != 0) continue;
     char names[BDF2_MAXSITES][64];
     int n = cg_split_names(m, i, "sites", names, BDF2_MAXSITES);
     if (n < 1 || n > BDF2_MAXSITES) {
@@ -128,9 +128,10 @@ static int bdf2_read_contact(const mjModel* m, int instance, Bdf2* p) {
     }
     for (int s = 0; s < n; s++) {
       p->site[s] = mj_name2id(m, mjOBJ_SITE, names[s]);
-      p->fx_adr[s] = m->plugin_stateadr[i] + 4 * s;        // per site: Fx, Fy, y, Fxs
-      p->fy_adr[s] = p->fx_adr[s] + 1;
-      p->fxs_adr[s] = p->fx_adr[s] + 3;
+      int base = m->plugin_stateadr[i] + CONTACT_NSTATE * s;
+      p->fx_adr[s] = base + CONTACT_FX;
+      p->fy_adr[s] = base + CONTACT_FY;
+      p->fxs_adr[s] = base + CONTACT_FXS;
       p->w0[s] = 2 * v0[s];
       if (p->site[s] < 0 || v0[s] <= 0) return -1;
     }

@@ -12,6 +12,15 @@
 
 #include <mujoco/mujoco.h>
 
+// The contact plugin's name and its plugin_state per site (the BDF2 step reads
+// and writes it too): Fx, Fy at the state, the height y, Fxs the step's friction.
+#define CONTACT_NAME "crutchgait.contact"
+#define CONTACT_NSTATE 4
+#define CONTACT_FX 0
+#define CONTACT_FY 1
+#define CONTACT_Y 2
+#define CONTACT_FXS 3
+
 // Read up to `n` whitespace-separated numbers of config key `key` into `out`.
 // Returns how many were read, or -1 (with a warning) if the key is missing,
 // a token is not a number, or more than `n` numbers are given.

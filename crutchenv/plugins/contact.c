@@ -58,11 +58,9 @@
 
 #include "common.h"
 
-#define CONTACT_NAME "crutchgait.contact"
 #define CONTACT_MAXSITES 8
 #define CONTACT_MAXGROUND 64
 #define CONTACT_MAXNAME 64
-#define CONTACT_NSTATE 4      // per site: Fx, Fy, y, Fxs
 
 typedef struct {
   int nsite;
@@ -306,9 +304,9 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
     mjtNum force[3] = {fx, 0, fy};
     mjtNum torque[3] = {0, 0, 0};
     mj_applyFT(m, d, force, torque, pos, m->site_bodyid[site], d->qfrc_passive);
-    state[CONTACT_NSTATE * s + 0] = fx;
-    state[CONTACT_NSTATE * s + 1] = fy;
-    state[CONTACT_NSTATE * s + 2] = y;
+    state[CONTACT_NSTATE * s + CONTACT_FX] = fx;
+    state[CONTACT_NSTATE * s + CONTACT_FY] = fy;
+    state[CONTACT_NSTATE * s + CONTACT_Y] = y;
   }
   mj_freeStack(d);
 }
@@ -323,14 +321,14 @@ static void contact_advance(const mjModel* m, mjData* d, int instance) {
   mj_markStack(d);
   mjtNum* jacp = mj_stackAllocNum(d, 3 * m->nv);
   for (int s = 0; s < p->nsite; s++) {
-    mjtNum fx = state[CONTACT_NSTATE * s];
+    mjtNum fx = state[CONTACT_NSTATE * s + CONTACT_FX];
     mjtNum g = p->implicit ? d->ctrl[p->ctrl_gain[s]] : 0;
     if (g != 0) {
       mj_jacSite(m, d, jacp, NULL, p->site[s]);
       mjtNum vx_end = mju_dot(jacp, d->qvel, m->nv);     // row x, start configuration
       fx += g * (vx_end - d->actuator_velocity[p->act_gain[s]]);
     }
-    state[CONTACT_NSTATE * s + 3] = fx;
+    state[CONTACT_NSTATE * s + CONTACT_FXS] = fx;
   }
   mj_freeStack(d);
 }
