@@ -167,15 +167,21 @@ def test_validate_closed_loop_bad_input(first_gait):
     assert cli.main(["validate", str(first_gait), "--second-order"]) == 2       # no --closed-loop
 
 
+def _validate_two_cycles(gait, tmp_path, capsys, *flags) -> tuple[dict, str]:
+    """``crutchgait validate GAIT --closed-loop --cycles 2 FLAGS --json``, which
+    must exit 0: (the JSON report, what it printed)."""
+    out = tmp_path / "report.json"
+    code = cli.main(["validate", str(gait), "--closed-loop", "--cycles", "2", *flags,
+                     "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    return json.loads(out.read_text()), printed
+
+
 def test_validate_closed_loop_at_the_second_order_step(first_gait, tmp_path, capsys):
     """--second-order: the closed-loop walk at SECOND_ORDER_PHYSICS (1 ms BDF2,
     README "Physics step"); the report and its text name the step."""
-    out = tmp_path / "report.json"
-    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
-                     "--second-order", "--json", str(out)])
-    printed = capsys.readouterr().out
-    assert code == 0, printed
-    doc = json.loads(out.read_text())
+    doc, printed = _validate_two_cycles(first_gait, tmp_path, capsys, "--second-order")
     assert doc["closed_loop_cycles"] == 2 and doc["closed_loop"]["passed"]
     assert doc["closed_loop"]["physics"]["integrator"] == "BDF2"
     assert "1 ms BDF2" in printed
@@ -185,12 +191,7 @@ def test_validate_closed_loop_without_retiming(first_gait, tmp_path, capsys):
     """--no-retime: the controller's clock is the environment's (the report
     says so, and so does the verdict); the environment's low-SCI gait walks
     either way (README "Gaits beyond the shipped ones")."""
-    out = tmp_path / "report.json"
-    code = cli.main(["validate", str(first_gait), "--closed-loop", "--cycles", "2",
-                     "--no-retime", "--json", str(out)])
-    printed = capsys.readouterr().out
-    assert code == 0, printed
-    doc = json.loads(out.read_text())
+    doc, printed = _validate_two_cycles(first_gait, tmp_path, capsys, "--no-retime")
     assert doc["closed_loop"]["retime"] is False and doc["closed_loop_cycles"] == 2
     assert doc["closed_loop"]["closed_loop_clock_offset_s"] == {"final": 0.0, "min": 0.0,
                                                                 "max": 0.0}
