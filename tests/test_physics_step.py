@@ -40,16 +40,10 @@ def gait() -> Solution:
 
 
 def _without_helpers() -> mujoco.MjModel:
-    """The model with the friction helpers removed (friction fully explicit)."""
+    """The model with the friction helpers removed (friction fully explicit),
+    as the BDF2 model has it."""
     spec = crutchenv.load_spec()
-    for p in spec.plugins:
-        if p.name == crutchenv.model.CONTACT_INSTANCE:
-            cfg = dict(p.config)
-            cfg["friction_actuators"] = ""
-            p.config = cfg
-    for act in list(spec.actuators):
-        if act.name.startswith("friction_"):
-            spec.delete(act)
+    crutchenv.model._remove_friction_helpers(spec)
     return spec.compile()
 
 
