@@ -73,6 +73,13 @@ typedef struct {
   int fy_adr[BDF2_MAXSITES];  // state) and Fxs (the step's friction record)
   int fxs_adr[BDF2_MAXSITES];
   mjtNum mu[BDF2_MAXSITES], w0[BDF2_MAXSITES];     // friction, 2 v0 (m/s)
+  // the step's work arrays (one allocation, sized at init): the right-hand
+  // side r and increment dy (nx), R (nv x nx), D (na x na), M (nv x nv), the
+  // velocities' right-hand side b (nv), R_v with the friction chords Rv (nv x
+  // nv), the sites' x rows jx (nsite x nv), jacp (3 x nv) and a matrix A to
+  // factor (nv x nv or na x na)
+  mjtNum* buffer;
+  mjtNum *r, *dy, *R, *D, *M, *b, *Rv, *jx, *jacp, *A;
 } Bdf2;
 
 static const char* bdf2_attributes[] = {"library", "excitations"};
@@ -145,11 +152,31 @@ static void bdf2_destroy(mjData* d, int instance) {
   Bdf2* p = (Bdf2*)d->plugin_data[instance];
   if (p) {
     if (p->library) dlclose(p->library);
+    free(p->buffer);
     free(p->iw);
     free(p->w);
     free(p);
   }
   d->plugin_data[instance] = 0;
+}
+
+// The work arrays of the step (see Bdf2); 0 on success.
+static int bdf2_allocate(const mjModel* m, Bdf2* p) {
+  int nx = bdf2_nx(m), nv = m->nv, na = m->na;
+  int sizes[10] = {nx, nx, nv * nx, na * na, nv * nv, nv, nv * nv, p->nsite * nv, 3 * nv,
+                   nv * nv > na * na ? nv * nv : na * na};
+  int total = 0;
+  for (int i = 0; i < 10; i++) total += sizes[i];
+  p->buffer = (mjtNum*)calloc(total + 1, sizeof(mjtNum));
+  if (!p->buffer) return -1;
+  mjtNum** arrays[10] = {&p->r, &p->dy, &p->R, &p->D, &p->M, &p->b, &p->Rv, &p->jx, &p->jacp,
+                         &p->A};
+  mjtNum* next = p->buffer;
+  for (int i = 0; i < 10; i++) {
+    *arrays[i] = next;
+    next += sizes[i];
+  }
+  return 0;
 }
 
 static int bdf2_init(const mjModel* m, mjData* d, int instance) {
@@ -185,7 +212,7 @@ static int bdf2_init(const mjModel* m, mjData* d, int instance) {
   work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   p->iw = (cg_int*)calloc(sz_iw + 1, sizeof(cg_int));
   p->w = (double*)calloc(sz_w + 1, sizeof(double));
-  if (!p->iw || !p->w) {
+  if (!p->iw || !p->w || bdf2_allocate(m, p)) {
     bdf2_destroy(d, instance);
     return -1;
   }
@@ -258,32 +285,58 @@ static void bdf2_solve(int n, mjtNum* A, mjtNum* b) {
   }
 }
 
-// dy of the step from the start y (r: the right-hand side, g; ga the
-// activations' g), R (nv x nx) and D (na x na), both column-major as CasADi
-// writes them, M (nv x nv).
-static void bdf2_increment(const mjModel* m, mjData* d, const mjtNum* r, mjtNum g,
-                           mjtNum ga, const mjtNum* R, const mjtNum* D, const mjtNum* M,
-                           mjtNum* dy) {
-  int nq = m->nq, nv = m->nv, na = m->na;
-  mjtNum* A = mj_stackAllocNum(d, nv * nv > na * na ? nv * nv : na * na);
-  mjtNum* da = dy + nq + nv;
-  mjtNum* dv = dy + nq;
-  mju_copy(da, r + nq + nv, na);
+// The activations' increment da of (I - ga D) da = r_a (D na x na, column-major
+// as CasADi writes it).  D is diagonal where each activation's dynamics are its
+// own (this model's): then a division.
+static void bdf2_activations(const mjModel* m, const mjtNum* r, mjtNum ga, const mjtNum* D,
+                             mjtNum* A, mjtNum* da) {
+  int na = m->na, diagonal = 1;
+  for (int i = 0; i < na && diagonal; i++) {
+    for (int j = 0; j < na; j++) {
+      if (i != j && D[i + na * j] != 0) diagonal = 0;
+    }
+  }
+  const mjtNum* ra = r + m->nq + m->nv;
+  if (diagonal) {
+    for (int i = 0; i < na; i++) da[i] = ra[i] / (1 - ga * D[i + na * i]);
+    return;
+  }
   for (int i = 0; i < na; i++) {
     for (int j = 0; j < na; j++) A[i * na + j] = (i == j) - ga * D[i + na * j];
   }
+  mju_copy(da, ra, na);
   bdf2_solve(na, A, da);
+}
+
+// The velocities' right-hand side b = M r_v - g R_q r_q - g R_a da (R nv x nx,
+// column-major; M nv x nv).  The friction's chords change R_v only, so b holds
+// through the secant iteration.
+static void bdf2_velocity_rhs(const mjModel* m, const mjtNum* r, mjtNum g, const mjtNum* R,
+                              const mjtNum* M, const mjtNum* da, mjtNum* b) {
+  int nq = m->nq, nv = m->nv, na = m->na;
   for (int i = 0; i < nv; i++) {
-    dv[i] = 0;
-    for (int j = 0; j < nv; j++) {
-      mjtNum Rq = R[i + nv * j], Rv = R[i + nv * (nq + j)];
-      A[i * nv + j] = M[i * nv + j] + g * Rv + g * g * Rq;
-      dv[i] += M[i * nv + j] * r[nq + j] - g * Rq * r[j];
-    }
-    for (int j = 0; j < na; j++) dv[i] -= g * R[i + nv * (nq + nv + j)] * da[j];
+    b[i] = 0;
+    for (int j = 0; j < nv; j++) b[i] += M[i * nv + j] * r[nq + j] - g * R[i + nv * j] * r[j];
+    for (int j = 0; j < na; j++) b[i] -= g * R[i + nv * (nq + nv + j)] * da[j];
   }
+}
+
+// dv and dq of the step into dy: (M + g R_v + g^2 R_q) dv = b, dq = r_q + g dv,
+// with Rv (nv x nv, column-major) in place of R_v (R, M, b, r and the matrix A:
+// p's work arrays).
+static void bdf2_velocities(const mjModel* m, const Bdf2* p, mjtNum g, const mjtNum* Rv,
+                            mjtNum* dy) {
+  int nq = m->nq, nv = m->nv;
+  const mjtNum *R = p->R, *M = p->M;
+  mjtNum *A = p->A, *dv = dy + nq;
+  for (int i = 0; i < nv; i++) {
+    for (int j = 0; j < nv; j++) {
+      A[i * nv + j] = M[i * nv + j] + g * Rv[i + nv * j] + g * g * R[i + nv * j];
+    }
+  }
+  mju_copy(dv, p->b, nv);
   bdf2_solve(nv, A, dv);
-  for (int i = 0; i < nq; i++) dy[i] = r[i] + g * dv[i];
+  for (int i = 0; i < nq; i++) dy[i] = p->r[i] + g * dv[i];
 }
 
 // The friction law of site s at velocity v (N), Fy = fy held.
@@ -291,35 +344,31 @@ static mjtNum bdf2_friction(const Bdf2* p, int s, mjtNum fy, mjtNum v) {
   return -p->mu[s] * fy * mju_tanh(v / p->w0[s]);
 }
 
-// One secant pass: R (from R0) with the chord of each site's friction between
-// its start velocity va[s] and its velocity after the step (Jx dv added) in
-// place of the tangent.  Returns whether any chord differs from the tangent by
-// more than BDF2_CHORD_TOL (else R is left as it is).
-static int bdf2_chord(const mjModel* m, const mjData* d, const Bdf2* p, const mjtNum* jx,
-                      const mjtNum* va, const mjtNum* dv, const mjtNum* R0, mjtNum* R) {
-  int nq = m->nq, nv = m->nv, changed = 0;
-  mjtNum delta[BDF2_MAXSITES];
+// A contact site at the step's start: its normal force fy (N, held), x
+// velocity v (m/s), friction f there (N) and the law's tangent df/dv (N s/m).
+typedef struct {
+  mjtNum fy, v, f, tangent;
+} Bdf2Site;
+
+// One secant pass: delta[s], the chord of each site's friction between its
+// start velocity and its velocity after the step (Jx dv added), less its
+// tangent.  Returns whether any chord differs from the tangent by more than
+// BDF2_CHORD_TOL.
+static int bdf2_chord(const mjModel* m, const Bdf2* p, const Bdf2Site* site,
+                      const mjtNum* dv, mjtNum* delta) {
+  int nv = m->nv, changed = 0;
+  const mjtNum* jx = p->jx;
   for (int s = 0; s < p->nsite; s++) {
-    mjtNum fy = d->plugin_state[p->fy_adr[s]], th = mju_tanh(va[s] / p->w0[s]);
+    const Bdf2Site* a = site + s;
     delta[s] = 0;
-    if (fy <= 0) continue;                    // off the ground
-    mjtNum tangent = -p->mu[s] * fy * (1 - th * th) / p->w0[s];
-    mjtNum vb = va[s] + mju_dot(jx + s * nv, dv, nv);
-    mjtNum chord = mju_abs(vb - va[s]) > 1e-12 ?
-        (bdf2_friction(p, s, fy, vb) - bdf2_friction(p, s, fy, va[s])) / (vb - va[s]) :
-        tangent;
-    delta[s] = chord - tangent;
-    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(tangent) + 1e-9) changed = 1;
+    if (a->fy <= 0) continue;                 // off the ground
+    mjtNum vb = a->v + mju_dot(jx + s * nv, dv, nv);
+    mjtNum chord = mju_abs(vb - a->v) > 1e-12 ?
+        (bdf2_friction(p, s, a->fy, vb) - a->f) / (vb - a->v) : a->tangent;
+    delta[s] = chord - a->tangent;
+    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(a->tangent) + 1e-9) changed = 1;
   }
-  if (!changed) return 0;
-  mju_copy(R, R0, nv * (nq + nv + m->na));
-  for (int s = 0; s < p->nsite; s++) {      // R_v -= Jx' Jx (chord - tangent)
-    const mjtNum* J = jx + s * nv;
-    for (int i = 0; i < nv; i++) {
-      for (int j = 0; j < nv; j++) R[i + nv * (nq + j)] -= J[i] * J[j] * delta[s];
-    }
-  }
-  return 1;
+  return changed;
 }
 
 // The right-hand side r = c (y_n - y_{n-1}) + g F(y_n), with the activations'
@@ -337,26 +386,33 @@ static void bdf2_rhs(const mjModel* m, const mjData* d, const mjtNum* start,
   }
 }
 
-// The secant iteration of the contact friction (see the header): dy solved
-// again with the chords in R while any differs from its tangent.
-static void bdf2_friction_iterations(const mjModel* m, mjData* d, const Bdf2* p,
-                                     const mjtNum* start, const mjtNum* r, mjtNum g,
-                                     mjtNum ga, mjtNum* R, const mjtNum* D,
-                                     const mjtNum* M, mjtNum* dy) {
-  int nq = m->nq, nv = m->nv, nx = bdf2_nx(m);
-  mjtNum* R0 = mj_stackAllocNum(d, nv * nx);
-  mjtNum* jx = mj_stackAllocNum(d, p->nsite * nv);
-  mjtNum* jacp = mj_stackAllocNum(d, 3 * nv);
-  mjtNum va[BDF2_MAXSITES];
-  mju_copy(R0, R, nv * nx);
-  for (int s = 0; s < p->nsite; s++) {          // the start's kinematics
-    mj_jacSite(m, d, jacp, NULL, p->site[s]);
-    mju_copy(jx + s * nv, jacp, nv);            // row x
-    va[s] = mju_dot(jx + s * nv, start + nq, nv);
+// The secant iteration of the contact friction (see the header): p->dy solved
+// again with the chords in R_v (p->Rv) while any differs from its tangent.
+static void bdf2_friction_iterations(const mjModel* m, const mjData* d, const Bdf2* p,
+                                     const mjtNum* start, mjtNum g) {
+  int nq = m->nq, nv = m->nv;
+  Bdf2Site site[BDF2_MAXSITES];
+  mjtNum delta[BDF2_MAXSITES];
+  for (int s = 0; s < p->nsite; s++) {          // the start's kinematics and friction
+    Bdf2Site* a = site + s;
+    mj_jacSite(m, d, p->jacp, NULL, p->site[s]);
+    mju_copy(p->jx + s * nv, p->jacp, nv);      // row x
+    a->fy = d->plugin_state[p->fy_adr[s]];
+    a->v = mju_dot(p->jx + s * nv, start + nq, nv);
+    mjtNum th = mju_tanh(a->v / p->w0[s]);
+    a->f = bdf2_friction(p, s, a->fy, a->v);
+    a->tangent = -p->mu[s] * a->fy * (1 - th * th) / p->w0[s];
   }
   for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
-    if (!bdf2_chord(m, d, p, jx, va, dy + nq, R0, R)) break;
-    bdf2_increment(m, d, r, g, ga, R, D, M, dy);
+    if (!bdf2_chord(m, p, site, p->dy + nq, delta)) break;
+    for (int i = 0; i < nv; i++) {                // R_v - sum_s Jx' Jx delta[s]
+      for (int j = 0; j < nv; j++) {
+        mjtNum rv = p->R[i + nv * (nq + j)];
+        for (int s = 0; s < p->nsite; s++) rv -= p->jx[s * nv + i] * p->jx[s * nv + j] * delta[s];
+        p->Rv[i + nv * j] = rv;
+      }
+    }
+    bdf2_velocities(m, p, g, p->Rv, p->dy);
   }
 }
 
@@ -369,7 +425,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
               "opt.integrator to Euler (crutchenv.load_model(..., second_order=True) does)");
     return;
   }
-  int nq = m->nq, nv = m->nv, na = m->na, nx = bdf2_nx(m);
+  int nq = m->nq, nv = m->nv, nx = bdf2_nx(m);
   mjtNum* start = d->plugin_state + m->plugin_stateadr[instance];
   mjtNum *previous = start + nx, *written = start + 2 * nx, *h_prev = start + 3 * nx;
   mjtNum* u_prev = start + 3 * nx + 1;
@@ -382,19 +438,16 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   int kink = !restart && memcmp(u_prev, d->ctrl, p->nu * sizeof(mjtNum)) != 0;
   mjtNum ga = kink ? h : g, ca = kink ? 0 : c;
 
-  mj_markStack(d);
-  mjtNum* r = mj_stackAllocNum(d, nx);
-  mjtNum* R = mj_stackAllocNum(d, nv * nx);
-  mjtNum* D = mj_stackAllocNum(d, na * na);
-  mjtNum* M = mj_stackAllocNum(d, nv * nv);
-  mjtNum* dy = mj_stackAllocNum(d, nx);
+  mjtNum *r = p->r, *dy = p->dy;
   bdf2_rhs(m, d, start, previous, c, g, ca, ga, r);
   const double* arg[3] = {start, d->qacc, d->ctrl};
-  double* res[2] = {R, D};
+  double* res[2] = {p->R, p->D};
   p->derivatives(arg, res, p->iw, p->w, 0);
-  mj_fullM(m, d, M);                        // the start's: nothing recomputed it yet
-  bdf2_increment(m, d, r, g, ga, R, D, M, dy);
-  if (p->nsite) bdf2_friction_iterations(m, d, p, start, r, g, ga, R, D, M, dy);
+  mj_fullM(m, d, p->M);                     // the start's: nothing recomputed it yet
+  bdf2_activations(m, r, ga, p->D, p->A, dy + nq + nv);
+  bdf2_velocity_rhs(m, r, g, p->R, p->M, dy + nq + nv, p->b);
+  bdf2_velocities(m, p, g, p->R + nv * nq, dy);     // R_v: the tangents
+  if (p->nsite) bdf2_friction_iterations(m, d, p, start, g);
 
   if (p->nsite) {                           // the friction record's weights
     mjtNum* record = bdf2_record(m, d, instance, p);
@@ -406,10 +459,9 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
   mju_copy(d->qpos, written, nq);
   mju_copy(d->qvel, written + nq, nv);
-  mju_copy(d->act, written + nq + nv, na);
+  mju_copy(d->act, written + nq + nv, m->na);
   *h_prev = h;
   mju_copy(u_prev, d->ctrl, p->nu);
-  mj_freeStack(d);
 }
 
 void crutchgait_register_bdf2(void) {
