@@ -179,6 +179,10 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
             which it does not use, are removed) instead of the MJCF's
             implicitfast; its derivatives compile once per body (about 0.5 s).
 
+    MuJoCo's sensor and constraint stages are switched off where the model has
+    nothing for them (:func:`skip_empty_stages`): the trajectory is the same
+    to the bit, a step about 10% shorter.
+
     Returns:
         mujoco.MjModel with qpos = [root_x, root_z, trunk, hip, shoulder].
 
@@ -191,7 +195,31 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
         _remove_friction_helpers(spec)
         model = spec.compile()
         bdf2.add_step(spec, bdf2.derivatives_library(model), n_excitations(model))
-    return spec.compile()
+    return skip_empty_stages(spec.compile())
+
+
+def has_constraints(model: mujoco.MjModel) -> bool:
+    """Whether anything in ``model`` can make a constraint row: MuJoCo contacts
+    (enabled), joint or tendon limits, equality constraints or dry friction
+    (``frictionloss``).  The packaged model has none: its ground contact is a
+    plugin force."""
+    contacts = not model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return bool(contacts or model.jnt_limited.any() or model.tendon_limited.any()
+                or model.neq or model.dof_frictionloss.any()
+                or model.tendon_frictionloss.any() or model.nflex)
+
+
+def skip_empty_stages(model: mujoco.MjModel) -> mujoco.MjModel:
+    """Disable MuJoCo's sensor stages if ``model`` has no sensors, and its
+    constraint stage if it has no constraints (:func:`has_constraints`); in
+    place, returns ``model``.  Nothing changes but time: those stages still
+    loop over the plugins and set up an empty constraint solve in every
+    ``mj_forward``, about a tenth of a step of this model."""
+    if model.nsensor == 0:
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    if not has_constraints(model):
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    return model
 
 
 def _remove_friction_helpers(spec: mujoco.MjSpec) -> None:

@@ -154,6 +154,38 @@ def test_contact_modes():
     assert np.all(d.qfrc_passive[:2] == 0)   # no plugin ground force
 
 
+@pytest.mark.parametrize("kw", [{}, {"second_order": True}, {"sci": "high"}],
+                         ids=["default", "bdf2", "high"])
+def test_empty_stages_skipped_change_no_bit(kw, rng):
+    """load_model switches off MuJoCo's sensor and constraint stages (the
+    model has neither sensors nor constraint rows); a rollout with random
+    excitations through contact, falls and resets is the same to the bit as
+    with the stages on.  With native contacts the constraint stage stays."""
+    flags = mujoco.mjtDisableBit
+    fast = crutchenv.load_model(**kw)
+    assert fast.opt.disableflags & flags.mjDSBL_SENSOR
+    assert fast.opt.disableflags & flags.mjDSBL_CONSTRAINT
+    full = crutchenv.load_model(**kw)
+    full.opt.disableflags &= ~int(flags.mjDSBL_SENSOR | flags.mjDSBL_CONSTRAINT)
+    controls = rng.uniform(0.0, 1.0, (150, 6))
+    runs = []
+    for m in (fast, full):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        states = []
+        for u in controls:
+            d.ctrl[:6] = u
+            mujoco.mj_step(m, d, nstep=10)
+            states.append(np.r_[d.qpos, d.qvel, d.act, d.qfrc_passive, d.plugin_state])
+            if not 0.5 < d.qpos[1] < 1.5:
+                mujoco.mj_resetDataKeyframe(m, d, 0)
+        runs.append(np.array(states))
+    assert np.array_equal(runs[0], runs[1])
+    native = crutchenv.load_model(contact="native")
+    assert crutchenv.model.has_constraints(native)
+    assert not native.opt.disableflags & flags.mjDSBL_CONSTRAINT
+
+
 # ------------------------------------------------------------------ statics
 
 def _locked(pose: dict, **kw) -> mujoco.MjModel:
