@@ -194,7 +194,7 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     return np.concatenate([r[q] + g * dv, dv, da])
 
 
-CHORD_TOL, CHORD_ITERATIONS = 0.1, 10      # as crutchenv/plugins/bdf2.c
+CHORD_TOL, CHORD_FORCE_TOL, CHORD_ITERATIONS = 0.1, 1e-3, 10      # as crutchenv/plugins/bdf2.c
 
 
 def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
@@ -202,7 +202,8 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
     """:func:`reduced_increment` with the plugin's secant iteration of the
     contact friction (``crutchenv/plugins/bdf2.c``): where the chord of a loaded
     site's law ``-mu Fy tanh(vx / 2 v0)`` between its start velocity and its
-    velocity after the step differs from the tangent by more than 10%, the step
+    velocity after the step differs from the tangent by more than 10%, and
+    moves the friction at the step's end by more than 0.1% of ``mu Fy``, the step
     is solved again with the chords in ``R_v`` (``-= Jx' Jx (chord -
     tangent)``), up to 10 times.  ``d``: the model's data at ``y`` (after
     :func:`derivative`), whose kinematics and contact forces are the start's."""
@@ -231,7 +232,8 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
             chord = (tangent if abs(vb - va[s]) <= 1e-12 else
                      -mu[s] * fy[s] * (np.tanh(vb / w0[s]) - th) / (vb - va[s]))
             delta[s] = chord - tangent
-            over |= abs(delta[s]) > CHORD_TOL * abs(tangent) + 1e-9
+            over |= (abs(delta[s]) > CHORD_TOL * abs(tangent) + 1e-9
+                     and abs(delta[s] * (vb - va[s])) > CHORD_FORCE_TOL * mu[s] * fy[s])
         if not over:
             break
         Rk = R.copy()

@@ -31,9 +31,13 @@
 // the wrong way).  So the friction's velocity dependence is solved exactly per
 // contact point (Fy and the Jacobian at the start): where the chord of the law
 // between the point's start velocity and its velocity after the step differs
-// from the tangent by more than BDF2_CHORD_TOL, the step is solved again with
-// the chord in place of the tangent, up to BDF2_CHORD_ITERATIONS times (a
-// secant iteration; the contact's sites, mu and v0 are read from its config).
+// from the tangent by more than BDF2_CHORD_TOL (10%), and by enough to move the
+// friction at the step's end by more than BDF2_CHORD_FORCE_TOL (0.1%) of the
+// sliding friction mu Fy, the step is solved again with the chord in place of
+// the tangent, up to BDF2_CHORD_ITERATIONS times (a secant iteration; the
+// contact's sites, mu and v0 are read from its config).  The force floor
+// halves the iterations of a random-action run and changes no figure of the
+// README's BDF2 table.
 //
 // The friction a step applied (the contact's record, Fxs) is the mean over the
 // step consistent with BDF2's velocity update, written at the forward pass at
@@ -59,6 +63,7 @@ typedef int (*cg_work)(cg_int* sz_arg, cg_int* sz_res, cg_int* sz_iw, cg_int* sz
 
 #define BDF2_MAXSITES 8
 #define BDF2_CHORD_TOL 0.1
+#define BDF2_CHORD_FORCE_TOL 1e-3
 #define BDF2_CHORD_ITERATIONS 10
 
 typedef struct {
@@ -353,7 +358,8 @@ typedef struct {
 // One secant pass: delta[s], the chord of each site's friction between its
 // start velocity and its velocity after the step (Jx dv added), less its
 // tangent.  Returns whether any chord differs from the tangent by more than
-// BDF2_CHORD_TOL.
+// BDF2_CHORD_TOL and moves the friction at the step's end by more than
+// BDF2_CHORD_FORCE_TOL x mu Fy.
 static int bdf2_chord(const mjModel* m, const Bdf2* p, const Bdf2Site* site,
                       const mjtNum* dv, mjtNum* delta) {
   int nv = m->nv, changed = 0;
@@ -366,7 +372,10 @@ static int bdf2_chord(const mjModel* m, const Bdf2* p, const Bdf2Site* site,
     mjtNum chord = mju_abs(vb - a->v) > 1e-12 ?
         (bdf2_friction(p, s, a->fy, vb) - a->f) / (vb - a->v) : a->tangent;
     delta[s] = chord - a->tangent;
-    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(a->tangent) + 1e-9) changed = 1;
+    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(a->tangent) + 1e-9 &&
+        mju_abs(delta[s] * (vb - a->v)) > BDF2_CHORD_FORCE_TOL * p->mu[s] * a->fy) {
+      changed = 1;
+    }
   }
   return changed;
 }
