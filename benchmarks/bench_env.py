@@ -8,12 +8,13 @@ rounds of 500 steps each: 10,000 steps per environment); besides the ratio of
 the total rates, the median of the per-round ratios (each of two runs a few
 tenths of a second apart) is printed, which a burst of other load in one round
 moves little.  The default
-CrutchGait-v0 steps the model's implicitfast at 1 ms (10 steps per 10 ms
-control step, the friction implicit through the contact plugin's helpers; see
-the simulation paragraph of crutchenv/env.py); further rows run FAST_PHYSICS
-(2 ms implicitfast), SECOND_ORDER_PHYSICS (1 ms BDF2 inside mj_step, the
-crutchgait.bdf2 plugin) and, on a fifth of the steps, ACCURATE_PHYSICS (the former
-default, 0.05 ms semi-implicit Euler, 200 steps per control step).  Also
+CrutchGait-v0 steps at 1 ms with BDF2 inside mj_step (10 steps per 10 ms
+control step, the crutchgait.bdf2 plugin; see the simulation paragraph of
+crutchenv/env.py); further rows run IMPLICITFAST_PHYSICS (the MJCF's own 1 ms
+implicitfast, the default before BDF2, the friction implicit through the
+contact plugin's helpers), FAST_PHYSICS (2 ms implicitfast) and, on a fifth of
+the steps, ACCURATE_PHYSICS (0.05 ms semi-implicit Euler, 200 steps per
+control step).  Also
 printed: the simulated time per wall second and the raw simulation speed of
 the crutch-gait model (``mj_step`` alone at the model's step, random
 excitations held for one 10 ms control step).  Target: CrutchGait-v0 at least
@@ -34,17 +35,17 @@ import mujoco
 import numpy as np
 
 import crutchenv  # noqa: F401  (registers CrutchGait-v0)
-from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS, SECOND_ORDER_PHYSICS
+from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS, IMPLICITFAST_PHYSICS
 
 TARGET = 1.5
 # (label, id, make kwargs, share of the steps): the default CrutchGait-v0 (100 Hz
-# control, 10 implicitfast steps of 1 ms), Walker2d-v5 (125 Hz), the fast setting
-# (5 implicitfast steps of 2 ms) and the former default (200 Euler steps of 0.05 ms;
-# a fifth of the steps)
+# control, 10 BDF2 steps of 1 ms), Walker2d-v5 (125 Hz), the MJCF's own step (10
+# implicitfast steps of 1 ms), the fast setting (5 implicitfast steps of 2 ms) and
+# 200 Euler steps of 0.05 ms (a fifth of the steps)
 ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
+        ("CrutchGait implicitf", "CrutchGait-v0", dict(IMPLICITFAST_PHYSICS), 1.0),
         ("CrutchGait fast", "CrutchGait-v0", dict(FAST_PHYSICS), 1.0),
-        ("CrutchGait BDF2", "CrutchGait-v0", dict(SECOND_ORDER_PHYSICS), 1.0),
         ("CrutchGait 0.05ms", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2))
 
 

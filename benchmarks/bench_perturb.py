@@ -3,8 +3,8 @@
 Runs the battery of ``crutchgait perturb`` (for a full-strength low-SCI gait 48
 trials: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
 +-2 and +-5 cm steps, 3 hip-weakness levels; 1 + 1 + 5 cycles each) at the
-default physics (1 ms implicitfast; ``--bdf2``: SECOND_ORDER_PHYSICS) on a process pool (default one worker per
-core) for every gait in ``crutchenv/data/*.npz`` (or the files named), and
+default physics (1 ms BDF2; ``--implicitfast``: IMPLICITFAST_PHYSICS, the
+default before BDF2) on a process pool (default one worker per core) for every gait in ``crutchenv/data/*.npz`` (or the files named), and
 prints per gait the wall time against the target (<= 20 s for 48 trials on 2
 cores), the survival and the survival per phase.  ``--serial`` also runs each
 battery serially and checks that the outcomes are the same (the simulation is
@@ -29,7 +29,7 @@ import mujoco
 from crutchenv import battery as pt
 from crutchenv.battery import per_phase, run_battery
 from crutchenv.controller import GaitController
-from crutchenv.env import DEFAULT_PHYSICS, SECOND_ORDER_PHYSICS
+from crutchenv.env import DEFAULT_PHYSICS, IMPLICITFAST_PHYSICS
 from crutchenv.gains import clear_cache, compute_gains
 from crutchenv.references import data_dir
 from crutchenv.solution import Solution
@@ -63,10 +63,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--serial", action="store_true", help="also run serially")
     parser.add_argument("--quick", action="store_true", help="3 trials, 2 cycles after")
-    parser.add_argument("--bdf2", action="store_true",
-                        help="at SECOND_ORDER_PHYSICS (1 ms BDF2) instead of the default")
+    parser.add_argument("--implicitfast", action="store_true",
+                        help="at IMPLICITFAST_PHYSICS (the MJCF's own 1 ms implicitfast) "
+                             "instead of the default 1 ms BDF2")
     args = parser.parse_args()
-    physics = SECOND_ORDER_PHYSICS if args.bdf2 else DEFAULT_PHYSICS
+    physics = IMPLICITFAST_PHYSICS if args.implicitfast else DEFAULT_PHYSICS
     paths = args.solutions or sorted(data_dir().glob("*.npz"))
     cycles = 2 if args.quick else pt.BATTERY_CYCLES
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "

@@ -1,6 +1,8 @@
-"""Faithfulness of the physics step: the model's default step (implicitfast at
-1 ms, the friction's slope handed to the integrator by the contact plugin's
-helper actuators) and other settings against a converged simulation.
+"""Faithfulness of the physics step: the model's default step (linearly
+implicit BDF2 at 1 ms inside mj_step, the crutchgait.bdf2 plugin), the MJCF's
+own implicitfast step (1 ms, the friction's slope handed to the integrator by
+the contact plugin's helper actuators) and other settings against a converged
+simulation.
 
 For each shipped gait (``crutchenv/data/*.npz``):
 
@@ -49,9 +51,9 @@ from crutchenv.solution import Solution
 
 SETTINGS = (("explicit Euler 0.05 ms", 5e-5, "Euler"),
             ("implicitfast 0.5 ms", 5e-4, "implicitfast"),
-            ("implicitfast 1 ms (default)", 1e-3, "implicitfast"),
+            ("implicitfast 1 ms (IMPLICITFAST)", 1e-3, "implicitfast"),
             ("implicitfast 2 ms", 2e-3, "implicitfast"),
-            ("BDF2 1 ms (SECOND_ORDER_PHYSICS)", 1e-3, "BDF2"))
+            ("BDF2 1 ms (default)", 1e-3, "BDF2"))
 SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
 
 

@@ -3,7 +3,7 @@ part of its design contributes.
 
 For every gait in ``crutchenv/data/*.npz`` (or the files named), walks
 ``--cycles`` cycles (20) unperturbed at the default physics (1 ms
-implicitfast) from the gait's crutch strike, and from ``--seeds`` noisy starts
+BDF2) from the gait's crutch strike, and from ``--seeds`` noisy starts
 (reset noise ``--noise``, 0.002), under:
 
 - the shipped design (nominal projected onto the physics, continuous clock at

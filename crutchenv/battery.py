@@ -143,8 +143,8 @@ def run_trial(solution, trial: Trial, controller, physics: dict | None = None,
     cycle ``settle``) unless the environment terminates (a fall).  ``survived``
     is True if it did not terminate and still walks: the hip advanced at least
     half a stride over the last cycle.  ``physics``: ``timestep``/``integrator``
-    arguments of the environment (default: the model's own step, 1 ms
-    implicitfast, :data:`crutchenv.env.DEFAULT_PHYSICS`).
+    arguments of the environment (default: its own, 1 ms BDF2,
+    :data:`crutchenv.env.DEFAULT_PHYSICS`).
     """
     import time as _time
 

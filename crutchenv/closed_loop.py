@@ -5,8 +5,8 @@ that MuJoCo and the optimizer run one model and that the mesh resolves the
 motion, but an optimized swing-through gait is strongly open-loop unstable, so
 the replay drifts and falls within a cycle or two whatever its accuracy.
 :func:`closed_loop` answers the other question -- *can the predicted gait be
-walked?* -- by walking it in ``CrutchGait-v0`` (the model's default physics,
-1 ms implicitfast, unless ``physics`` says otherwise) under the periodic LQR of
+walked?* -- by walking it in ``CrutchGait-v0`` (the default physics, 1 ms BDF2,
+unless ``physics`` says otherwise) under the periodic LQR of
 :class:`crutchenv.controller.GaitController` for ``cycles`` cycles from its
 crutch strike (no reset noise) and comparing the walk with the gait's periodic
 reference:
@@ -88,7 +88,7 @@ def closed_loop(solution, cycles: int = DEFAULT_CYCLES, gain_scale: float = 1.0,
         gain_scale: factor on the controller's feedback gains (>= 0; 0 =
             feedforward only).  Ignored if ``controller`` is given.
         physics: ``timestep``/``integrator`` arguments of the environment
-            (default: the model's own step, 1 ms implicitfast).
+            (default: the environment's, 1 ms BDF2, ``DEFAULT_PHYSICS``).
         controller: a ready :class:`~crutchenv.controller.GaitController` for
             this gait at the environment's 10 ms control period (default: one
             designed for the gait's own body).

@@ -35,31 +35,31 @@ reference is used as it is, whatever the ``body`` (another ``hip_strength``,
 (``check_reference_model=True`` refuses that instead).
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
-The simulation: MuJoCo with the model's own step, ``implicitfast`` at 1 ms,
-10 steps per 10 ms control step (100 Hz).  The contact law's friction,
-``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very stiff viscous mode
-(eigenvalues down to about -6e4 /s at a loaded crutch tip): explicit
-integrators resolve it only at about 0.05 ms steps (at 1-2 ms RK4 a loaded
-crutch tip chatters between full forward and full backward friction and
-slides).  The contact plugin hands the friction's slope to MuJoCo's implicit
-integrator through four helper actuators (``crutchenv.model.friction_helpers``;
-they add no force), so at 1 ms implicitfast the motion stays within a few
-tenths of a mm and of a degree of a converged simulation (figures: the README's
-"Physics step").  ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, the
-former default, 20x slower) and ``FAST_PHYSICS`` (2 ms implicitfast) name the
-alternatives; ``DEFAULT_PHYSICS`` names the default explicitly.
-``SECOND_ORDER_PHYSICS`` steps at 1 ms with linearly implicit BDF2 of the
-whole ODE inside ``mj_step`` (the ``crutchgait.bdf2`` plugin,
-:mod:`crutchenv.bdf2`): within 3 mm / 0.2 deg of the converged simulation
-over a closed-loop cycle of every shipped gait, 5-10% slower (README).
+The simulation: MuJoCo at 1 ms, 10 steps per 10 ms control step (100 Hz),
+each a linearly implicit BDF2 step of the whole ODE inside ``mj_step`` (the
+``crutchgait.bdf2`` plugin of ``crutchenv.load_model``'s default model,
+:mod:`crutchenv.bdf2`; ``DEFAULT_PHYSICS``, also named
+``SECOND_ORDER_PHYSICS``): over a closed-loop cycle of every shipped gait
+within 3 mm / 0.2 deg of a converged simulation (figures: the README's
+"Physics step").  The contact law's friction, ``mu Fy tanh(v / (2 v0))`` with
+``v0 = 0.01 m/s``, is a very stiff viscous mode (eigenvalues down to about
+-6e4 /s at a loaded crutch tip): explicit integrators resolve it only at about
+0.05 ms steps.  ``IMPLICITFAST_PHYSICS`` is the MJCF's own step (1 ms
+implicitfast, the default before BDF2; the contact plugin hands the
+friction's slope to it through four helper actuators,
+``crutchenv.model.friction_helpers``): first order in the positions, up to
+3.6 mm / 1.4 deg off over a closed-loop cycle.  ``ACCURATE_PHYSICS`` (0.05 ms
+semi-implicit Euler, 20x slower) and ``FAST_PHYSICS`` (2 ms implicitfast)
+name the other alternatives.
 
 ## Action Space
 ``Box(0, 1, (6,), float32)``: the neural excitations ``u`` of the actuators.
 Actions outside 0..1 are clipped to 0..1 (the activation dynamics need
 ``u`` in [0, 1]); NaN or infinite actions raise ``ValueError``.  The action is
-written to ``data.ctrl[:6]``; the model's four further actuators (``ctrl[6:10]``,
-the contact plugin's friction helpers) are not actions: the plugin sets their
-``ctrl`` in every step, and the action space leaves them out.
+written to ``data.ctrl[:6]``; at an implicitfast step the model has four
+further actuators (``ctrl[6:10]``, the contact plugin's friction helpers),
+which are not actions: the plugin sets their ``ctrl`` in every step, and the
+action space leaves them out.
 
 | Num | Action (excitation, 0..1)            | Actuator name        | Joint    | Acts              |
 |-----|--------------------------------------|----------------------|----------|-------------------|
@@ -120,8 +120,9 @@ phase ``f`` of the cycle instead).  Without one: the MJCF keyframe ``stand``
 ``U(-reset_noise_scale, reset_noise_scale)`` noise is added to qpos and qvel
 (not to the activations), from the generator seeded by ``reset(seed=...)``.
 The hip height is raised by the ground height at the hip's x (a raised flat
-ground starts on it).  MuJoCo's step keeps its velocities half a step behind
-the positions, so the velocity of this start state is moved half a step back
+ground starts on it).  At MuJoCo's own steps (implicitfast, Euler: not BDF2,
+which starts with a linearly implicit Euler step) the velocities stay half a
+step behind the positions, so the velocity of this start state is moved half a step back
 (by ``timestep / 2`` x its acceleration, :func:`crutchenv.model.leapfrog_start`;
 a few mm/s on a gait's start): the run then follows the gait from its own
 start time, without a drift in the forward position.  ``reset(options={"state":
@@ -160,7 +161,7 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 | `check_reference_model`    | bool          | `False`      | raise if the reference was solved with another model |
 | `frame_skip`               | int           | `None`       | simulation steps per control step; default round(0.01 s / timestep): 100 Hz control |
 | `timestep`                 | float         | `None`       | simulation step (s); default the model's 1 ms |
-| `integrator`               | str           | `None`       | `"RK4"`, `"Euler"`, `"implicit"`, `"implicitfast"` or `"BDF2"` (the second-order step, a plugin); default the model's implicitfast (see the simulation paragraph; `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`, `FAST_PHYSICS` = `{"timestep": 2e-3, "integrator": "implicitfast"}`, `SECOND_ORDER_PHYSICS` = `{"timestep": 1e-3, "integrator": "BDF2"}`) |
+| `integrator`               | str           | `None`       | `"BDF2"` (the second-order step, a plugin), `"RK4"`, `"Euler"`, `"implicit"` or `"implicitfast"`; default BDF2 (see the simulation paragraph; `DEFAULT_PHYSICS` = `SECOND_ORDER_PHYSICS` = `{"timestep": 1e-3, "integrator": "BDF2"}`, `IMPLICITFAST_PHYSICS` = `{"timestep": 1e-3, "integrator": "implicitfast"}`, `ACCURATE_PHYSICS` = `{"timestep": 5e-5, "integrator": "Euler"}`, `FAST_PHYSICS` = `{"timestep": 2e-3, "integrator": "implicitfast"}`) |
 | `target_speed`             | float         | `None`       | v* (m/s); default the reference's speed, else 0.6 |
 | `forward_reward_weight`    | float         | `1`          | weight of the forward term |
 | `effort_weight`            | float         | `1`          | weight of the effort term |
@@ -181,9 +182,10 @@ default 100 Hz control; about 5 cycles of the low-SCI reference gait).
 ground), ``trunk_angle`` (rad), the reward terms, ``grf_foot`` and
 ``grf_crutch_tip`` ([Fx, Fz] ground reaction force on the body, N, from the
 contact plugin: zero with ``contact="native"`` or ``"none"``; Fz at the
-returned state; Fx, after a step, the friction the last physics step applied,
-with the implicit integrator's correction, which at a state is
-ill-conditioned: :class:`crutchenv.contacts.StepFriction`),
+returned state; Fx, after a step, the friction the last physics step applied:
+at BDF2 its mean over the step consistent with the step's velocity update, at
+implicitfast with the implicit integrator's correction; at a state the
+friction is ill-conditioned: :class:`crutchenv.contacts.StepFriction`),
 ``height_foot`` and ``height_crutch_tip`` (contact heights above the ground,
 m, negative in contact), ``activations`` (6), ``time`` (s since reset),
 ``phase`` (gait phase 0..1, None without a reference) and ``finite`` (False
@@ -192,8 +194,8 @@ when the state diverged).
 ## Version History
 * v0: initial version; the default control period 10 ms; ``timestep`` and
   ``integrator`` arguments; the default reference is ``crutchenv/data/<sci>.npz``.
-  The model's step was 0.05 ms semi-implicit Euler; it is now 1 ms
-  implicitfast with the friction integrated implicitly (same dynamics, same
+  The model's step was 0.05 ms semi-implicit Euler, then 1 ms implicitfast with
+  the friction integrated implicitly; it is now 1 ms BDF2 (same dynamics, same
   observation and action spaces).
 """
 
@@ -225,10 +227,11 @@ INTEGRATORS = {"RK4": mujoco.mjtIntegrator.mjINT_RK4,
                "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
                "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}
 # simulation settings (see the simulation paragraph of the module docstring)
-DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}   # the model's own
+DEFAULT_PHYSICS = {"timestep": 1e-3, "integrator": SECOND_ORDER}   # BDF2 in mj_step
+SECOND_ORDER_PHYSICS = DEFAULT_PHYSICS          # its name before it became the default
+IMPLICITFAST_PHYSICS = {"timestep": 1e-3, "integrator": "implicitfast"}  # the MJCF's own
 ACCURATE_PHYSICS = {"timestep": 5e-5, "integrator": "Euler"}   # explicit, ~20x slower
 FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster, coarser
-SECOND_ORDER_PHYSICS = {"timestep": 1e-3, "integrator": SECOND_ORDER}   # BDF2 in mj_step
 DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
@@ -394,7 +397,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         with the ``timestep`` and ``integrator`` arguments applied and MuJoCo's
         automatic reset on divergence disabled."""
         timestep, integrator = self._physics
-        model = _model.load_model(self.body, second_order=integrator == SECOND_ORDER)
+        second_order = None if integrator is None else integrator == SECOND_ORDER
+        model = _model.load_model(self.body, second_order=second_order)
         if timestep is not None:
             model.opt.timestep = timestep
         if integrator in INTEGRATORS:
@@ -767,5 +771,5 @@ CrutchGaitEnv.__doc__ = __doc__
 
 __all__ = ["CrutchGaitEnv", "ENV_ID", "register_envs", "load_reference",
            "default_reference_path", "SolutionError", "ACCURATE_PHYSICS", "DEFAULT_PHYSICS",
-           "FAST_PHYSICS", "SECOND_ORDER_PHYSICS", "INTEGRATORS", "SECOND_ORDER",
+           "FAST_PHYSICS", "SECOND_ORDER_PHYSICS", "IMPLICITFAST_PHYSICS", "INTEGRATORS", "SECOND_ORDER",
            "CONTROL_PERIOD"]

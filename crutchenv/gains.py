@@ -815,8 +815,14 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
 
     Args:
         reference: the gait (one cycle).
-        m: the model to linearize (default: the reference's own,
-            ``load_model(reference.body)``).
+        m: the model to linearize (default: the reference's own body at the
+            MJCF's own step, ``load_model(reference.body, second_order=False)``,
+            1 ms implicitfast, also where the environment steps with BDF2: the
+            nominal's projection needs the physics as a map from one control
+            step's state to the next, and BDF2, a two-step method, is not one;
+            from a set state its first step is Euler's.  Measured, gains on
+            the BDF2 model walk ``low`` 0.31 deg off a converged run over a
+            closed-loop cycle at the BDF2 step, those on implicitfast 0.14).
         dt: the control period (s), the environment's ``env.dt``.
         state_scale: 15 errors considered large (m, rad, m/s, rad/s, 0..1).
         control_scale: excitation change considered large (a number or 6).
@@ -840,7 +846,7 @@ def compute_gains(reference: Solution, m: mujoco.MjModel | None = None, dt: floa
         MuJoCo's version and the plugins' C sources too: :func:`_fingerprint`).
     """
     if m is None:
-        m = _model.load_model(reference.body)
+        m = _model.load_model(reference.body, second_order=False)
     settings = _settings(reference, m, dt, state_scale, control_scale, height_scale,
                          clearance, cocontraction, substeps, clearance_iterations,
                          projection_iterations)

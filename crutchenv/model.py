@@ -8,18 +8,24 @@ back from a *compiled* model; the CasADi side and the solution files use it.
 
 Units: SI (m, kg, s, N, N m) and radians unless a name says ``_deg``.
 
-Controls.  The model has ``nu = 10`` actuators: the six excitations
-(:data:`ACTUATORS`, ``ctrl[:6]``, 0..1) and, after them, four *friction helper*
-actuators (two per contact site, :func:`friction_helpers`) whose ``ctrl`` the
-contact plugin writes in every evaluation: they add no force but hand the
-friction's velocity derivative to MuJoCo's implicit integrator (see
-``crutchenv/plugins/contact.c``).  Set excitations with ``data.ctrl[:6] = u``
-(:func:`n_excitations`); whatever is written to ``ctrl[6:]`` is overwritten.
-:func:`model_parameters` leaves the helpers (and their world refsite) out.
+The step.  :func:`load_model` adds, by default, the second-order step
+(linearly implicit BDF2 inside ``mj_step``, :mod:`crutchenv.bdf2`);
+``second_order=False`` keeps the MJCF's own 1 ms implicitfast.
+
+Controls.  The six excitations are ``ctrl[:6]`` (:data:`ACTUATORS`, 0..1).  At
+the MJCF's own step the model has ``nu = 10`` actuators: after the excitations,
+four *friction helper* actuators (two per contact site, :func:`friction_helpers`)
+whose ``ctrl`` the contact plugin writes in every evaluation: they add no force
+but hand the friction's velocity derivative to MuJoCo's implicit integrator
+(see ``crutchenv/plugins/contact.c``); the BDF2 model has none.  Set excitations
+with ``data.ctrl[:6] = u`` (:func:`n_excitations`); whatever is written to
+``ctrl[6:]`` is overwritten.  :func:`model_parameters` leaves the helpers (and
+their world refsite) out, so it is the same for both.
 
 Starting a run.  A state of the continuous model (a gait's node) starts MuJoCo's
 semi-implicit stepping with its velocity moved half a step back
-(:func:`leapfrog_start`); the environment's reset and the replay do this.
+(:func:`leapfrog_start`); the environment's reset and the replay do this (BDF2
+starts at the state itself).
 """
 
 from __future__ import annotations
@@ -156,8 +162,8 @@ def load_spec(body=None, *, xml_path: str | Path | None = None, **fields) -> muj
     return spec
 
 
-def load_model(body=None, *, xml_path: str | Path | None = None, second_order: bool = False,
-               **fields) -> mujoco.MjModel:
+def load_model(body=None, *, xml_path: str | Path | None = None,
+               second_order: bool | None = None, **fields) -> mujoco.MjModel:
     """Compile the crutch-gait model.
 
     Args:
@@ -173,11 +179,14 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
             uses MuJoCo's own contacts at the foot and tip spheres (robustness
             checks), ``"none"`` no ground forces at all.
         xml_path: another MJCF file to start from (default: the packaged one).
-        second_order: step with linearly implicit BDF2 inside ``mj_step`` (the
-            ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`; the integrator
-            becomes Euler, whose result it replaces; the friction helpers,
-            which it does not use, are removed) instead of the MJCF's
-            implicitfast; its derivatives compile once per body (about 0.5 s).
+        second_order: True: step with linearly implicit BDF2 inside
+            ``mj_step`` (the ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`;
+            the integrator becomes Euler, whose result it replaces; the
+            friction helpers, which it does not use, are removed); its
+            derivatives compile once per body (about 0.5 s).  False: the
+            MJCF's own step, implicitfast at 1 ms with the friction helpers.
+            None (default): True, except with ``contact="native"``, whose
+            constraint forces the step's derivatives do not cover (False).
 
     MuJoCo's sensor and constraint stages are switched off where the model has
     nothing for them (:func:`skip_empty_stages`): the trajectory is the same
@@ -191,6 +200,8 @@ def load_model(body=None, *, xml_path: str | Path | None = None, second_order: b
         crutchenv.plugins.PluginError: the plugin library cannot be built/loaded.
     """
     spec = load_spec(body, xml_path=xml_path, **fields)
+    if second_order is None:
+        second_order = _body_of(body, fields).contact != "native"
     if second_order:
         _remove_friction_helpers(spec)
         model = spec.compile()

@@ -298,6 +298,10 @@ def _prepare_model(solution, model, contact, integrator, allow_mismatch):
     elif second_order and not has_step(model):
         raise ValueError("integrator 'BDF2' needs a model with the BDF2 step: pass "
                          "load_model(..., second_order=True) or no model")
+    elif not second_order and has_step(model):
+        raise ValueError(f"integrator {integrator!r} needs a model without the BDF2 step "
+                         f"(load_model's default): pass load_model(..., second_order=False) "
+                         f"or no model")
     diffs = check_replay_model(solution, model, contact, allow_mismatch)
     m = copy.deepcopy(model)     # the caller's model keeps its timestep and integrator
     m.opt.integrator = INTEGRATORS["Euler" if second_order else integrator]

@@ -5,7 +5,7 @@ Question: where in the swing-through cycle is the stabilized gait most and least
 robust, and how much more robust is the environment's brisk low-SCI gait than the
 effort optimum?  Method: two shipped gaits at 0.5 m/s, planted contacts, each
 walked by the periodic LQR controller of ``crutchenv.controller`` in
-``CrutchGait-v0`` at the default physics (1 ms implicitfast): ``low``, the effort
+``CrutchGait-v0`` at the default physics (1 ms BDF2): ``low``, the effort
 optimum (a 2.5 s cycle), and ``low_brisk``, the optimum under a 1.2 s cadence
 bound with 2 cm of swing clearance (twice the effort).  One unperturbed cycle,
 then a push of the given impulse (N s, forward +, backward -, over 0.1 s on the

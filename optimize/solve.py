@@ -244,12 +244,13 @@ class Optimizer:
 
     # ---------------------------------------------------------------- problem
     def problem(self, options: SolveOptions, model=None) -> GaitProblem:
-        """The problem of `options` (on `model`, default ``load_model(options.body)``),
+        """The problem of `options` (on `model`, default ``load_model(options.body,
+        second_order=False)``: the CasADi model reads the parameters, not the step),
         built unless the last one has the same structure: every model parameter
         but the actuators' strength factors (which are NLP parameters; which of
         them are 0 is structure), the phases, mesh, method, cost exponent and the
         optional constraints."""
-        model = model if model is not None else load_model(options.body)
+        model = model if model is not None else load_model(options.body, second_order=False)
         key = (repr(_structure(model_parameters(model))),
                tuple(actuator_strengths(model) == 0.0), options.phases, options.nodes,
                options.method, options.p, options.max_slip, options.max_slide,
@@ -304,7 +305,7 @@ class Optimizer:
         the cold key-pose guess (multistart).
         """
         t_start = time.perf_counter()
-        model = model if model is not None else load_model(options.body)
+        model = model if model is not None else load_model(options.body, second_order=False)
         problem = self.problem(options, model)
         strength = actuator_strengths(model)
         lbw, ubw = problem.variable_bounds()

@@ -409,7 +409,7 @@ def validate(solution: Solution, model=None, cycles: int = 5, dt: float = 1e-4,
         raise ValueError(f"contact must be 'plugin' or 'native', got {contact!r}")
     tol = _tolerances(tolerances, local, integrate)
     wall0 = time.perf_counter()
-    model = model if model is not None else load_model(solution.body)
+    model = model if model is not None else load_model(solution.body, second_order=False)
     rep = replay(solution, model, cycles=cycles, dt=dt, allow_mismatch=allow_mismatch,
                  fall=fall)
     functions = model_functions(model)
@@ -793,7 +793,7 @@ def refine(solution: Solution, nodes=(50, 100, 200),
                    "status": sol.status, "iterations": sol.iterations, "solve_s": solve_s,
                    "objective": sol.objective, "cycle_time_s": sol.cycle_time,
                    "crutch_stance_fraction": sol.crutch_stance_fraction}
-            model = load_model(sol.body)
+            model = load_model(sol.body, second_order=False)
             rep = replay(sol, model, cycles=1, dt=dt)
             nodes_ok, samples = rep.nodes_reached(0)
             dev = _deviation(rep.x[samples], sol.x[nodes_ok])

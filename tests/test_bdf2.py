@@ -76,9 +76,11 @@ def test_the_model_steps_under_euler_with_the_plugin(model, gait):
     assert has_step(model)
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert model.opt.timestep == 1e-3
-    assert not has_step(load_model())
+    assert has_step(load_model()) and not has_step(load_model(second_order=False))
+    assert not has_step(load_model(contact="native"))
     assert friction_helpers(model) == () and model.nu == n_excitations(model) == 6
-    assert model_parameters(model) == model_parameters(load_model(gait.body))
+    assert model_parameters(model) == model_parameters(load_model(gait.body,
+                                                                  second_order=False))
 
 
 @pytest.mark.parametrize("name", ["low", "high"])
@@ -94,7 +96,7 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
     comes to rest 22 ms in: the friction's secant iteration)."""
     gait = Solution.load(references.reference_path(name))
     model = load_model(gait.body, second_order=True)
-    plain = load_model(gait.body)
+    plain = load_model(gait.body, second_order=False)
     derivatives = proto.ResidualDerivatives(plain)
     d = mujoco.MjData(model)
     set_state(d, gait.x[0])
@@ -164,7 +166,7 @@ def test_the_friction_record_is_the_mean_bdf2_applied(model, gait):
 def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, proto):
     """A push (``qvel`` written between steps) is not the state the last step
     left: the next step starts afresh (its first-step form), as after a reset."""
-    plain = load_model(gait.body)
+    plain = load_model(gait.body, second_order=False)
     d = mujoco.MjData(model)
     set_state(d, gait.x[0])
     d.ctrl[:] = full_controls(model, gait.u[0])
@@ -199,7 +201,7 @@ def test_rollout_takes_the_same_step(model, gait):
         mujoco.mj_step(model, d)
     qpos = slice(1, 1 + model.nq)            # after the time in the full state
     np.testing.assert_array_equal(rolled[-1, qpos], d.qpos)
-    plain = load_model(gait.body)
+    plain = load_model(gait.body, second_order=False)
     plain.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     d_plain, state_plain = start(plain)
     rolled_plain = rollout.rollout(plain, d_plain, state_plain[None],
@@ -286,7 +288,10 @@ def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False, cycles=1)
     assert rep.integrator == "BDF2" and len(rep.t) > 100
     with pytest.raises(ValueError, match="second_order=True"):
-        replay(gait, dt=1e-3, integrator="BDF2", model=load_model(gait.body))
+        replay(gait, dt=1e-3, integrator="BDF2", model=load_model(gait.body,
+                                                                 second_order=False))
+    with pytest.raises(ValueError, match="second_order=False"):
+        replay(gait, dt=1e-4, integrator="RK4", model=load_model(gait.body))
 
 
 @pytest.mark.parametrize("name", ["low", "high", "low_fast"])

@@ -1,6 +1,6 @@
 """Closed-loop validation: every shipped gait walked under its tracking
 controller (crutchenv.controller.GaitController) in MuJoCo at the default
-physics (1 ms implicitfast), through ``crutchgait validate --closed-loop`` and
+physics (1 ms BDF2), through ``crutchgait validate --closed-loop`` and
 :func:`crutchenv.closed_loop.closed_loop`.  Real plugins, no mocks.
 
 The shipped gaits are whatever ``crutchenv/data/*.npz`` holds: nothing here
@@ -48,7 +48,7 @@ def test_every_shipped_gait_walks_a_few_cycles(path):
     assert 0 <= r["feedback_share"] < 2.0
     assert r["last_cycle_progress_m"] > 0.5 * Solution.load(path).stride_length
     assert [c["cycle"] for c in r["closed_loop_per_cycle"]] == list(range(1, cycles + 1))
-    assert r["physics"] == {"timestep": 1e-3, "integrator": "implicitfast"}
+    assert r["physics"] == {"timestep": 1e-3, "integrator": "BDF2"}
     # the re-timed clock stays within the controller's limit (0.15 s), and over
     # these few cycles the walk stays near the gait's orbit (at that clock)
     offset = r["closed_loop_clock_offset_s"]
@@ -165,6 +165,7 @@ def test_validate_closed_loop_bad_input(first_gait):
     assert cli.main(["validate", str(first_gait), "--gain-scale", "0.5"]) == 2  # no --closed-loop
     assert cli.main(["validate", str(first_gait), "--no-retime"]) == 2          # no --closed-loop
     assert cli.main(["validate", str(first_gait), "--second-order"]) == 2       # no --closed-loop
+    assert cli.main(["validate", str(first_gait), "--implicitfast"]) == 2       # no --closed-loop
 
 
 def _validate_two_cycles(gait, tmp_path, capsys, *flags) -> tuple[dict, str]:
@@ -178,13 +179,14 @@ def _validate_two_cycles(gait, tmp_path, capsys, *flags) -> tuple[dict, str]:
     return json.loads(out.read_text()), printed
 
 
-def test_validate_closed_loop_at_the_second_order_step(first_gait, tmp_path, capsys):
-    """--second-order: the closed-loop walk at SECOND_ORDER_PHYSICS (1 ms BDF2,
-    README "Physics step"); the report and its text name the step."""
-    doc, printed = _validate_two_cycles(first_gait, tmp_path, capsys, "--second-order")
+def test_validate_closed_loop_at_the_implicitfast_step(first_gait, tmp_path, capsys):
+    """--implicitfast: the closed-loop walk at IMPLICITFAST_PHYSICS (the MJCF's
+    own 1 ms step, the default before BDF2; README "Physics step"); the report
+    and its text name the step."""
+    doc, printed = _validate_two_cycles(first_gait, tmp_path, capsys, "--implicitfast")
     assert doc["closed_loop_cycles"] == 2 and doc["closed_loop"]["passed"]
-    assert doc["closed_loop"]["physics"]["integrator"] == "BDF2"
-    assert "1 ms BDF2" in printed
+    assert doc["closed_loop"]["physics"]["integrator"] == "implicitfast"
+    assert "1 ms implicitfast" in printed
 
 
 def test_validate_closed_loop_without_retiming(first_gait, tmp_path, capsys):
@@ -196,7 +198,7 @@ def test_validate_closed_loop_without_retiming(first_gait, tmp_path, capsys):
     assert doc["closed_loop"]["closed_loop_clock_offset_s"] == {"final": 0.0, "min": 0.0,
                                                                 "max": 0.0}
     assert printed.strip().splitlines()[-1].endswith("walks 2 of 2 cycles (re-timing off)")
-    assert "re-timing off, 1 ms implicitfast" in printed
+    assert "re-timing off, 1 ms BDF2" in printed
 
 
 # ----------------------------------------------------------------------------- battery

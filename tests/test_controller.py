@@ -131,7 +131,7 @@ def test_the_nominal_is_a_periodic_trajectory_of_the_physics(reference):
     the next knot (the last on the first), to far less than the reference's own
     joins, while the knots stay within millimetres of the reference."""
     gains = compute_gains(reference)
-    m = load_model(reference.body)
+    m = load_model(reference.body, second_order=False)      # compute_gains' default model
     d = mujoco.MjData(m)
     scale = np.asarray(gains.info["state_scale"])
     n = len(gains.t)
@@ -288,9 +288,11 @@ def test_battery_step_and_weakness_trials(reference, controller):
     """The battery's ground steps and hip weakness, run as the battery runs them
     (default physics, 1 + 1 + 5 cycles; ~4 s in all).  Measured on the
     environment's low-SCI gait, ``low_brisk`` (0.5 m/s, 1.2 s cycle, 2 cm swing
-    clearance; README): both steps down (2, 5 cm) and hip strengths 0.75 and 0.5
-    are walked through; both steps up fall (at 3.4 and 3.0 cycles), after the
-    feet first meet the edge; hip strength 0.25 falls (3.7 cycles).  (The
+    clearance; README): the 2 cm step down and hip strengths 0.75 and 0.5 are
+    walked through; both steps up fall (at 3.37 and 3.03 cycles), and the 5 cm
+    step down (2.98 cycles), after the feet first meet the edge; hip strength
+    0.25 falls (3.49 cycles).  (At the implicitfast step the 5 cm step down was
+    walked, and hip strength 0.25 fell at 3.68 cycles.)  (The
     effort optimum ``low``, whose swinging foot clears the ground by
     millimetres, fell on every step at 1.64-1.68 cycles and walked only hip
     strength 0.75.)"""
@@ -310,7 +312,7 @@ def test_battery_step_and_weakness_trials(reference, controller):
     steps = {r["step_height_m"]: r for r in res.values() if r["kind"] == "step"}
     assert set(steps) == set(BATTERY_STEPS)
     assert not steps[0.02]["survived"] and not steps[0.05]["survived"]
-    assert steps[-0.02]["survived"] and steps[-0.05]["survived"]
+    assert steps[-0.02]["survived"] and not steps[-0.05]["survived"]
     # the edge is half a stride ahead of the crutch strike that starts cycle
     # SETTLE_CYCLES, so the feet first meet it at that cycle's foot strike; no
     # fall before (measured 1.97, 2.42, 3.97 cycles; with the edge one stride
@@ -366,21 +368,22 @@ def test_perturb_command_without_retiming(tmp_path, capsys):
     assert ctrls["g"].retime is False and _controllers({"g": sol}, None, True)[0]["g"].retime
 
 
-def test_perturb_command_with_the_second_order_step(tmp_path, capsys):
-    """--second-order: the battery at SECOND_ORDER_PHYSICS (1 ms BDF2), said on
-    stderr and in the JSON; the environment's low-SCI gait walks its baseline.
-    With --fast-physics as well it is refused (exit 2, the two named)."""
+def test_perturb_command_with_the_implicitfast_step(tmp_path, capsys):
+    """--implicitfast: the battery at IMPLICITFAST_PHYSICS (the MJCF's own 1 ms
+    step, the default before BDF2), said on stderr and in the JSON; the
+    environment's low-SCI gait walks its baseline.  With --fast-physics as
+    well it is refused (exit 2, the two named)."""
     out = tmp_path / "perturb.json"
     code = cli.main(["perturb", str(default_reference_path("low")), "--quick", "--workers", "1",
-                     "--second-order", "--json", str(out)])
+                     "--implicitfast", "--json", str(out)])
     assert code == 0
     doc = json.loads(out.read_text())
-    assert doc["physics"] == {"timestep": 1e-3, "integrator": "BDF2"}
+    assert doc["physics"] == {"timestep": 1e-3, "integrator": "implicitfast"}
     trials = doc["solutions"][default_reference_path("low").stem]["trials"]
     assert {t["name"]: t for t in trials}["baseline"]["survived"]
-    assert "1 ms BDF2 physics" in capsys.readouterr().err
+    assert "1 ms implicitfast physics" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
-        cli.main(["perturb", str(default_reference_path("low")), "--second-order",
+        cli.main(["perturb", str(default_reference_path("low")), "--implicitfast",
                   "--fast-physics"])
     assert exit_info.value.code == 2
     assert "not allowed with argument" in capsys.readouterr().err

@@ -16,7 +16,9 @@ from gymnasium.utils.env_checker import check_env
 
 import crutchenv
 from crutchenv.body import Body
-from crutchenv.env import (ACCURATE_PHYSICS, ENV_ID, FAST_PHYSICS, INTEGRATORS, CrutchGaitEnv,
+from crutchenv.bdf2 import has_step
+from crutchenv.env import (ACCURATE_PHYSICS, DEFAULT_PHYSICS, ENV_ID, FAST_PHYSICS,
+                           IMPLICITFAST_PHYSICS, INTEGRATORS, CrutchGaitEnv,
                            default_reference_path, register_envs)
 from crutchenv.perturb import (ActionDelay, ObservationNoise, Push, RandomPushes,
                                ground_height, ground_profile, ground_slope, ground_step)
@@ -146,13 +148,14 @@ def test_default_reference_high_falls_back_to_stand_while_missing(tmp_path, monk
 
 
 def test_physics_arguments_and_default_control_rate():
-    """The default is DEFAULT_PHYSICS (1 ms implicitfast); ACCURATE_PHYSICS,
-    FAST_PHYSICS and a finer step take effect and keep the 100 Hz control rate.
-    From the keyframe (no noise), 0.4 s at constant excitation: the default is
-    within 0.5 mm / 0.0016 rad of ACCURATE_PHYSICS (0.05 ms Euler), FAST_PHYSICS
-    (2 ms) within 0.53 mm / 0.0017 rad of the default, a 0.5 ms step within
-    0.26 mm / 0.0008 rad (measured; bounded at about twice that), and each
-    differs by at least 1e-5 (it really runs another step or integrator)."""
+    """The default is DEFAULT_PHYSICS (1 ms BDF2); ACCURATE_PHYSICS,
+    IMPLICITFAST_PHYSICS, FAST_PHYSICS and a finer step take effect and keep
+    the 100 Hz control rate.  From the keyframe (no noise), 0.4 s at constant
+    excitation, each within about twice what it measured from the default:
+    ACCURATE_PHYSICS (0.05 ms Euler) 0.03 mm / 0.00011 rad, a 0.5 ms BDF2 step
+    0.005 mm / 0.000014 rad, IMPLICITFAST_PHYSICS 0.61 mm / 0.0019 rad and
+    FAST_PHYSICS (2 ms implicitfast) 1.22 mm / 0.0038 rad; each differs by at
+    least 5e-6 (it really runs another step or integrator)."""
     def run(**kw):
         env = CrutchGaitEnv(reference="stand", reset_noise_scale=0.0, **kw)
         env.reset(seed=0)
@@ -166,8 +169,13 @@ def test_physics_arguments_and_default_control_rate():
 
     default, q_default = run()
     assert default.model.opt.timestep == 1e-3 and default.frame_skip == 10
-    assert default.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert default.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert has_step(default.model) and DEFAULT_PHYSICS == {"timestep": 1e-3,
+                                                           "integrator": "BDF2"}
     assert default.dt == pytest.approx(0.01)
+    implicit, q_implicit = run(**IMPLICITFAST_PHYSICS)
+    assert implicit.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert not has_step(implicit.model) and implicit.frame_skip == 10
     fine, q_fine = run(**ACCURATE_PHYSICS)
     assert fine.model.opt.timestep == ACCURATE_PHYSICS["timestep"] == 5e-5
     assert fine.model.opt.integrator == INTEGRATORS[ACCURATE_PHYSICS["integrator"]] \
@@ -180,10 +188,10 @@ def test_physics_arguments_and_default_control_rate():
     assert fast.model.opt.timestep == 2e-3 and fast.frame_skip == 5
     assert fast.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     assert fast.dt == pytest.approx(0.01)
-    for q, (mm, rad) in ((q_fine, (1e-3, 3e-3)), (q_fast, (1e-3, 3.5e-3)),
-                         (q_half, (0.5e-3, 1.6e-3))):
+    for q, (mm, rad) in ((q_fine, (0.06e-3, 2.2e-4)), (q_half, (0.01e-3, 3e-5)),
+                         (q_implicit, (1.2e-3, 3.8e-3)), (q_fast, (2.4e-3, 7.5e-3))):
         d = np.abs(q - q_default).max(axis=0)
-        assert d[:2].max() < mm and d[2:].max() < rad and d.max() > 1e-5, d
+        assert d[:2].max() < mm and d[2:].max() < rad and d.max() > 5e-6, d
     assert CrutchGaitEnv(reference="stand", timestep=0.001, frame_skip=4).dt == \
         pytest.approx(0.004)
     clone = pickle.loads(pickle.dumps(fast))
@@ -330,10 +338,11 @@ def _half_step_shift(env, x) -> np.ndarray:
 
 
 def test_start_velocity_is_half_a_step_back(reference):
-    """A gait start moves the velocity half a step back for MuJoCo's
-    leapfrog stepping (crutchenv.model.leapfrog_start), by the step's own
-    velocity change; qpos and act stay the gait's."""
-    env = CrutchGaitEnv(reference=reference, reset_noise_scale=0.0)
+    """At MuJoCo's own step (implicitfast) a gait start moves the velocity half
+    a step back for its leapfrog stepping (crutchenv.model.leapfrog_start), by
+    the step's own velocity change; qpos and act stay the gait's.  (The
+    default BDF2 step starts at the gait's state itself: tests/test_bdf2.py.)"""
+    env = CrutchGaitEnv(reference=reference, reset_noise_scale=0.0, **IMPLICITFAST_PHYSICS)
     x0 = reference.x[0]
     shift = _half_step_shift(env, x0)
     assert np.abs(shift).max() > 1e-6        # this start has an acceleration

@@ -79,11 +79,14 @@ def test_compiled_parameters_equal_model_md_tables(model):
     assert jp == {"joints": ["hip", "shoulder"], "k1": [1, 1], "b": [1, 1],
                   "k2": [10000, 10000], "qmin_deg": [-30, -60], "qmax_deg": [160, 120]}
     assert model.opt.timestep == 1e-3
-    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER      # BDF2's base
+    mjcf = crutchenv.load_model(second_order=False)      # the MJCF's own step
+    assert mjcf.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert crutchenv.model_parameters(mjcf) == p
     n = crutchenv.model.n_excitations(model)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(n)]
     assert tuple(names) == ACTUATORS and tuple(p["actuators"]) == ACTUATORS
-    assert crutchenv.model.friction_helpers(model) == tuple(range(n, model.nu))
+    assert crutchenv.model.friction_helpers(mjcf) == tuple(range(n, mjcf.nu))
     assert [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
             for j in range(model.njnt)] == list(JOINTS)
     assert list(model.actuator_ctrlrange[:n].ravel()) == [0, 1] * 6 and model.na == 6
@@ -303,7 +306,7 @@ def test_free_fall_without_contact_gains_exactly_g(rng):
     """contact='none': from the stand pose with some joint motion, the centre of
     mass accelerates at exactly -g (velocity -g T, height -g T^2 / 2); with zero
     controls the activations stay 0."""
-    m = crutchenv.load_model(contact="none")
+    m = crutchenv.load_model(contact="none", second_order=False)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4   # exact for constant acceleration
     m.opt.timestep = 1e-3
     d = mujoco.MjData(m)

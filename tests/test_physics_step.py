@@ -1,5 +1,8 @@
-"""The physics step: the contact plugin's friction helpers and the default
-implicitfast step at 1 ms (crutchenv/plugins/contact.c, mjcf/crutch_gait.xml).
+"""The physics step: the contact plugin's friction helpers and the MJCF's own
+implicitfast step at 1 ms (crutchenv/plugins/contact.c, mjcf/crutch_gait.xml;
+``load_model(..., second_order=False)``, ``IMPLICITFAST_PHYSICS``, the default
+before BDF2), and the default BDF2 step's open-loop faithfulness
+(``tests/test_bdf2.py`` has the rest of BDF2).
 
 Real MuJoCo with the compiled plugins.  The faithfulness checks are CI-sized
 versions of ``benchmarks/bench_physics_step.py`` (README "Physics step"): the
@@ -20,7 +23,7 @@ import crutchenv
 from crutchenv import load_model, references
 from crutchenv.contacts import StepFriction, contact_outputs, step_friction
 from crutchenv.state import set_state
-from crutchenv.env import CrutchGaitEnv
+from crutchenv.env import IMPLICITFAST_PHYSICS, CrutchGaitEnv
 from crutchenv.model import friction_helpers, full_controls, n_excitations
 from crutchenv.replay import replay, replay_errors
 from crutchenv.solution import Solution
@@ -31,7 +34,7 @@ SCALE = np.array([1e3, 1e3, *[180.0 / np.pi] * 3])     # m -> mm, rad -> deg
 
 @pytest.fixture(scope="module")
 def model():
-    return crutchenv.load_model()
+    return crutchenv.load_model(second_order=False)
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +147,7 @@ def test_forces_and_qacc_equal_the_model_without_helpers(gait, integrator):
     """Same qacc and act_dot as the explicit-friction model at every gait node
     (the ODE of the CasADi side); with Euler and RK4 the helpers' forces are
     exactly 0, so those steps are bit for bit the same."""
-    m1 = crutchenv.load_model()
+    m1 = crutchenv.load_model(second_order=False)
     m0 = _without_helpers()
     ints = {"Euler": mujoco.mjtIntegrator.mjINT_EULER,
             "RK4": mujoco.mjtIntegrator.mjINT_RK4,
@@ -169,7 +172,7 @@ def test_forces_and_qacc_equal_the_model_without_helpers(gait, integrator):
 
 @pytest.mark.parametrize("contact", ["native", "none"])
 def test_other_contact_modes_step(contact):
-    m = crutchenv.load_model(contact=contact)
+    m = crutchenv.load_model(contact=contact, second_order=False)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     d.ctrl[:6] = 0.2
@@ -180,7 +183,7 @@ def test_other_contact_modes_step(contact):
 # ----------------------------------------------------------------------------- environment
 
 def test_env_acts_on_the_excitations_only():
-    env = CrutchGaitEnv(reference="stand")
+    env = CrutchGaitEnv(reference="stand", **IMPLICITFAST_PHYSICS)
     assert env.action_space.shape == (6,) and env.frame_skip == 10
     env.reset(seed=0)
     env.data.ctrl[6:] = 123.0                       # a user's ctrl is overwritten
@@ -197,7 +200,7 @@ def test_step_friction_is_what_each_step_applied(gait):
     the step's start state; at the default implicit step it differs from the
     friction re-evaluated at the step's end state (the spurious slope * dt *
     (dJ/dt) qvel term), and mj_forward leaves it alone."""
-    m = crutchenv.load_model(gait.body)
+    m = crutchenv.load_model(gait.body, second_order=False)
     for integrator in ("implicitfast", "Euler"):
         m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
         d = mujoco.MjData(m)
@@ -229,7 +232,7 @@ def test_step_friction_is_what_each_step_applied(gait):
 def test_env_reports_the_friction_its_last_step_applied():
     """The environment's info: Fx of each contact as its last physics step
     applied it (rebuilt here from the substeps), Fz at the returned state."""
-    env = CrutchGaitEnv(reset_noise_scale=0.0)
+    env = CrutchGaitEnv(reset_noise_scale=0.0, **IMPLICITFAST_PHYSICS)
     env.reset(seed=0)
     m, d = env.model, env.data
     for _ in range(3):
@@ -249,18 +252,21 @@ def test_env_reports_the_friction_its_last_step_applied():
 # ----------------------------------------------------------------------------- faithfulness
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_default_step_is_faithful_open_loop(name):
-    """0.3 s open loop from the crutch strike at the default step (1 ms
-    implicitfast) vs 0.01 ms Euler: within 3 mm, 0.2 deg, and the ground forces
-    each step applied within 2% of the peak force of the reference's mean over
-    that step (friction 2.5% for the high-SCI gaits: where the crutch tip,
-    sliding since its strike, sticks, the 1 ms step keeps it sliding a few
-    steps longer; README "Physics step")."""
+def test_both_steps_are_faithful_open_loop(name):
+    """0.3 s open loop from the crutch strike vs 0.01 ms Euler: the default step
+    (1 ms BDF2) within 3 mm, 0.2 deg, and the ground forces each step applied
+    within 2% of the peak force of the reference's mean over that step; the
+    implicitfast step too, but for the high-SCI gaits' friction, 2.5% (where
+    the crutch tip, sliding since its strike, sticks, the 1 ms step keeps it
+    sliding a few steps longer; README "Physics step")."""
     sol = Solution.load(references.reference_path(name))
     window = 0.3
     ref = replay(sol, dt=1e-5, integrator="Euler", stop_on_fall=False)
+    bdf2 = replay(sol, dt=1e-3, integrator="BDF2", stop_on_fall=False)
+    mm, deg, fx, fy = replay_errors(bdf2, ref, load_model(sol.body), window)
+    assert mm < 3.0 and deg < 0.2 and fx < 0.02 and fy < 0.02
     rep = replay(sol, dt=1e-3, integrator="implicitfast", stop_on_fall=False)
-    mm, deg, fx, fy = replay_errors(rep, ref, load_model(sol.body), window)
+    mm, deg, fx, fy = replay_errors(rep, ref, load_model(sol.body, second_order=False), window)
     assert mm < 3.0 and deg < 0.2
     assert fy < 0.02 and fx < (0.025 if sol.body.sci == "high" else 0.02)
 
@@ -268,14 +274,14 @@ def test_default_step_is_faithful_open_loop(name):
 def _closed_loop_deviation(gait: Solution, physics: dict | None = None,
                            env_class=CrutchGaitEnv) -> tuple[float, float]:
     """Largest difference (mm of root_x/root_z, deg of the angles) over one
-    cycle under the gait's controller between the default step (or ``physics``
-    in ``env_class``) and 0.01 ms Euler, compared at the control steps; fails if
-    either run falls."""
+    cycle under the gait's controller between the implicitfast step (or
+    ``physics`` in ``env_class``) and 0.01 ms Euler, compared at the control
+    steps; fails if either run falls."""
     from crutchenv.controller import GaitController
     ctrl = GaitController(gait, dt=0.01)
     runs = []
     converged = ({"timestep": 1e-5, "integrator": "Euler"}, CrutchGaitEnv)
-    for settings, make_env in (converged, (physics or {}, env_class)):
+    for settings, make_env in (converged, (physics or IMPLICITFAST_PHYSICS, env_class)):
         env = make_env(gait.body, reference=gait, reset_noise_scale=0.0, **settings)
         env.reset(seed=0)
         ctrl.reset()
@@ -289,9 +295,9 @@ def _closed_loop_deviation(gait: Solution, physics: dict | None = None,
     return float(dq[:, :2].max()), float(dq[:, 2:].max())
 
 
-def test_default_step_walks_a_closed_loop_cycle(gait):
-    """The controller walks a whole cycle of the shipped low gait at the default
-    step as at the converged one (1 ms: 3.6 mm / 1.42 deg apart after the 2.5 s
+def test_implicitfast_step_walks_a_closed_loop_cycle(gait):
+    """The controller walks a whole cycle of the shipped low gait at the
+    implicitfast step as at the converged one (1 ms: 3.6 mm / 1.42 deg apart after the 2.5 s
     cycle of the planted 0.5 m/s gait; 5.5 mm / 1.48 deg before the gait's start
     velocity was moved half a step back, 13.0 mm / 1.84 deg with the former
     whole-knot clock): a regression bound, not the issue's 3 mm / 0.2 deg, which
@@ -301,10 +307,10 @@ def test_default_step_walks_a_closed_loop_cycle(gait):
 
 
 @pytest.mark.parametrize("name", ["low_fast", "low_brisk"])
-def test_default_step_meets_the_closed_loop_bound(name):
+def test_implicitfast_step_meets_the_closed_loop_bound(name):
     """On the 1.0 m/s low-SCI gait and on the environment's low-SCI gait
     (``low_brisk``, 0.5 m/s in 1.2 s cycles) a whole closed-loop cycle at the
-    default step stays within the issue's 3 mm / 0.2 deg of the converged run
+    implicitfast step stays within the issue's 3 mm / 0.2 deg of the converged run
     (measured 0.71 mm / 0.10 deg and 0.59 mm / 0.15 deg; ``low_fast`` 3.7 mm /
     0.84 deg before the start velocity was moved half a step back).  Positions
     only: their ground forces differ by 2.3-4.1% (friction, against the
@@ -377,7 +383,7 @@ def test_replay_starts_half_a_step_back_except_with_rk4(gait):
     shift = rep.qvel[0] - x0[5:10]
     assert np.abs(shift).max() > 1e-6
     step = rep.t[1] - rep.t[0]
-    m = load_model(gait.body)
+    m = load_model(gait.body, second_order=False)
     m.opt.integrator, m.opt.timestep = mujoco.mjtIntegrator.mjINT_IMPLICITFAST, step
     d = mujoco.MjData(m)
     set_state(d, x0)

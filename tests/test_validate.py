@@ -74,7 +74,7 @@ def test_mujoco_replay_matches_casadi_integration(report):
 
 
 def test_replay_starts_from_the_full_state(gait):
-    model = load_model()
+    model = load_model(second_order=False)
     timestep = model.opt.timestep
     rep = replay(gait, model, dt=2e-4)
     assert model.opt.timestep == timestep            # the caller's model is untouched
@@ -146,7 +146,7 @@ def test_replay_error_shrinks_with_the_mesh(gait, optimizer):
 # ----------------------------------------------------------------------------- model mismatch
 
 def test_replay_on_another_model_is_refused(gait):
-    heavy = load_model(mass=80)
+    heavy = load_model(mass=80, second_order=False)
     with pytest.raises(SolutionError, match="mass"):
         replay(gait, heavy)
     with pytest.raises(SolutionError, match="different model"):

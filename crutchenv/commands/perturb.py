@@ -24,11 +24,11 @@ per phase (pushes of that phase survived, of 2 x the number of impulses);
 --json writes all of it (``summary.per_phase``).  Progress goes to stderr.  The trials run in parallel, one process
 per core by default (--workers 1: serially).
 
-The simulation is the environment's default (implicitfast at 1 ms, the
-friction implicit, crutchenv.env.DEFAULT_PHYSICS); --fast-physics uses 2 ms
-implicitfast (FAST_PHYSICS), coarser, --second-order 1 ms BDF2 inside mj_step
-(SECOND_ORDER_PHYSICS) (see the simulation paragraph of crutchenv/env.py and the
-README's "Physics step").  The full battery of one low-SCI solution is 48
+The simulation is the environment's default (1 ms BDF2 inside mj_step,
+crutchenv.env.DEFAULT_PHYSICS); --implicitfast uses the MJCF's own 1 ms
+implicitfast step (IMPLICITFAST_PHYSICS, the default before BDF2),
+--fast-physics 2 ms implicitfast (FAST_PHYSICS), coarser (see the simulation
+paragraph of crutchenv/env.py and the README's "Physics step").  The full battery of one low-SCI solution is 48
 trials, about 1 s of CPU each (50 s serially on one core).
 
 Examples:
@@ -65,11 +65,13 @@ def add_arguments(parser) -> None:
     physics = parser.add_mutually_exclusive_group()
     physics.add_argument("--fast-physics", action="store_true",
                          help="simulate with 2 ms implicitfast (crutchenv.env.FAST_PHYSICS: "
-                              "faster, coarser) instead of the default 1 ms implicitfast")
+                              "faster, coarser) instead of the default 1 ms BDF2")
+    physics.add_argument("--implicitfast", action="store_true",
+                         help="simulate with the MJCF's own 1 ms implicitfast step "
+                              "(crutchenv.env.IMPLICITFAST_PHYSICS, the default before BDF2)")
     physics.add_argument("--second-order", action="store_true",
-                         help="simulate with 1 ms BDF2 inside mj_step "
-                              "(crutchenv.env.SECOND_ORDER_PHYSICS: closer to a converged "
-                              "simulation, 5-10%% slower) instead of 1 ms implicitfast")
+                         help="1 ms BDF2 inside mj_step: the default (kept for scripts "
+                              "that name it)")
     parser.add_argument("--no-retime", action="store_true",
                         help="the controller without its re-timing clock (the reference at "
                              "the environment's clock; README 'Gaits beyond the shipped ones')")
@@ -169,7 +171,7 @@ def run(args) -> int:
     from crutchenv import battery as pt
     from crutchenv.atomic import write_json
     from crutchenv.battery import run_battery
-    from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS, SECOND_ORDER_PHYSICS
+    from crutchenv.env import DEFAULT_PHYSICS, FAST_PHYSICS, IMPLICITFAST_PHYSICS
     from crutchenv.solution import Solution
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
@@ -180,9 +182,9 @@ def run(args) -> int:
         raise ValueError(f"--cycles must be >= 1, got {cycles}")
     impulses = _impulses(args.impulses) or pt.BATTERY_IMPULSES
     physics = dict(FAST_PHYSICS if args.fast_physics else
-                   SECOND_ORDER_PHYSICS if args.second_order else DEFAULT_PHYSICS)
+                   IMPLICITFAST_PHYSICS if args.implicitfast else DEFAULT_PHYSICS)
     physics_label = ("2 ms implicitfast" if args.fast_physics else
-                     "1 ms BDF2" if args.second_order else "default 1 ms implicitfast")
+                     "1 ms implicitfast" if args.implicitfast else "default 1 ms BDF2")
     paths = _solution_paths(args.solutions)
     labels = _labels(paths)
     solutions = {label: Solution.load(path) for label, path in zip(labels, paths)}

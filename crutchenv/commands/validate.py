@@ -13,13 +13,14 @@ open-loop unstable, so the drift is only checked when you give --tol-mm or
 
 --closed-loop also walks the gait under its tracking controller
 (crutchenv.controller.GaitController, a periodic LQR) for --cycles cycles in
-MuJoCo at the environment's default physics (1 ms implicitfast) and reports the
+MuJoCo at the environment's default physics (1 ms BDF2) and reports the
 cycles walked before a fall, the RMS/max deviation from the periodic reference
 (root_x against the stride-shifted reference) and the feedback share (RMS of
 the feedback part of the excitations over the feedforward part's).
 --gain-scale scales the feedback gains (0: feedforward only, which falls);
---no-retime walks it without the controller's re-timing clock; --second-order
-walks it at the BDF2 step (crutchenv.env.SECOND_ORDER_PHYSICS).
+--no-retime walks it without the controller's re-timing clock; --implicitfast
+walks it at the MJCF's own 1 ms implicitfast step (crutchenv.env.IMPLICITFAST_PHYSICS,
+the default before BDF2).
 The last line says which check the gait passed: the open-loop consistency
 checks, the closed-loop walk, or both; lines before it starting 'advice:' say
 what to try where a check failed.
@@ -82,10 +83,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--gain-scale", type=float, default=1.0, metavar="G",
                         help="factor on the controller's feedback gains with --closed-loop "
                              "(default 1; 0 = feedforward only)")
-    parser.add_argument("--second-order", action="store_true",
-                        help="with --closed-loop: walk at the BDF2 step "
-                             "(crutchenv.env.SECOND_ORDER_PHYSICS, closer to a converged "
-                             "simulation) instead of the default 1 ms implicitfast")
+    step = parser.add_mutually_exclusive_group()
+    step.add_argument("--implicitfast", action="store_true",
+                      help="with --closed-loop: walk at the MJCF's own 1 ms implicitfast step "
+                           "(crutchenv.env.IMPLICITFAST_PHYSICS, the default before BDF2) "
+                           "instead of the default 1 ms BDF2")
+    step.add_argument("--second-order", action="store_true",
+                      help="with --closed-loop: 1 ms BDF2, the default (kept for scripts "
+                           "that name it)")
     parser.add_argument("--no-retime", action="store_true",
                         help="with --closed-loop: the controller without its re-timing clock "
                              "(the reference at the environment's clock; README 'Gaits "
@@ -126,7 +131,7 @@ def _jsonable(obj):
 def run(args) -> int:
     import json
 
-    from crutchenv.env import SECOND_ORDER_PHYSICS
+    from crutchenv.env import IMPLICITFAST_PHYSICS
     from crutchenv.solution import Solution
     from optimize.validate import format_refine, format_report, refine, validate
 
@@ -145,14 +150,16 @@ def run(args) -> int:
         raise ValueError("--gain-scale applies to the closed-loop walk: add --closed-loop")
     if args.no_retime and not args.closed_loop:
         raise ValueError("--no-retime applies to the closed-loop walk: add --closed-loop")
-    if args.second_order and not args.closed_loop:
-        raise ValueError("--second-order applies to the closed-loop walk: add --closed-loop")
+    for flag in ("implicitfast", "second_order"):
+        if getattr(args, flag) and not args.closed_loop:
+            raise ValueError(f"--{flag.replace('_', '-')} applies to the closed-loop walk: "
+                             f"add --closed-loop")
     solution = Solution.load(args.solution)
     report = validate(solution, cycles=args.cycles, dt=args.dt, tolerances=_tolerances(args),
                       contact=args.contact, allow_mismatch=args.allow_mismatch,
                       closed_loop_cycles=args.cycles if args.closed_loop else None,
                       gain_scale=args.gain_scale, retime=not args.no_retime,
-                      physics=SECOND_ORDER_PHYSICS if args.second_order else None)
+                      physics=IMPLICITFAST_PHYSICS if args.implicitfast else None)
     print(format_report(report))
     if args.refine:
         print()
