@@ -61,7 +61,8 @@ def open_loop_errors(solution: Solution, dt: float, integrator: str, ref, window
     """Largest errors of a replay against the converged one ``ref`` over ``window`` s:
     (mm, deg, Fx %, Fy %) (``crutchenv.replay.replay_errors``)."""
     rep = replay(solution, dt=dt, integrator=integrator, stop_on_fall=False)
-    mm, deg, fx, fy = replay_errors(rep, ref, load_model(solution.body), window)
+    model = load_model(solution.body, second_order=integrator == "BDF2")   # the one it stepped
+    mm, deg, fx, fy = replay_errors(rep, ref, model, window)
     return mm, deg, 100 * fx, 100 * fy
 
 

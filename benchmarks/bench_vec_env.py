@@ -4,8 +4,8 @@ Random actions (the vector action space, seeded), autoreset by the vector env.
 Rows: one plain environment (``gymnasium.make``), then ``make_vec`` in "sync" mode
 (all sub-environments in this process: one core) and "async" mode (one worker
 process per sub-environment), for several ``num_envs``, at the default physics
-(1 ms BDF2, 10 steps per 10 ms control step), ``FAST_PHYSICS`` (2 ms
-implicitfast) and ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, 200 steps
+(1 ms BDF2, 10 steps per 10 ms control step), ``IMPLICITFAST_PHYSICS`` (the
+MJCF's own 1 ms implicitfast), ``FAST_PHYSICS`` (2 ms implicitfast) and ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, 200 steps
 per control step).  Printed: environment steps per second summed over the
 sub-environments, and per core used (sync: 1; async: min(num_envs, cores)).
 The load average is printed too: on a shared machine the figures are noisy.
@@ -22,7 +22,7 @@ import time
 import gymnasium as gym
 
 import crutchenv  # noqa: F401  (registers CrutchGait-v0, loads the plugins)
-from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS
+from crutchenv.env import ACCURATE_PHYSICS, FAST_PHYSICS, IMPLICITFAST_PHYSICS
 
 
 def steps_per_second(envs, seconds: float, vector: bool) -> float:
@@ -41,8 +41,8 @@ def steps_per_second(envs, seconds: float, vector: bool) -> float:
 
 
 def cases(num_envs: list[int]):
-    for physics_name, physics in (("default", {}), ("fast", FAST_PHYSICS),
-                                  ("accurate", ACCURATE_PHYSICS)):
+    for physics_name, physics in (("default", {}), ("implicitf", IMPLICITFAST_PHYSICS),
+                                  ("fast", FAST_PHYSICS), ("accurate", ACCURATE_PHYSICS)):
         yield physics_name, "make", 1, lambda p=physics: gym.make("CrutchGait-v0", **p)
         for mode in ("sync", "async"):
             for n in num_envs:

@@ -435,6 +435,10 @@ def step_forces(rep: Replay, model: mujoco.MjModel, samples: int | None = None) 
         means = bdf2_step_friction(at_states, np.diff(rep.t[:n]))
         fx = {"foot": means[:, 0], "crutch_tip": means[:, 1]}
     else:
+        if has_step(model):
+            raise ValueError(f"the friction of a {rep.integrator} replay's steps needs the "
+                             f"model it stepped, without the BDF2 step: pass "
+                             f"load_model(..., second_order=False)")
         m = copy.deepcopy(model)
         m.opt.integrator = INTEGRATORS[rep.integrator]
         x = np.hstack([rep.qpos, rep.qvel, rep.act])[:n]

@@ -292,6 +292,9 @@ def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
                                                                  second_order=False))
     with pytest.raises(ValueError, match="second_order=False"):
         replay(gait, dt=1e-4, integrator="RK4", model=load_model(gait.body))
+    implicit = replay(gait, dt=1e-3, integrator="implicitfast", stop_on_fall=False, cycles=1)
+    with pytest.raises(ValueError, match="second_order=False"):     # friction of its steps
+        step_forces(implicit, load_model(gait.body))
 
 
 @pytest.mark.parametrize("name", ["low", "high", "low_fast"])

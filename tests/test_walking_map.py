@@ -55,7 +55,8 @@ def test_the_readme_counts_are_the_maps():
     (a, b), (c, d), (e, f) = m["low_100 nodes"], m["low_200 nodes"], m["low_brisk"]
     assert f"low SCI walks {a} of {b} on 100 nodes, {c} of {d} on 200" in text
     assert f"**all {f} with the brisk cadence**" in text and e == f
-    assert f"**Re-timing off walks all {m['fell']} gaits that fell with it**" in text
-    assert m["fell_walk_without_retime"] == m["fell"]
+    assert (f"**Re-timing off walks {m['fell_walk_without_retime']} of the {m['fell']} gaits "
+            f"that fell with it**") in text
     assert f"while {m['fell_without_walk_with']} that walk with it fall without it" in text
-    assert f"every one of the {m['gaits']} gaits walks" in text
+    either_way = m["gaits"] - (m["fell"] - m["fell_walk_without_retime"])
+    assert f"So {either_way} of the {m['gaits']} gaits walk 20 of 20 one way or the other" in text
