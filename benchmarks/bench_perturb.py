@@ -4,7 +4,8 @@ Runs the battery of ``crutchgait perturb`` (for a full-strength low-SCI gait 48
 trials: baseline, pushes of 5-80 N s both ways at the middle of the 4 phases,
 +-2 and +-5 cm steps, 3 hip-weakness levels; 1 + 1 + 5 cycles each) at the
 default physics (1 ms BDF2; ``--implicitfast``: IMPLICITFAST_PHYSICS, the
-default before BDF2) on a process pool (default one worker per core) for every gait in ``crutchenv/data/*.npz`` (or the files named), and
+default before BDF2) on a process pool (default one worker per core) for every
+gait in ``crutchenv/data/*.npz`` (or the files named), and
 prints per gait the wall time against the target (<= 20 s for 48 trials on 2
 cores), the survival and the survival per phase.  ``--serial`` also runs each
 battery serially and checks that the outcomes are the same (the simulation is

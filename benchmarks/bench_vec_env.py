@@ -5,8 +5,8 @@ Rows: one plain environment (``gymnasium.make``), then ``make_vec`` in "sync" mo
 (all sub-environments in this process: one core) and "async" mode (one worker
 process per sub-environment), for several ``num_envs``, at the default physics
 (1 ms BDF2, 10 steps per 10 ms control step), ``IMPLICITFAST_PHYSICS`` (the
-MJCF's own 1 ms implicitfast), ``FAST_PHYSICS`` (2 ms implicitfast) and ``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, 200 steps
-per control step).  Printed: environment steps per second summed over the
+MJCF's own 1 ms implicitfast), ``FAST_PHYSICS`` (2 ms implicitfast) and
+``ACCURATE_PHYSICS`` (0.05 ms semi-implicit Euler, 200 steps per control step).  Printed: environment steps per second summed over the
 sub-environments, and per core used (sync: 1; async: min(num_envs, cores)).
 The load average is printed too: on a shared machine the figures are noisy.
 

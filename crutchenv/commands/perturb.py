@@ -28,8 +28,9 @@ The simulation is the environment's default (1 ms BDF2 inside mj_step,
 crutchenv.env.DEFAULT_PHYSICS); --implicitfast uses the MJCF's own 1 ms
 implicitfast step (IMPLICITFAST_PHYSICS, the default before BDF2),
 --fast-physics 2 ms implicitfast (FAST_PHYSICS), coarser (see the simulation
-paragraph of crutchenv/env.py and the README's "Physics step").  The full battery of one low-SCI solution is 48
-trials, about 1 s of CPU each (50 s serially on one core).
+paragraph of crutchenv/env.py and the README's "Physics step").  The full
+battery of one low-SCI solution is 48 trials, about 1 s of CPU each (50 s
+serially on one core).
 
 Examples:
     crutchgait perturb --json results/perturb.json      # every shipped gait
