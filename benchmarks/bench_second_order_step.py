@@ -158,14 +158,15 @@ class ResidualDerivatives:
     """The derivatives the BDF2 step needs, analytic from the CasADi model
     (``crutchenv.bdf2.derivatives_function``, the ones the plugin step
     compiles): ``R_y = d(M qdd + c - tau)/dy`` at a fixed ``qdd`` (nv x n)
-    and ``D = d act_dot / d act`` (na x na)."""
+    and ``D = d act_dot / d act`` (na x na, diagonal; the function gives its
+    diagonal)."""
 
     def __init__(self, model: mujoco.MjModel):
         self.function = derivatives_function(model)
 
     def __call__(self, y, qacc, u) -> tuple[np.ndarray, np.ndarray]:
         R, D = self.function(y, qacc, u)
-        return np.array(R), np.array(D)
+        return np.array(R), np.diag(np.array(D).ravel())
 
 
 def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STEP,

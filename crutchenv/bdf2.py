@@ -10,7 +10,8 @@ comes from the model's analytic derivatives:
 
 - ``R_y = d(M qdd + c - tau) / dy`` at ``qdd = qacc`` (nv x nx; N or N m per
   unit of the state ``y = (qpos, qvel, act)``), and
-- ``D = d act_dot / d act`` (na x na, 1/s),
+- ``D``, the diagonal of ``d act_dot / d act`` (na, 1/s; each activation's
+  dynamics are its own, which :func:`derivatives_function` checks),
 
 the CasADi model's (``optimize.dynamics``, built from the compiled MuJoCo
 model), generated as C by CasADi and compiled into a small shared library the
@@ -45,7 +46,10 @@ MAX_STEP_RATIO = 2.4         # a step longer than this x the last restarts (BDF2
 
 def derivatives_function(model: mujoco.MjModel):
     """The CasADi function ``[y, qdd, u] -> [R, D]`` of the module docstring
-    (``u``: the excitations, ``ctrl[:n_excitations]``; R and D dense).
+    (``u``: the excitations, ``ctrl[:n_excitations]``; R dense, D the
+    diagonal).  ValueError if ``d act_dot / d act`` is not structurally
+    diagonal (an activation whose rate depends on another's): the step
+    divides by its diagonal.
 
     The one import of ``optimize`` below the CLI (README, "For developers"): the
     step's derivatives are the CasADi model's, built from the compiled model,
@@ -59,9 +63,12 @@ def derivatives_function(model: mujoco.MjModel):
     u = ca.SX.sym("u", mf.nu)
     act = y[mf.nq + mf.nv:]
     residual = mf.implicit_residual(y, qdd)
+    rates = ca.jacobian(mf.act_dot(act, u), act)
+    if not rates.sparsity().is_diag():
+        raise ValueError("the second-order step needs each activation's rate to depend on "
+                         "its own activation only (d act_dot / d act diagonal)")
     return ca.Function(FUNCTION, [y, qdd, u],
-                       [ca.densify(ca.jacobian(residual, y)),
-                        ca.densify(ca.jacobian(mf.act_dot(act, u), act))],
+                       [ca.densify(ca.jacobian(residual, y)), ca.densify(ca.diag(rates))],
                        ["y", "qdd", "u"], ["R", "D"])
 
 

@@ -223,6 +223,30 @@ def test_native_contacts_are_refused_with_the_reason():
         load_model(contact="native", second_order=True)
 
 
+def test_coupled_activation_dynamics_are_refused(monkeypatch):
+    """The step divides by the diagonal of d act_dot / d act: a model whose
+    activation rates depend on each other's activations is refused where the
+    derivatives are generated, with the reason; this one's gives the diagonal."""
+    import optimize.dynamics
+    from crutchenv.bdf2 import derivatives_function
+    plain = load_model(second_order=False)
+    real = optimize.dynamics.model_functions(plain)
+
+    class Coupled:                       # the model's functions, one rate coupled
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def act_dot(self, act, u):
+            rates = real.act_dot(act, u)
+            rates[0] += 0.1 * act[1]
+            return rates
+
+    assert derivatives_function(plain).size_out(1) == (plain.na, 1)
+    monkeypatch.setattr(optimize.dynamics, "model_functions", lambda model: Coupled())
+    with pytest.raises(ValueError, match="own activation only"):
+        derivatives_function(plain)
+
+
 def test_a_missing_library_is_named(tmp_path):
     spec = load_spec()
     add_step(spec, tmp_path / "gone.so", 6)

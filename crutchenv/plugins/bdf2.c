@@ -19,8 +19,10 @@
 // F(y_n) is the step's own forward pass; the Jacobian comes from the model's
 // analytic derivatives, a shared library generated from the CasADi model
 // (crutchenv.bdf2, config `library`): R_y, the Jacobian of the implicit
-// residual M qdd + c - tau in the state at qdd = qacc, and D = d act_dot / d act.
-// As J = -M^-1 R_y, the system of size nx falls into (I - g D) da = r_a and
+// residual M qdd + c - tau in the state at qdd = qacc, and D = d act_dot / d act,
+// diagonal (each activation's dynamics are its own: crutchenv.bdf2 refuses a
+// model otherwise) and so passed as its diagonal.  As J = -M^-1 R_y, the
+// system of size nx falls into da_i = r_a,i / (1 - g D_ii) and
 //   (M + g R_v + g^2 R_q) dv = M r_v - g R_q r_q - g R_a da,  dq = r_q + g dv.
 // The forces stay those of the other plugins (one force law, in C); only the
 // integration changes.
@@ -79,10 +81,10 @@ typedef struct {
   int fxs_adr[BDF2_MAXSITES];
   mjtNum mu[BDF2_MAXSITES], w0[BDF2_MAXSITES];     // friction, 2 v0 (m/s)
   // the step's work arrays (one allocation, sized at init): the right-hand
-  // side r and increment dy (nx), R (nv x nx), D (na x na), M (nv x nv), the
-  // velocities' right-hand side b (nv), R_v with the friction chords Rv (nv x
-  // nv), the sites' x rows jx (nsite x nv), jacp (3 x nv) and a matrix A to
-  // factor (nv x nv or na x na)
+  // side r and increment dy (nx), R (nv x nx), D's diagonal (na), M (nv x nv),
+  // the velocities' right-hand side b (nv), R_v with the friction chords Rv (nv
+  // x nv), the sites' x rows jx (nsite x nv), jacp (3 x nv) and the velocity
+  // system's matrix A (nv x nv)
   mjtNum* buffer;
   mjtNum *r, *dy, *R, *D, *M, *b, *Rv, *jx, *jacp, *A;
 } Bdf2;
@@ -168,8 +170,8 @@ static void bdf2_destroy(mjData* d, int instance) {
 // The work arrays of the step (see Bdf2); 0 on success.
 static int bdf2_allocate(const mjModel* m, Bdf2* p) {
   int nx = bdf2_nx(m), nv = m->nv, na = m->na;
-  int sizes[10] = {nx, nx, nv * nx, na * na, nv * nv, nv, nv * nv, p->nsite * nv, 3 * nv,
-                   nv * nv > na * na ? nv * nv : na * na};
+  int sizes[10] = {nx, nx, nv * nx, na, nv * nv, nv, nv * nv, p->nsite * nv, 3 * nv,
+                   nv * nv};
   int total = 0;
   for (int i = 0; i < 10; i++) total += sizes[i];
   p->buffer = (mjtNum*)calloc(total + 1, sizeof(mjtNum));
@@ -290,27 +292,12 @@ static void bdf2_solve(int n, mjtNum* A, mjtNum* b) {
   }
 }
 
-// The activations' increment da of (I - ga D) da = r_a (D na x na, column-major
-// as CasADi writes it).  D is diagonal where each activation's dynamics are its
-// own (this model's): then a division.
+// The activations' increment of (I - ga D) da = r_a, D diagonal (its diagonal
+// D, na): a division per activation.
 static void bdf2_activations(const mjModel* m, const mjtNum* r, mjtNum ga, const mjtNum* D,
-                             mjtNum* A, mjtNum* da) {
-  int na = m->na, diagonal = 1;
-  for (int i = 0; i < na && diagonal; i++) {
-    for (int j = 0; j < na; j++) {
-      if (i != j && D[i + na * j] != 0) diagonal = 0;
-    }
-  }
+                             mjtNum* da) {
   const mjtNum* ra = r + m->nq + m->nv;
-  if (diagonal) {
-    for (int i = 0; i < na; i++) da[i] = ra[i] / (1 - ga * D[i + na * i]);
-    return;
-  }
-  for (int i = 0; i < na; i++) {
-    for (int j = 0; j < na; j++) A[i * na + j] = (i == j) - ga * D[i + na * j];
-  }
-  mju_copy(da, ra, na);
-  bdf2_solve(na, A, da);
+  for (int i = 0; i < m->na; i++) da[i] = ra[i] / (1 - ga * D[i]);
 }
 
 // The velocities' right-hand side b = M r_v - g R_q r_q - g R_a da (R nv x nx,
@@ -453,7 +440,7 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   double* res[2] = {p->R, p->D};
   p->derivatives(arg, res, p->iw, p->w, 0);
   mj_fullM(m, d, p->M);                     // the start's: nothing recomputed it yet
-  bdf2_activations(m, r, ga, p->D, p->A, dy + nq + nv);
+  bdf2_activations(m, r, ga, p->D, dy + nq + nv);
   bdf2_velocity_rhs(m, r, g, p->R, p->M, dy + nq + nv, p->b);
   bdf2_velocities(m, p, g, p->R + nv * nq, dy);     // R_v: the tangents
   if (p->nsite) bdf2_friction_iterations(m, d, p, start, g);
