@@ -44,7 +44,7 @@ TARGET = 1.5
 # 200 Euler steps of 0.05 ms (a fifth of the steps)
 ENVS = (("CrutchGait-v0", "CrutchGait-v0", {}, 1.0),
         ("Walker2d-v5", "Walker2d-v5", {}, 1.0),
-        ("CrutchGait implicitf", "CrutchGait-v0", dict(IMPLICITFAST_PHYSICS), 1.0),
+        ("CrutchGait implicit", "CrutchGait-v0", dict(IMPLICITFAST_PHYSICS), 1.0),
         ("CrutchGait fast", "CrutchGait-v0", dict(FAST_PHYSICS), 1.0),
         ("CrutchGait 0.05ms", "CrutchGait-v0", dict(ACCURATE_PHYSICS), 0.2))
 
@@ -99,7 +99,7 @@ def main() -> None:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.2f}; mujoco {mujoco.__version__}, "
           f"gymnasium {gym.__version__}; {args.rounds} x {per_round} steps each")
-    print(f"{'environment':<18} {'steps/s':>9} {'best round':>11} {'dt (s)':>7} "
+    print(f"{'environment':<20} {'steps/s':>9} {'best round':>11} {'dt (s)':>7} "
           f"{'sim s / wall s':>15}")
     rate = {}
     for name, env in envs.items():
@@ -107,7 +107,7 @@ def main() -> None:
         rate[name] = args.rounds * n_round[name] / total
         best = n_round[name] / min(wall[name])
         dt = env.unwrapped.dt
-        print(f"{name:<18} {rate[name]:>9.0f} {best:>11.0f} {dt:>7.3f} "
+        print(f"{name:<20} {rate[name]:>9.0f} {best:>11.0f} {dt:>7.3f} "
               f"{rate[name] * dt:>15.1f}")
     raw = raw_simulation_speed(per_round)
     h = crutchenv.load_model().opt.timestep
