@@ -396,7 +396,7 @@ static void bdf2_friction_iterations(const mjModel* m, const mjData* d, const Bd
     a->fy = d->plugin_state[p->fy_adr[s]];
     a->v = mju_dot(p->jx + s * nv, start + nq, nv);
     mjtNum th = mju_tanh(a->v / p->w0[s]);
-    a->f = bdf2_friction(p, s, a->fy, a->v);
+    a->f = -p->mu[s] * a->fy * th;              // bdf2_friction(p, s, a->fy, a->v)
     a->tangent = -p->mu[s] * a->fy * (1 - th * th) / p->w0[s];
   }
   for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {

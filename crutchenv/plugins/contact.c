@@ -277,6 +277,7 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
   int implicit = contact_implicit_integrator(m);
   mj_markStack(d);
   mjtNum* jacp = mj_stackAllocNum(d, 3 * m->nv);
+  mjtNum* qforce = mj_stackAllocNum(d, m->nv);
   for (int s = 0; s < p->nsite; s++) {
     int site = p->site[s];
     const mjtNum* pos = d->site_xpos + 3 * site;
@@ -301,9 +302,11 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
       // (actuator_velocity is computed before the passive stage)
       d->ctrl[p->ctrl_comp[s]] = -g * d->actuator_velocity[p->act_gain[s]];
     }
+    // the generalized force J' F with the site's own Jacobian (what mj_applyFT
+    // at the site computes, without building the Jacobian again)
     mjtNum force[3] = {fx, 0, fy};
-    mjtNum torque[3] = {0, 0, 0};
-    mj_applyFT(m, d, force, torque, pos, m->site_bodyid[site], d->qfrc_passive);
+    mju_mulMatTVec(qforce, jacp, force, 3, m->nv);
+    mju_addTo(d->qfrc_passive, qforce, m->nv);
     state[CONTACT_NSTATE * s + CONTACT_FX] = fx;
     state[CONTACT_NSTATE * s + CONTACT_FY] = fy;
     state[CONTACT_NSTATE * s + CONTACT_Y] = y;
