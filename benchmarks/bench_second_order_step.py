@@ -31,7 +31,7 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
 - ``bdf2, analytic J, 5x5 solve``: BDF2 as the ``crutchgait.bdf2`` plugin
   takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic from the
   CasADi model (:class:`ResidualDerivatives`), two small solves
-  (:func:`reduced_increment`), the friction's secant iteration
+  (:func:`reduced_increment`), the friction at the step's end solved
   (:func:`chord_increment`) and the Euler step of the activations where the
   excitations change.
 
@@ -170,7 +170,7 @@ class ResidualDerivatives:
 
 
 def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STEP,
-                      ratio: float = 1.0, kink: bool = False) -> np.ndarray:
+                      ratio: float = 1.0, kink: bool = False, force=None) -> np.ndarray:
     """The linearly implicit BDF2 (first step: Euler) ``dy`` of :func:`increment`,
     solved in two small systems instead of one of size n: with ``qacc =
     M^-1 (tau - c)``, its Jacobian is ``-M^-1 R_y``, and ``dq = r_q + g dv``
@@ -180,8 +180,9 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     (w), ``g = h (1 + w) / (1 + 2 w)``, ``r = w^2 / (1 + 2 w) (y - previous) +
     g F`` (w = 1: ``g = 2/3 h``, :func:`increment`'s ``r``).  ``kink``: the
     excitations changed since the last step (``act_dot`` jumps): the
-    activations' rows take the Euler step.  The plugin's step
-    (``crutchenv/plugins/bdf2.c``) in NumPy."""
+    activations' rows take the Euler step.  ``force``: a generalized force
+    (nv) added at the step's end (``g force`` on the velocities' right-hand
+    side).  The plugin's step (``crutchenv/plugins/bdf2.c``) in NumPy."""
     w = ratio
     g = h if previous is None else h * (1 + w) / (1 + 2 * w)
     r = h * f0 if previous is None else w * w / (1 + 2 * w) * (y - previous) + g * f0
@@ -191,23 +192,31 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
         r[a] = h * f0[a]
     da = np.linalg.solve(np.eye(len(r[a])) - ga * D, r[a])
     Rq, Rv, Ra = R[:, q], R[:, v], R[:, a]
-    dv = np.linalg.solve(M + g * Rv + g * g * Rq, M @ r[v] - g * Rq @ r[q] - g * Ra @ da)
+    rhs = M @ r[v] - g * Rq @ r[q] - g * Ra @ da
+    if force is not None:
+        rhs = rhs + g * force
+    dv = np.linalg.solve(M + g * Rv + g * g * Rq, rhs)
     return np.concatenate([r[q] + g * dv, dv, da])
 
 
-CHORD_TOL, CHORD_FORCE_TOL, CHORD_ITERATIONS = 0.1, 1e-3, 10      # as crutchenv/plugins/bdf2.c
+FORCE_TOL = 1e-3          # x mu Fy, as BDF2_FORCE_TOL in crutchenv/plugins/bdf2.c
 
 
 def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
                     ratio: float = 1.0, kink: bool = False) -> np.ndarray:
-    """:func:`reduced_increment` with the plugin's secant iteration of the
-    contact friction (``crutchenv/plugins/bdf2.c``): where the chord of a loaded
-    site's law ``-mu Fy tanh(vx / 2 v0)`` between its start velocity and its
-    velocity after the step differs from the tangent by more than 10%, and
-    moves the friction at the step's end by more than 0.1% of ``mu Fy``, the step
-    is solved again with the chords in ``R_v`` (``-= Jx' Jx (chord -
-    tangent)``), up to 10 times.  ``d``: the model's data at ``y`` (after
-    :func:`derivative`), whose kinematics and contact forces are the start's."""
+    """:func:`reduced_increment` with the contact friction at the step's end
+    solved as the plugin does (``crutchenv/plugins/bdf2.c``): a force ``c_s``
+    along x at each loaded site, added to the tangent step, such that the
+    site's friction at the step's end (the tangent step's linear friction plus
+    ``c_s``) is the law's ``-mu Fy tanh(vx / 2 v0)`` at its end velocity and
+    normal force, both linear in the step (start Jacobians; ``Fy + dFy/dy Jy
+    dq + dFy/dyd Jy dv``, the contact plugin's slopes).  Sites whose residual
+    is below 0.1% of ``mu Fy`` at ``c = 0`` keep ``c = 0``.  Solved here by
+    Newton's method on all corrections together, each step re-solving the
+    reduced system and a finite-difference Jacobian (the plugin: Newton per
+    site on response vectors, sweeping the sites).  ``d``: the model's data at
+    ``y`` (after :func:`derivative`), whose kinematics and contact forces are
+    the start's."""
     nq, nv = m.nq, m.nv
     params = contact_parameters(m)
     layout = plugin_state_layout(m)
@@ -215,33 +224,60 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
     mu = np.broadcast_to(params["friction"], len(sites))
     w0 = 2 * np.broadcast_to(params["v0"], len(sites))
     jac = np.zeros((3, nv))
-    J, fy = [], []
+    Jx, Jy, fy, sl = [], [], [], []
     for name in sites:
         mujoco.mj_jacSite(m, d, jac, None, mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name))
-        J.append(jac[0].copy())
+        slopes = np.array(d.plugin_state[layout[f"normal_slopes_{name}"]])
+        Jx.append(jac[0].copy())
+        Jy.append(jac[2] - slopes[2] * jac[0])
         fy.append(float(d.plugin_state[layout[f"grf_{name}"]][1]))
-    va = np.array([j @ y[nq:nq + nv] for j in J])
-    dy = reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink)
-    for _ in range(CHORD_ITERATIONS):
-        delta, over = np.zeros(len(sites)), False
+        sl.append(slopes)
+    va = np.array([j @ y[nq:nq + nv] for j in Jx])
+
+    def step(c):
+        force = sum(cs * j for cs, j in zip(c, Jx))
+        return reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink, force)
+
+    def residual(c):
+        dy = step(c)
+        dq, dv = dy[:nq], dy[nq:nq + nv]
+        out = np.zeros(len(sites))
         for s in range(len(sites)):
-            if fy[s] <= 0:                                  # off the ground
-                continue
             th = np.tanh(va[s] / w0[s])
-            tangent = -mu[s] * fy[s] * (1 - th * th) / w0[s]
-            vb = va[s] + J[s] @ dy[nq:nq + nv]
-            chord = (tangent if abs(vb - va[s]) <= 1e-12 else
-                     -mu[s] * fy[s] * (np.tanh(vb / w0[s]) - th) / (vb - va[s]))
-            delta[s] = chord - tangent
-            over |= (abs(delta[s]) > CHORD_TOL * abs(tangent) + 1e-9
-                     and abs(delta[s] * (vb - va[s])) > CHORD_FORCE_TOL * mu[s] * fy[s])
-        if not over:
+            vb = va[s] + Jx[s] @ dv
+            fyb = fy[s] + sl[s][0] * (Jy[s] @ dq) + sl[s][1] * (Jy[s] @ dv)
+            linear = (-mu[s] * fy[s] * th - mu[s] * fy[s] * (1 - th * th) / w0[s] * (vb - va[s])
+                      - mu[s] * th * (fyb - fy[s]))
+            out[s] = c[s] - (-mu[s] * fyb * np.tanh(vb / w0[s]) - linear)
+        return out, dy
+
+    c = np.zeros(len(sites))
+    r0, dy0 = residual(c)
+    dq0, dv0 = dy0[:nq], dy0[nq:nq + nv]
+    load = np.array([max(fy[s], fy[s] + sl[s][0] * (Jy[s] @ dq0) + sl[s][1] * (Jy[s] @ dv0))
+                     for s in range(len(sites))])
+    act = np.flatnonzero((load > 0) & (np.abs(r0) > FORCE_TOL * mu * np.maximum(load, 0)))
+    if not len(act):
+        return dy0
+    for _ in range(100):
+        r, _ = residual(c)
+        if np.abs(r[act]).max() < 1e-11 * (1 + mu[act] * load[act]).max():
             break
-        Rk = R.copy()
-        for s in range(len(sites)):
-            Rk[:, nq:nq + nv] -= np.outer(J[s], J[s]) * delta[s]
-        dy = reduced_increment(y, previous, f0, Rk, M, D, nq, nv, h, ratio, kink)
-    return dy
+        Jn = np.zeros((len(act), len(act)))
+        for k, s in enumerate(act):
+            e = 1e-6 * (1 + mu[s] * load[s])
+            cp = c.copy()
+            cp[s] += e
+            Jn[:, k] = (residual(cp)[0][act] - r[act]) / e
+        step_c, t = np.linalg.solve(Jn, r[act]), 1.0
+        while t > 1e-8:                    # backtracking: |r| must fall
+            trial = c.copy()
+            trial[act] -= t * step_c
+            if np.abs(residual(trial)[0][act]).max() < np.abs(r[act]).max():
+                break
+            t /= 2
+        c = trial
+    return step(c)
 
 
 def _mass_matrix(m, d) -> np.ndarray:

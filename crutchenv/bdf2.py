@@ -19,7 +19,7 @@ plugin loads (config ``library``).  The library is cached beside the plugin
 library, keyed by a hash of its source, so each body compiles once (about
 0.5 s); within a process a model seen before is looked up by its own hash.  The header of ``crutchenv/plugins/bdf2.c`` has the rest of the step:
 variable step lengths, restarts, the activations' Euler step where the
-excitations change, the friction's secant iteration and the friction record
+excitations change, the friction's solve at the step's end and the friction record
 (:func:`step_friction` here).  Why a second-order step and what it measures:
 README, "Physics step".
 """

@@ -45,7 +45,8 @@ SHOULDER_ACTUATORS = ("shoulder_flexors", "shoulder_extensors")
 ACTUATORS = MUSCLES + SHOULDER_ACTUATORS
 SITES = ("foot", "crutch_tip")
 CONTACT_INSTANCE = "ground_contact"
-CONTACT_NSTATE = 4      # plugin_state per contact site: Fx, Fy, height, step friction
+CONTACT_NSTATE = 7      # plugin_state per contact site: Fx, Fy, height, step friction,
+                        # dFy/dy, dFy/dyd, ground slope (crutchenv/plugins/common.h)
 PASSIVE_INSTANCE = "joint_passive"
 
 
@@ -457,8 +458,11 @@ def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
     ``grf_<site>`` -> a slice of 2 ([Fx, Fy] on the body, N), ``height_<site>``
     -> an int (m above the ground, negative in contact), ``step_friction_<site>``
     -> an int (the friction Fx the last ``mj_step`` applied, N:
-    :class:`crutchenv.contacts.StepFriction`), ``passive_<joint>`` -> an int
-    (N m).  ``data.plugin_state[layout["grf_foot"]]`` is then a view,
+    :class:`crutchenv.contacts.StepFriction`), ``normal_slopes_<site>`` -> a
+    slice of 3 (at the state: dFy/dy N/m and dFy/dyd N s/m, y the height above
+    the ground, and the ground's slope dz/dx there; the BDF2 step's friction
+    solve reads them), ``passive_<joint>`` -> an int (N m).
+    ``data.plugin_state[layout["grf_foot"]]`` is then a view,
     ``float(data.plugin_state[layout["height_foot"]])`` a number.  Computed
     once per compiled model and cached (weakly: it goes with the model), so
     it costs a dictionary look-up per call.
@@ -473,6 +477,7 @@ def plugin_state_layout(model: mujoco.MjModel) -> dict[str, slice | int]:
             layout[f"grf_{site}"] = slice(base, base + 2)
             layout[f"height_{site}"] = base + 2
             layout[f"step_friction_{site}"] = base + 3
+            layout[f"normal_slopes_{site}"] = slice(base + 4, base + 7)
         inst = _instance_by_name(model, PASSIVE_INSTANCE)
         adr = int(model.plugin_stateadr[inst])
         for k, joint in enumerate(joint_passive_parameters(model)["joints"]):

@@ -57,7 +57,7 @@ def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0,
     """The state after one BDF2 step from ``y`` in NumPy (``previous``: the
     last step's start, None for a first step; ``h`` s, ``ratio`` to the last
     step's length; ``kink``: new excitations since the last step; the
-    friction's secant iteration included), on a model
+    friction's solve at the step's end included), on a model
     without the plugin (``derivatives``: the prototype's ``ResidualDerivatives``
     of it)."""
     d = mujoco.MjData(plain)
@@ -93,7 +93,7 @@ def test_mj_step_takes_the_bdf2_step_of_the_numpy_prototype(name, proto):
     growth beyond BDF2's zero-stability (3.5 ms after 1.3 ms), the activations'
     Euler step where the excitations change (every 10 steps); 60 steps of the
     gait's excitations from its first knot (the high-SCI gait's crutch tip
-    comes to rest 22 ms in: the friction's secant iteration)."""
+    comes to rest 22 ms in: the friction's solve at the step's end)."""
     gait = Solution.load(references.reference_path(name))
     model = load_model(gait.body, second_order=True)
     plain = load_model(gait.body, second_order=False)
@@ -121,11 +121,11 @@ def test_the_friction_does_not_ring_where_a_slide_ends():
     """Open loop from the high-SCI gait's crutch strike, the crutch tip slides
     and comes to rest 22 ms in.  Linearized there, the saturated friction made
     the BDF2 step overshoot through zero (+62 N for one step where the
-    converged run's mean is -54 N, 7.8% of the peak force); with the secant
-    iteration the friction each step applied (``step_forces``: BDF2's mean over
-    the step) stays within the issue's 2% of the peak of the converged run's
-    mean over the step, over 0.3 s (measured 1.1%), and so does the friction at
-    the steps' start states (1.2%)."""
+    converged run's mean is -54 N, 7.8% of the peak force); with the friction
+    solved at the step's end the friction each step applied (``step_forces``:
+    BDF2's mean over the step) stays within the issue's 2% of the peak of the
+    converged run's mean over the step, over 0.3 s (measured 0.5%), and so does
+    the friction at the steps' start states (1.8%)."""
     gait = Solution.load(references.reference_path("high"))
     ref = replay(gait, dt=1e-5, integrator="Euler", stop_on_fall=False)
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False)
@@ -165,7 +165,10 @@ def test_the_friction_record_is_the_mean_bdf2_applied(model, gait):
 
 def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, proto):
     """A push (``qvel`` written between steps) is not the state the last step
-    left: the next step starts afresh (its first-step form), as after a reset."""
+    left: the next step starts afresh (its first-step form), as after a reset.
+    (The push turns the foot's slide around within the step: the linear step
+    ends it at -0.047 m/s, and the friction's solve at the step's end corrects
+    it by 477 N, as the NumPy form's own Newton solve does.)"""
     plain = load_model(gait.body, second_order=False)
     d = mujoco.MjData(model)
     set_state(d, gait.x[0])

@@ -191,6 +191,43 @@ def test_contact_outputs_equal_plugin_outputs_at_each_state(gait):
     assert out["grf_crutch_tip"][:, 1].max() > 100        # the crutches carry the body
 
 
+@pytest.mark.parametrize("ground", [None, ([-5.0, 5.0], [-0.25, 0.25])])
+def test_the_normal_force_slopes_the_contact_exports_are_its_derivatives(gait, ground):
+    """``normal_slopes_<site>`` (the BDF2 step's friction solve reads them):
+    dFy/dy and dFy/dyd equal central differences of the plugin's own Fy in the
+    site's height above the ground and its rate (root_z moved, every site's
+    height moves with it; on a slope too, where the ground's slope is the third
+    entry), at every loaded site along the gait."""
+    body = gait.body if ground is None else gait.body.replace(ground=ground)
+    m = load_model(body)
+    d = mujoco.MjData(m)
+    layout = crutchenv.model.plugin_state_layout(m)
+    checked = 0
+
+    def fy(x, site):
+        state.set_state(d, x)
+        mujoco.mj_forward(m, d)
+        return float(d.plugin_state[layout[f"grf_{site}"]][1])
+
+    for x0 in gait.x[::7]:
+        x0 = x0.copy()
+        if ground is not None:
+            x0[1] += np.interp(x0[0], *ground)       # the gait onto the slope
+        for site in ("foot", "crutch_tip"):
+            if fy(x0, site) < 50:
+                continue
+            slopes = np.array(d.plugin_state[layout[f"normal_slopes_{site}"]])
+            assert slopes[2] == pytest.approx(0.0 if ground is None else 0.05)
+            for index, slope in ((1, slopes[0]), (6, slopes[1])):     # root_z, its rate
+                e = 1e-7
+                hi, lo = x0.copy(), x0.copy()
+                hi[index] += e
+                lo[index] -= e
+                assert (fy(hi, site) - fy(lo, site)) / (2 * e) == pytest.approx(slope, rel=1e-5)
+            checked += 1
+    assert checked > 5
+
+
 def test_site_velocities_are_the_contact_points_speed(gait):
     """Horizontal site velocity = d/dt of the site's x along the gait (finite
     differences of the node positions, trapezoidal mesh)."""

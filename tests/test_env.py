@@ -209,9 +209,9 @@ def test_contact_outputs_match_plugin_outputs():
     env.step(np.full(6, 0.2))
     layout = crutchenv.model.plugin_state_layout(env.model)
     assert layout is crutchenv.model.plugin_state_layout(env.model)     # cached
-    assert set(layout) == {"grf_foot", "height_foot", "step_friction_foot", "grf_crutch_tip",
-                           "height_crutch_tip", "step_friction_crutch_tip", "passive_hip",
-                           "passive_shoulder"}
+    assert set(layout) == {"grf_foot", "height_foot", "step_friction_foot", "normal_slopes_foot",
+                           "grf_crutch_tip", "height_crutch_tip", "step_friction_crutch_tip",
+                           "normal_slopes_crutch_tip", "passive_hip", "passive_shoulder"}
     ref = crutchenv.plugin_outputs(env.model, env.data)
     out = env.contact_outputs()
     for key, value in out.items():

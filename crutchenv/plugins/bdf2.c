@@ -30,16 +30,22 @@
 // The contact friction Fx = -mu Fy tanh(vx / 2 v0) saturates: linearized at a
 // sliding point, its tangent is nearly flat, and at the step where the point
 // comes to rest the linear step overshoots through zero (one step of friction
-// the wrong way).  So the friction's velocity dependence is solved exactly per
-// contact point (Fy and the Jacobian at the start): where the chord of the law
-// between the point's start velocity and its velocity after the step differs
-// from the tangent by more than BDF2_CHORD_TOL (10%), and by enough to move the
-// friction at the step's end by more than BDF2_CHORD_FORCE_TOL (0.1%) of the
-// sliding friction mu Fy, the step is solved again with the chord in place of
-// the tangent, up to BDF2_CHORD_ITERATIONS times (a secant iteration; the
-// contact's sites, mu and v0 are read from its config).  The force floor
-// halves the iterations of a random-action run and changes no figure of the
-// README's BDF2 table.
+// the wrong way); where the load rises in that step (a foot strike), the
+// Jacobian's Fy term also adds the rise as friction at the sliding velocity.
+// So the friction at the step's end is solved per contact point: the linear
+// step (the tangents) plus a force c_s along x at each loaded site, such that
+// the site's friction at the step's end is the law's at its end velocity and
+// normal force, both linear in the step with the start's Jacobians (Fy's
+// slopes in the height above the ground and its rate are the contact's, in
+// its plugin_state).  Each c_s moves the velocities by g c_s A^-1 Jx_s' (A
+// the velocity system's matrix, factorized once), so each site's residual is a
+// scalar function of the c's, rising in its own: Newton's method per site,
+// kept inside a bracket, the sites swept in turn until none moves (up to
+// BDF2_SWEEPS).  A site whose residual at c = 0 is below BDF2_FORCE_TOL (0.1%)
+// of mu Fy keeps the linear step (the contact's sites, mu and v0 are read from
+// its config).  This replaced a secant iteration (the chord of the law in
+// place of the tangent, re-solved up to 10 times), which held the start's Fy
+// and could cycle between two iterates without converging.
 //
 // The friction a step applied (the contact's record, Fxs) is the mean over the
 // step consistent with BDF2's velocity update, written at the forward pass at
@@ -64,9 +70,10 @@ typedef int (*cg_derivatives)(const double** arg, double** res, cg_int* iw, doub
 typedef int (*cg_work)(cg_int* sz_arg, cg_int* sz_res, cg_int* sz_iw, cg_int* sz_w);
 
 #define BDF2_MAXSITES 8
-#define BDF2_CHORD_TOL 0.1
-#define BDF2_CHORD_FORCE_TOL 1e-3
-#define BDF2_CHORD_ITERATIONS 10
+#define BDF2_FORCE_TOL 1e-3      // x mu Fy: a smaller friction correction is left out
+#define BDF2_SOLVE_TOL 1e-9      // x mu Fy: the friction's residual at convergence
+#define BDF2_NEWTON_ITERATIONS 30
+#define BDF2_SWEEPS 10
 
 typedef struct {
   void* library;
@@ -79,14 +86,17 @@ typedef struct {
   int fx_adr[BDF2_MAXSITES];  // plugin_state addresses of each site's Fx, Fy (at the
   int fy_adr[BDF2_MAXSITES];  // state) and Fxs (the step's friction record)
   int fxs_adr[BDF2_MAXSITES];
+  int dfy_adr[BDF2_MAXSITES]; // ... and of its dFy/dy, dFy/dyd and the ground's slope
   mjtNum mu[BDF2_MAXSITES], w0[BDF2_MAXSITES];     // friction, 2 v0 (m/s)
   // the step's work arrays (one allocation, sized at init): the right-hand
   // side r and increment dy (nx), R (nv x nx), D's diagonal (na), M (nv x nv),
-  // the velocities' right-hand side b (nv), R_v with the friction chords Rv (nv
-  // x nv), the sites' x rows jx (nsite x nv), jacp (3 x nv) and the velocity
-  // system's matrix A (nv x nv)
+  // the velocities' right-hand side b (nv), the sites' x rows jx (nsite x nv),
+  // jacp (3 x nv), the velocity system's matrix A (nv x nv, factorized in
+  // place, its row pivots piv), the rows jy of the sites' height above the
+  // ground (nsite x nv) and the velocity responses wx = A^-1 Jx' (nsite x nv)
   mjtNum* buffer;
-  mjtNum *r, *dy, *R, *D, *M, *b, *Rv, *jx, *jacp, *A;
+  mjtNum *r, *dy, *R, *D, *M, *b, *jx, *jacp, *A, *jy, *wx;
+  int* piv;
 } Bdf2;
 
 static const char* bdf2_attributes[] = {"library", "excitations"};
@@ -146,6 +156,7 @@ static int bdf2_read_contact(const mjModel* m, int instance, Bdf2* p) {
       p->fx_adr[s] = base + CONTACT_FX;
       p->fy_adr[s] = base + CONTACT_FY;
       p->fxs_adr[s] = base + CONTACT_FXS;
+      p->dfy_adr[s] = base + CONTACT_DFY_DY;
       p->w0[s] = 2 * v0[s];
       if (p->site[s] < 0 || v0[s] <= 0) return -1;
     }
@@ -160,6 +171,7 @@ static void bdf2_destroy(mjData* d, int instance) {
   if (p) {
     if (p->library) dlclose(p->library);
     free(p->buffer);
+    free(p->piv);
     free(p->iw);
     free(p->w);
     free(p);
@@ -170,16 +182,17 @@ static void bdf2_destroy(mjData* d, int instance) {
 // The work arrays of the step (see Bdf2); 0 on success.
 static int bdf2_allocate(const mjModel* m, Bdf2* p) {
   int nx = bdf2_nx(m), nv = m->nv, na = m->na;
-  int sizes[10] = {nx, nx, nv * nx, na, nv * nv, nv, nv * nv, p->nsite * nv, 3 * nv,
-                   nv * nv};
+  int sizes[11] = {nx, nx, nv * nx, na, nv * nv, nv, p->nsite * nv, 3 * nv, nv * nv,
+                   p->nsite * nv, p->nsite * nv};
   int total = 0;
-  for (int i = 0; i < 10; i++) total += sizes[i];
+  for (int i = 0; i < 11; i++) total += sizes[i];
   p->buffer = (mjtNum*)calloc(total + 1, sizeof(mjtNum));
-  if (!p->buffer) return -1;
-  mjtNum** arrays[10] = {&p->r, &p->dy, &p->R, &p->D, &p->M, &p->b, &p->Rv, &p->jx, &p->jacp,
-                         &p->A};
+  p->piv = (int*)calloc(nv + 1, sizeof(int));
+  if (!p->buffer || !p->piv) return -1;
+  mjtNum** arrays[11] = {&p->r, &p->dy, &p->R, &p->D, &p->M, &p->b, &p->jx, &p->jacp, &p->A,
+                         &p->jy, &p->wx};
   mjtNum* next = p->buffer;
-  for (int i = 0; i < 10; i++) {
+  for (int i = 0; i < 11; i++) {
     *arrays[i] = next;
     next += sizes[i];
   }
@@ -262,33 +275,43 @@ static void bdf2_compute(const mjModel* m, mjData* d, int instance, int capabili
   }
 }
 
-// A x = b in place (A row-major n x n, Gaussian elimination, partial pivoting).
-static void bdf2_solve(int n, mjtNum* A, mjtNum* b) {
+// LU factorization of A in place (row-major n x n, partial pivoting; the row
+// swapped into row c at column c in piv[c]).
+static void bdf2_factor(int n, mjtNum* A, int* piv) {
   for (int c = 0; c < n; c++) {
-    int piv = c;
+    int pr = c;
     for (int r = c + 1; r < n; r++) {
-      if (mju_abs(A[r * n + c]) > mju_abs(A[piv * n + c])) piv = r;
+      if (mju_abs(A[r * n + c]) > mju_abs(A[pr * n + c])) pr = r;
     }
-    if (piv != c) {
+    piv[c] = pr;
+    if (pr != c) {
       for (int j = 0; j < n; j++) {
         mjtNum t = A[c * n + j];
-        A[c * n + j] = A[piv * n + j];
-        A[piv * n + j] = t;
+        A[c * n + j] = A[pr * n + j];
+        A[pr * n + j] = t;
       }
-      mjtNum t = b[c];
-      b[c] = b[piv];
-      b[piv] = t;
     }
     for (int r = c + 1; r < n; r++) {
-      mjtNum l = A[r * n + c] / A[c * n + c];
-      for (int j = c; j < n; j++) A[r * n + j] -= l * A[c * n + j];
-      b[r] -= l * b[c];
+      mjtNum l = A[r * n + c] /= A[c * n + c];
+      for (int j = c + 1; j < n; j++) A[r * n + j] -= l * A[c * n + j];
     }
+  }
+}
+
+// x = A^-1 b in place, A factorized by bdf2_factor.
+static void bdf2_backsolve(int n, const mjtNum* LU, const int* piv, mjtNum* b) {
+  for (int c = 0; c < n; c++) {                 // the row swaps, in order
+    mjtNum t = b[c];
+    b[c] = b[piv[c]];
+    b[piv[c]] = t;
+  }
+  for (int c = 0; c < n; c++) {
+    for (int r = c + 1; r < n; r++) b[r] -= LU[r * n + c] * b[c];
   }
   for (int r = n - 1; r >= 0; r--) {
     mjtNum v = b[r];
-    for (int j = r + 1; j < n; j++) v -= A[r * n + j] * b[j];
-    b[r] = v / A[r * n + r];
+    for (int j = r + 1; j < n; j++) v -= LU[r * n + j] * b[j];
+    b[r] = v / LU[r * n + r];
   }
 }
 
@@ -313,21 +336,20 @@ static void bdf2_velocity_rhs(const mjModel* m, const mjtNum* r, mjtNum g, const
   }
 }
 
-// dv and dq of the step into dy: (M + g R_v + g^2 R_q) dv = b, dq = r_q + g dv,
-// with Rv (nv x nv, column-major) in place of R_v (R, M, b, r and the matrix A:
-// p's work arrays).
-static void bdf2_velocities(const mjModel* m, const Bdf2* p, mjtNum g, const mjtNum* Rv,
-                            mjtNum* dy) {
+// dv and dq of the step into dy: A dv = b, A = M + g R_v + g^2 R_q (factorized
+// into p->A, p->piv), dq = r_q + g dv (R, M, b, r: p's work arrays).
+static void bdf2_velocities(const mjModel* m, const Bdf2* p, mjtNum g, mjtNum* dy) {
   int nq = m->nq, nv = m->nv;
   const mjtNum *R = p->R, *M = p->M;
   mjtNum *A = p->A, *dv = dy + nq;
   for (int i = 0; i < nv; i++) {
     for (int j = 0; j < nv; j++) {
-      A[i * nv + j] = M[i * nv + j] + g * Rv[i + nv * j] + g * g * R[i + nv * j];
+      A[i * nv + j] = M[i * nv + j] + g * R[i + nv * (nq + j)] + g * g * R[i + nv * j];
     }
   }
+  bdf2_factor(nv, A, p->piv);
   mju_copy(dv, p->b, nv);
-  bdf2_solve(nv, A, dv);
+  bdf2_backsolve(nv, A, p->piv, dv);
   for (int i = 0; i < nq; i++) dy[i] = p->r[i] + g * dv[i];
 }
 
@@ -336,35 +358,55 @@ static mjtNum bdf2_friction(const Bdf2* p, int s, mjtNum fy, mjtNum v) {
   return -p->mu[s] * fy * mju_tanh(v / p->w0[s]);
 }
 
-// A contact site at the step's start: its normal force fy (N, held), x
-// velocity v (m/s), friction f there (N) and the law's tangent df/dv (N s/m).
+// A contact site in the step: at the start its normal force fy (N), x velocity
+// v (m/s), friction f (N), the law's slopes in v (tangent, N s/m) and in Fy
+// (dfdy = -mu tanh(v / 2 v0)) and Fy's slopes in the height above the ground
+// and its rate (dfy_dy N/m, dfy_dyd N s/m); at the end of the tangent step its x
+// velocity vb0 and normal force fyb0 (linear in the step), and how they move
+// with a friction correction c_t at site t (qx[t] m/s per N, qy[t] N per N).
 typedef struct {
-  mjtNum fy, v, f, tangent;
+  mjtNum fy, v, f, tangent, dfdy, dfy_dy, dfy_dyd;
+  mjtNum vb0, fyb0, qx[BDF2_MAXSITES], qy[BDF2_MAXSITES];
 } Bdf2Site;
 
-// One secant pass: delta[s], the chord of each site's friction between its
-// start velocity and its velocity after the step (Jx dv added), less its
-// tangent.  Returns whether any chord differs from the tangent by more than
-// BDF2_CHORD_TOL and moves the friction at the step's end by more than
-// BDF2_CHORD_FORCE_TOL x mu Fy.
-static int bdf2_chord(const mjModel* m, const Bdf2* p, const Bdf2Site* site,
-                      const mjtNum* dv, mjtNum* delta) {
-  int nv = m->nv, changed = 0;
-  const mjtNum* jx = p->jx;
-  for (int s = 0; s < p->nsite; s++) {
-    const Bdf2Site* a = site + s;
-    delta[s] = 0;
-    if (a->fy <= 0) continue;                 // off the ground
-    mjtNum vb = a->v + mju_dot(jx + s * nv, dv, nv);
-    mjtNum chord = mju_abs(vb - a->v) > 1e-12 ?
-        (bdf2_friction(p, s, a->fy, vb) - a->f) / (vb - a->v) : a->tangent;
-    delta[s] = chord - a->tangent;
-    if (mju_abs(delta[s]) > BDF2_CHORD_TOL * mju_abs(a->tangent) + 1e-9 &&
-        mju_abs(delta[s] * (vb - a->v)) > BDF2_CHORD_FORCE_TOL * p->mu[s] * a->fy) {
-      changed = 1;
-    }
+// The friction residual of site s at correction x (N), the other sites' at c,
+// and its slope dx: phi = x - (law at the step's end - the tangent step's linear
+// friction there), law = -mu Fy_end tanh(vx_end / 2 v0).
+static mjtNum bdf2_residual(const Bdf2* p, const Bdf2Site* site, int s, const mjtNum* c,
+                            mjtNum x, mjtNum* dx) {
+  const Bdf2Site* a = site + s;
+  mjtNum vb = a->vb0, fyb = a->fyb0;
+  for (int t = 0; t < p->nsite; t++) {
+    mjtNum ct = t == s ? x : c[t];
+    vb += a->qx[t] * ct;
+    fyb += a->qy[t] * ct;
   }
-  return changed;
+  mjtNum th = mju_tanh(vb / p->w0[s]), mu = p->mu[s];
+  mjtNum linear = a->f + a->tangent * (vb - a->v) + a->dfdy * (fyb - a->fy);
+  *dx = 1 + (mu * fyb * (1 - th * th) / p->w0[s] + a->tangent) * a->qx[s] +
+        (mu * th + a->dfdy) * a->qy[s];
+  return x + mu * fyb * th + linear;
+}
+
+// Site s's correction with the others' held (c[s] in place): Newton's method
+// on its residual, which rises with x, kept inside the bracket of the signs
+// seen (bisection where a Newton step leaves it).  Returns how far c[s] moved.
+static mjtNum bdf2_site_correction(const Bdf2* p, const Bdf2Site* site, int s, mjtNum* c,
+                                   mjtNum tol) {
+  mjtNum x = c[s], lo = -mjMAXVAL, hi = mjMAXVAL;
+  for (int k = 0; k < BDF2_NEWTON_ITERATIONS; k++) {
+    mjtNum dx, phi = bdf2_residual(p, site, s, c, x, &dx);
+    if (mju_abs(phi) <= tol) break;
+    if (phi > 0) hi = x; else lo = x;
+    mjtNum next = dx > 0 ? x - phi / dx : x - phi;
+    if (!(next > lo && next < hi)) {
+      next = lo > -mjMAXVAL && hi < mjMAXVAL ? 0.5 * (lo + hi) : x - 2 * phi;
+    }
+    x = next;
+  }
+  mjtNum moved = mju_abs(x - c[s]);
+  c[s] = x;
+  return moved;
 }
 
 // The right-hand side r = c (y_n - y_{n-1}) + g F(y_n), with the activations'
@@ -382,34 +424,68 @@ static void bdf2_rhs(const mjModel* m, const mjData* d, const mjtNum* start,
   }
 }
 
-// The secant iteration of the contact friction (see the header): p->dy solved
-// again with the chords in R_v (p->Rv) while any differs from its tangent.
-static void bdf2_friction_iterations(const mjModel* m, const mjData* d, const Bdf2* p,
+// The contact friction at the step's end (see the header): the tangent step
+// p->dy corrected by a friction force c_s along x at each site in contact,
+// found so that each site's friction at the step's end is the law's at its end
+// velocity and normal force (linear in the step, start Jacobians), sweeping
+// the sites in turn until none moves.
+static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bdf2* p,
                                      const mjtNum* start, mjtNum g) {
-  int nq = m->nq, nv = m->nv;
+  int nq = m->nq, nv = m->nv, n = p->nsite;
+  const mjtNum *dq = p->dy, *dv = p->dy + nq;
   Bdf2Site site[BDF2_MAXSITES];
-  mjtNum delta[BDF2_MAXSITES];
-  for (int s = 0; s < p->nsite; s++) {          // the start's kinematics and friction
+  mjtNum c[BDF2_MAXSITES] = {0}, tol[BDF2_MAXSITES] = {0};
+  int active[BDF2_MAXSITES] = {0}, nactive = 0;
+  for (int s = 0; s < n; s++) {                 // the start's kinematics and forces
     Bdf2Site* a = site + s;
+    const mjtNum* fy_slopes = d->plugin_state + p->dfy_adr[s];   // dy, dyd, ground
+    mjtNum *jx = p->jx + s * nv, *jy = p->jy + s * nv;
     mj_jacSite(m, d, p->jacp, NULL, p->site[s]);
-    mju_copy(p->jx + s * nv, p->jacp, nv);      // row x
+    mju_copy(jx, p->jacp, nv);                  // row x
+    for (int i = 0; i < nv; i++) {              // height above the ground: z - slope x
+      jy[i] = p->jacp[2 * nv + i] - fy_slopes[2] * p->jacp[i];
+    }
     a->fy = d->plugin_state[p->fy_adr[s]];
-    a->v = mju_dot(p->jx + s * nv, start + nq, nv);
+    a->dfy_dy = fy_slopes[0];
+    a->dfy_dyd = fy_slopes[1];
+    a->v = mju_dot(jx, start + nq, nv);
     mjtNum th = mju_tanh(a->v / p->w0[s]);
     a->f = -p->mu[s] * a->fy * th;              // bdf2_friction(p, s, a->fy, a->v)
     a->tangent = -p->mu[s] * a->fy * (1 - th * th) / p->w0[s];
-  }
-  for (int k = 0; k < BDF2_CHORD_ITERATIONS; k++) {
-    if (!bdf2_chord(m, p, site, p->dy + nq, delta)) break;
-    for (int i = 0; i < nv; i++) {                // R_v - sum_s Jx' Jx delta[s]
-      for (int j = 0; j < nv; j++) {
-        mjtNum rv = p->R[i + nv * (nq + j)];
-        for (int s = 0; s < p->nsite; s++) rv -= p->jx[s * nv + i] * p->jx[s * nv + j] * delta[s];
-        p->Rv[i + nv * j] = rv;
-      }
+    a->dfdy = -p->mu[s] * th;
+    a->vb0 = a->v + mju_dot(jx, dv, nv);
+    a->fyb0 = a->fy + a->dfy_dy * mju_dot(jy, dq, nv) + a->dfy_dyd * mju_dot(jy, dv, nv);
+    mju_zero(a->qx, BDF2_MAXSITES);
+    mju_zero(a->qy, BDF2_MAXSITES);
+    mjtNum load = mju_max(a->fy, a->fyb0), dx;
+    if (load <= 0) continue;                    // off the ground through the step
+    tol[s] = BDF2_SOLVE_TOL * p->mu[s] * load;
+    if (mju_abs(bdf2_residual(p, site, s, c, 0, &dx)) > BDF2_FORCE_TOL * p->mu[s] * load) {
+      active[s] = 1;
+      nactive++;
     }
-    bdf2_velocities(m, p, g, p->Rv, p->dy);
   }
+  if (!nactive) return;
+  for (int t = 0; t < n; t++) {                 // responses to a correction at t
+    mjtNum* w = p->wx + t * nv;                 // A^-1 Jx_t'
+    mju_copy(w, p->jx + t * nv, nv);
+    bdf2_backsolve(nv, p->A, p->piv, w);
+    for (int s = 0; s < n; s++) {               // dv = g w c_t, dq = g^2 w c_t
+      Bdf2Site* a = site + s;
+      a->qx[t] = g * mju_dot(p->jx + s * nv, w, nv);
+      a->qy[t] = (a->dfy_dy * g + a->dfy_dyd) * g * mju_dot(p->jy + s * nv, w, nv);
+    }
+  }
+  for (int sweep = 0; sweep < BDF2_SWEEPS; sweep++) {
+    int moved = 0;
+    for (int s = 0; s < n; s++) {
+      if (active[s] && bdf2_site_correction(p, site, s, c, tol[s]) > tol[s]) moved = 1;
+    }
+    if (!moved || nactive == 1) break;
+  }
+  mjtNum* dvw = p->dy + nq;                     // dv += g sum_t w_t c_t, dq = r_q + g dv
+  for (int t = 0; t < n; t++) mju_addToScl(dvw, p->wx + t * nv, g * c[t], nv);
+  for (int i = 0; i < nq; i++) p->dy[i] = p->r[i] + g * dvw[i];
 }
 
 // After MuJoCo's Euler step: replace its qpos, qvel and act by the BDF2 step.
@@ -442,8 +518,8 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   mj_fullM(m, d, p->M);                     // the start's: nothing recomputed it yet
   bdf2_activations(m, r, ga, p->D, dy + nq + nv);
   bdf2_velocity_rhs(m, r, g, p->R, p->M, dy + nq + nv, p->b);
-  bdf2_velocities(m, p, g, p->R + nv * nq, dy);     // R_v: the tangents
-  if (p->nsite) bdf2_friction_iterations(m, d, p, start, g);
+  bdf2_velocities(m, p, g, dy);             // the friction's tangents in R_v
+  if (p->nsite) bdf2_friction_correction(m, d, p, start, g);
 
   if (p->nsite) {                           // the friction record's weights
     mjtNum* record = bdf2_record(m, d, instance, p);

@@ -13,13 +13,19 @@
 #include <mujoco/mujoco.h>
 
 // The contact plugin's name and its plugin_state per site (the BDF2 step reads
-// and writes it too): Fx, Fy at the state, the height y, Fxs the step's friction.
+// and writes it too): Fx, Fy at the state, the height y, Fxs the step's friction,
+// and at the state Fy's slopes dFy/dy (N/m) and dFy/dyd (N s/m) and the ground's
+// slope dz/dx under the site (y, yd: the site's height above the ground and its
+// rate, crutchenv/plugins/contact.c).
 #define CONTACT_NAME "crutchgait.contact"
-#define CONTACT_NSTATE 4
+#define CONTACT_NSTATE 7
 #define CONTACT_FX 0
 #define CONTACT_FY 1
 #define CONTACT_Y 2
 #define CONTACT_FXS 3
+#define CONTACT_DFY_DY 4
+#define CONTACT_DFY_DYD 5
+#define CONTACT_SLOPE 6
 
 // Read up to `n` whitespace-separated numbers of config key `key` into `out`.
 // Returns how many were read, or -1 (with a warning) if the key is missing,

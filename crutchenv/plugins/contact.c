@@ -9,8 +9,10 @@
 // added to qfrc_passive.  The ground is piecewise linear: `ground_z` heights
 // at `ground_x` breakpoints (constant beyond the ends), or one flat height
 // when `ground_x` is empty.  y is measured vertically; yd = vz - slope*vx.
-// plugin_state holds, per site, [Fx, Fy, y] of the last evaluation and Fxs, the
-// friction the last step applied (see "The friction a step applied" below).
+// plugin_state holds, per site, [Fx, Fy, y] of the last evaluation, Fxs, the
+// friction the last step applied (see "The friction a step applied" below),
+// and Fy's slopes dFy/dy, dFy/dyd and the ground's slope there, of the last
+// evaluation (the BDF2 step reads them: crutchenv/plugins/bdf2.c).
 //
 // Implicit friction (config `friction_actuators`, optional).  The friction is
 // a very stiff viscous law (dFx/dvx = -mu Fy / (2 v0) at rest: -3.5e4 N s/m
@@ -307,9 +309,14 @@ static void contact_compute(const mjModel* m, mjData* d, int instance, int capab
     mjtNum force[3] = {fx, 0, fy};
     mju_mulMatTVec(qforce, jacp, force, 3, m->nv);
     mju_addTo(d->qfrc_passive, qforce, m->nv);
-    state[CONTACT_NSTATE * s + CONTACT_FX] = fx;
-    state[CONTACT_NSTATE * s + CONTACT_FY] = fy;
-    state[CONTACT_NSTATE * s + CONTACT_Y] = y;
+    mjtNum* out = state + CONTACT_NSTATE * s;
+    out[CONTACT_FX] = fx;
+    out[CONTACT_FY] = fy;
+    out[CONTACT_Y] = y;
+    // d spring / dy = -3 k d^2 - c in contact (d = -y), -c off the ground
+    out[CONTACT_DFY_DY] = (-3 * p->k[s] * depth * depth - p->c[s]) * (1 - p->b[s] * yd);
+    out[CONTACT_DFY_DYD] = -p->b[s] * spring;
+    out[CONTACT_SLOPE] = slope;
   }
   mj_freeStack(d);
 }
