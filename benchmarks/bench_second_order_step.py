@@ -209,8 +209,9 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
     along x at each loaded site, added to the tangent step, such that the
     site's friction at the step's end (the tangent step's linear friction plus
     ``c_s``) is the law's ``-mu Fy tanh(vx / 2 v0)`` at its end velocity and
-    normal force, both linear in the step (start Jacobians; ``Fy + dFy/dy Jy
-    dq + dFy/dyd Jy dv``, the contact plugin's slopes).  Sites whose residual
+    the tangent step's normal force at its end, both linear in the step (start
+    Jacobians; ``Fy + dFy/dy Jy dq + dFy/dyd Jy dv``, the contact plugin's
+    slopes; at least 0).  Sites whose residual
     is below 0.1% of ``mu Fy`` at ``c = 0`` keep ``c = 0``.  Solved here by
     Newton's method on all corrections together, each step re-solving the
     reduced system and a finite-difference Jacobian (the plugin: Newton per
@@ -238,24 +239,25 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
         force = sum(cs * j for cs, j in zip(c, Jx))
         return reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink, force)
 
+    dy0 = step(np.zeros(len(sites)))        # the tangent step: its normal force at the end
+    fyb = np.array([fy[s] + sl[s][0] * (Jy[s] @ dy0[:nq]) + sl[s][1] * (Jy[s] @ dy0[nq:nq + nv])
+                    for s in range(len(sites))])
+
     def residual(c):
         dy = step(c)
-        dq, dv = dy[:nq], dy[nq:nq + nv]
+        dv = dy[nq:nq + nv]
         out = np.zeros(len(sites))
         for s in range(len(sites)):
             th = np.tanh(va[s] / w0[s])
             vb = va[s] + Jx[s] @ dv
-            fyb = fy[s] + sl[s][0] * (Jy[s] @ dq) + sl[s][1] * (Jy[s] @ dv)
             linear = (-mu[s] * fy[s] * th - mu[s] * fy[s] * (1 - th * th) / w0[s] * (vb - va[s])
-                      - mu[s] * th * (fyb - fy[s]))
-            out[s] = c[s] - (-mu[s] * fyb * np.tanh(vb / w0[s]) - linear)
+                      - mu[s] * th * (fyb[s] - fy[s]))
+            out[s] = c[s] - (-mu[s] * max(fyb[s], 0.0) * np.tanh(vb / w0[s]) - linear)
         return out, dy
 
     c = np.zeros(len(sites))
-    r0, dy0 = residual(c)
-    dq0, dv0 = dy0[:nq], dy0[nq:nq + nv]
-    load = np.array([max(fy[s], fy[s] + sl[s][0] * (Jy[s] @ dq0) + sl[s][1] * (Jy[s] @ dv0))
-                     for s in range(len(sites))])
+    r0, _ = residual(c)
+    load = np.maximum(np.array(fy), fyb)
     act = np.flatnonzero((load > 0) & (np.abs(r0) > FORCE_TOL * mu * np.maximum(load, 0)))
     if not len(act):
         return dy0

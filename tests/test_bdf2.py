@@ -168,7 +168,7 @@ def test_a_state_written_from_outside_restarts_with_the_euler_step(model, gait, 
     left: the next step starts afresh (its first-step form), as after a reset.
     (The push turns the foot's slide around within the step: the linear step
     ends it at -0.047 m/s, and the friction's solve at the step's end corrects
-    it by 477 N, as the NumPy form's own Newton solve does.)"""
+    it by 475 N, as the NumPy form's own Newton solve does.)"""
     plain = load_model(gait.body, second_order=False)
     d = mujoco.MjData(model)
     set_state(d, gait.x[0])

@@ -35,13 +35,14 @@
 // So the friction at the step's end is solved per contact point: the linear
 // step (the tangents) plus a force c_s along x at each loaded site, such that
 // the site's friction at the step's end is the law's at its end velocity and
-// normal force, both linear in the step with the start's Jacobians (Fy's
-// slopes in the height above the ground and its rate are the contact's, in
-// its plugin_state).  Each c_s moves the velocities by g c_s A^-1 Jx_s' (A
-// the velocity system's matrix, factorized once), so each site's residual is a
-// scalar function of the c's, rising in its own: Newton's method per site,
-// kept inside a bracket, the sites swept in turn until none moves (up to
-// BDF2_SWEEPS).  A site whose residual at c = 0 is below BDF2_FORCE_TOL (0.1%)
+// at the linear step's normal force there (held through the solve; both
+// linear in the step with the start's Jacobians; Fy's slopes in the height
+// above the ground and its rate are the contact's, in its plugin_state).  Each
+// c_s moves the velocities by g c_s A^-1 Jx_s' (A the velocity system's
+// matrix, factorized once), so each site's residual is a scalar function of
+// the c's, rising in its own (bdf2_residual): Newton's method per site, kept
+// inside a bracket, the sites swept in turn until none moves (up to
+// BDF2_SWEEPS; a site left unconverged keeps the linear step).  A site whose residual at c = 0 is below BDF2_FORCE_TOL (0.1%)
 // of mu Fy keeps the linear step (the contact's sites, mu and v0 are read from
 // its config).  This replaced a secant iteration (the chord of the law in
 // place of the tangent, re-solved up to 10 times), which held the start's Fy
@@ -362,29 +363,31 @@ static mjtNum bdf2_friction(const Bdf2* p, int s, mjtNum fy, mjtNum v) {
 // v (m/s), friction f (N), the law's slopes in v (tangent, N s/m) and in Fy
 // (dfdy = -mu tanh(v / 2 v0)) and Fy's slopes in the height above the ground
 // and its rate (dfy_dy N/m, dfy_dyd N s/m); at the end of the tangent step its x
-// velocity vb0 and normal force fyb0 (linear in the step), and how they move
-// with a friction correction c_t at site t (qx[t] m/s per N, qy[t] N per N).
+// velocity vb0 and normal force fyb0 (linear in the step), and how its x
+// velocity moves with a friction correction c_t at site t (qx[t], m/s per N).
 typedef struct {
   mjtNum fy, v, f, tangent, dfdy, dfy_dy, dfy_dyd;
-  mjtNum vb0, fyb0, qx[BDF2_MAXSITES], qy[BDF2_MAXSITES];
+  mjtNum vb0, fyb0, qx[BDF2_MAXSITES];
 } Bdf2Site;
 
 // The friction residual of site s at correction x (N), the other sites' at c,
 // and its slope dx: phi = x - (law at the step's end - the tangent step's linear
-// friction there), law = -mu Fy_end tanh(vx_end / 2 v0).
+// friction there), law = -mu Fy_end tanh(vx_end / 2 v0), with Fy_end the
+// tangent step's (at least 0).  The corrections move the normal force too
+// (along the sites' height rows), but held here, phi rises in x: its slope is
+// 1 + (mu Fy_end sech^2 / 2 v0 - |tangent|) qx[s] > 0, as the tangent is in the
+// velocity system's matrix (|tangent| qx[s] < 1).  (Where the ground is steep,
+// friction along x pushes into it and moves Fy_end by the order of itself:
+// with Fy_end moving, phi fell there and the step ran away, at a 5 cm step's
+// riser.)
 static mjtNum bdf2_residual(const Bdf2* p, const Bdf2Site* site, int s, const mjtNum* c,
                             mjtNum x, mjtNum* dx) {
   const Bdf2Site* a = site + s;
-  mjtNum vb = a->vb0, fyb = a->fyb0;
-  for (int t = 0; t < p->nsite; t++) {
-    mjtNum ct = t == s ? x : c[t];
-    vb += a->qx[t] * ct;
-    fyb += a->qy[t] * ct;
-  }
-  mjtNum th = mju_tanh(vb / p->w0[s]), mu = p->mu[s];
-  mjtNum linear = a->f + a->tangent * (vb - a->v) + a->dfdy * (fyb - a->fy);
-  *dx = 1 + (mu * fyb * (1 - th * th) / p->w0[s] + a->tangent) * a->qx[s] +
-        (mu * th + a->dfdy) * a->qy[s];
+  mjtNum vb = a->vb0;
+  for (int t = 0; t < p->nsite; t++) vb += a->qx[t] * (t == s ? x : c[t]);
+  mjtNum th = mju_tanh(vb / p->w0[s]), mu = p->mu[s], fyb = mju_max(a->fyb0, 0);
+  mjtNum linear = a->f + a->tangent * (vb - a->v) + a->dfdy * (a->fyb0 - a->fy);
+  *dx = 1 + (mu * fyb * (1 - th * th) / p->w0[s] + a->tangent) * a->qx[s];
   return x + mu * fyb * th + linear;
 }
 
@@ -456,7 +459,6 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
     a->vb0 = a->v + mju_dot(jx, dv, nv);
     a->fyb0 = a->fy + a->dfy_dy * mju_dot(jy, dq, nv) + a->dfy_dyd * mju_dot(jy, dv, nv);
     mju_zero(a->qx, BDF2_MAXSITES);
-    mju_zero(a->qy, BDF2_MAXSITES);
     mjtNum load = mju_max(a->fy, a->fyb0), dx;
     if (load <= 0) continue;                    // off the ground through the step
     tol[s] = BDF2_SOLVE_TOL * p->mu[s] * load;
@@ -470,10 +472,8 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
     mjtNum* w = p->wx + t * nv;                 // A^-1 Jx_t'
     mju_copy(w, p->jx + t * nv, nv);
     bdf2_backsolve(nv, p->A, p->piv, w);
-    for (int s = 0; s < n; s++) {               // dv = g w c_t, dq = g^2 w c_t
-      Bdf2Site* a = site + s;
-      a->qx[t] = g * mju_dot(p->jx + s * nv, w, nv);
-      a->qy[t] = (a->dfy_dy * g + a->dfy_dyd) * g * mju_dot(p->jy + s * nv, w, nv);
+    for (int s = 0; s < n; s++) {               // dv = g w c_t
+      site[s].qx[t] = g * mju_dot(p->jx + s * nv, w, nv);
     }
   }
   for (int sweep = 0; sweep < BDF2_SWEEPS; sweep++) {
@@ -482,6 +482,12 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
       if (active[s] && bdf2_site_correction(p, site, s, c, tol[s]) > tol[s]) moved = 1;
     }
     if (!moved || nactive == 1) break;
+  }
+  for (int s = 0; s < n; s++) {                 // not converged: the linear step there
+    mjtNum dx;
+    if (active[s] && !(mju_abs(bdf2_residual(p, site, s, c, c[s], &dx)) <= 1e3 * tol[s])) {
+      c[s] = 0;
+    }
   }
   mjtNum* dvw = p->dy + nq;                     // dv += g sum_t w_t c_t, dq = r_q + g dv
   for (int t = 0; t < n; t++) mju_addToScl(dvw, p->wx + t * nv, g * c[t], nv);
