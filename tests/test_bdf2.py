@@ -138,6 +138,33 @@ def test_the_friction_does_not_ring_where_a_slide_ends():
     assert np.abs(at_starts - converged).max() < 0.02 * peak
 
 
+def test_a_foot_that_stops_under_a_rising_load_does_not_turn_back():
+    """``low_fast``'s foot strike, closed loop (0.69-0.70 s into the cycle): the
+    foot, sliding forward at 0.07 m/s, stops in a step in which its load rises
+    from 1115 to 1575 N.  The secant iteration the friction's solve replaced
+    ended that step at -0.025 m/s (the foot turned back) and the control
+    sample recorded +575 N of friction; the converged run's foot sticks, its
+    friction -620 N.  Now, at the first loaded sample, the foot has not turned
+    back and the friction opposes its slide (measured +0.010 m/s, -811 N)."""
+    from crutchenv.controller import GaitController
+
+    gait = Solution.load(references.reference_path("low_fast"))
+    env = CrutchGaitEnv(gait.body, reference=gait, reset_noise_scale=0.0)
+    controller = GaitController(gait, dt=env.dt)
+    env.reset(seed=0)
+    controller.reset()
+    foot = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_SITE, "foot")
+    jac = np.zeros((3, env.model.nv))
+    for _ in range(int(gait.cycle_time / env.dt)):
+        _, _, terminated, _, info = env.step(controller.act(env))
+        assert not terminated
+        if info["grf_foot"][1] > 100.0 and env.gait_time > 0.5:     # the strike's first sample
+            break
+    mujoco.mj_jacSite(env.model, env.data, jac, None, foot)
+    assert jac[0] @ env.data.qvel > 0.0
+    assert info["grf_foot"][0] < -0.2 * info["grf_foot"][1]
+
+
 def test_the_friction_record_is_the_mean_bdf2_applied(model, gait):
     """After each step (and the forward at its end state) the contact's record
     ``StepFriction`` holds the BDF2 step's mean friction, ``1/3`` of the last
