@@ -235,6 +235,7 @@ FAST_PHYSICS = {"timestep": 2e-3, "integrator": "implicitfast"}     # ~2x faster
 DEFAULT_SPEED = 0.6          # m/s, the assumed speed of docs/model.md sec. 9.3
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+_NO_EXCITATION, _FULL_EXCITATION = np.zeros(NA), np.ones(NA)     # the actions' bounds
 # the state [qpos, qvel, act] as one mj_getState call writes it
 _STATE_SIG = int(mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
                  | mujoco.mjtState.mjSTATE_ACT)
@@ -417,6 +418,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         """The model built in ``__init__`` (see :meth:`_build_model`) and its data."""
         model, self._built = self._built, None
+        self._options = model.opt      # for dt (each model.opt makes a new wrapper)
         return model, mujoco.MjData(model)
 
     def _setup_model_constants(self) -> None:
@@ -428,9 +430,13 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                              f"got nq={m.nq} nv={m.nv} na={m.na} excitations={n_exc}")
         contact = _model.contact_parameters(m)
         layout = _model.plugin_state_layout(m)
-        self._contact_layout = tuple((f"grf_{s}", layout[f"grf_{s}"], f"height_{s}",
-                                      layout[f"height_{s}"], layout[f"step_friction_{s}"])
-                                     for s in contact["sites"])
+        # per site: the outputs' names, the plugin_state indices of [Fx, Fy] at the
+        # state and of [the step's friction, Fy], and that of the height
+        self._contact_layout = tuple(
+            (f"grf_{s}", np.array([layout[f"grf_{s}"].start, layout[f"grf_{s}"].start + 1]),
+             np.array([layout[f"step_friction_{s}"], layout[f"grf_{s}"].start + 1]),
+             f"height_{s}", layout[f"height_{s}"])
+            for s in contact["sites"])
         self._stepped = False          # a physics step since the reset
         # scratch data for the half-step start of a reset (made once: with the
         # plugins a new MjData costs about 0.5 ms, several resets' worth)
@@ -448,6 +454,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         self._obs_buffer = np.zeros(NX + 2)
         self._state_view = self._obs_buffer[:NX]
         self._warnings = self.data.warning.number
+        d = self.data
+        self._qpos, self._act, self._plugin_state = d.qpos, d.act, d.plugin_state
+        self._excitations = d.ctrl[:NA]
 
     # ------------------------------------------------------------------ reference
 
@@ -465,6 +474,12 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     def target_speed(self) -> float:
         """v* of the forward reward (m/s)."""
         return self._target_speed
+
+    @property
+    def dt(self) -> float:
+        """The control step (s): the physics step times ``frame_skip`` (as
+        ``MujocoEnv.dt``, read through a kept reference to the model's options)."""
+        return self._options.timestep * self.frame_skip
 
     @property
     def gait_time(self) -> float:
@@ -548,8 +563,8 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
                              f"actuator), got {a.shape}")
         if not math.isfinite(float(a.dot(a))) and not np.isfinite(a).all():
             raise ValueError(f"action must be finite (excitations 0..1), got {a.tolist()}")
-        np.maximum(a, 0.0, out=a)
-        return np.minimum(a, 1.0, out=a)
+        np.maximum(a, _NO_EXCITATION, out=a)
+        return np.minimum(a, _FULL_EXCITATION, out=a)
 
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
         """Hold the excitations ``ctrl`` (6) for ``n_frames`` steps, applying
@@ -557,9 +572,9 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         the returned state.  Only ``ctrl[:6]`` is written: the contact plugin sets
         the friction helpers' ``ctrl[6:]`` in every step."""
         m, d = self.model, self.data
-        d.ctrl[:NA] = ctrl
+        self._excitations[:] = ctrl
         k0, k1 = self._substep, self._substep + n_frames
-        active = [s for s in self._schedule if s[0] < k1 and s[1] > k0]
+        active = [s for s in self._schedule if s[0] < k1 and s[1] > k0] if self._schedule else ()
         if not active:
             mujoco.mj_step(m, d, nstep=n_frames)
         else:
@@ -581,7 +596,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         observation, if computed already (it holds all of them except root_x)."""
         if obs is None:
             obs = self._obs_parts()
-        return (float(obs.dot(obs)) < 1e20 and abs(float(self.data.qpos[0])) < 1e10
+        return (float(obs.dot(obs)) < 1e20 and abs(float(self._qpos[0])) < 1e10
                 and not self._warnings[_BADQACC])
 
     def ground_height(self, x):
@@ -593,12 +608,13 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     @property
     def hip_height(self) -> float:
         """Hip height above the ground under the hip (m)."""
-        return float(self.data.qpos[1]) - self.ground_height(float(self.data.qpos[0]))
+        q = self._qpos
+        return float(q[1]) - self.ground_height(float(q[0]))
 
     @property
     def is_healthy(self) -> bool:
         """Trunk angle and hip height inside their healthy ranges."""
-        trunk = float(self.data.qpos[2])
+        trunk = float(self._qpos[2])
         z = self.hip_height
         lo, hi = self._healthy_trunk_range
         zlo, zhi = self._healthy_hip_height_range
@@ -622,13 +638,10 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
     def _add_contact_outputs(self, out: dict, step_friction: bool) -> dict:
         """Write :meth:`contact_outputs` into ``out``; with ``step_friction`` Fx is
         the friction the last step applied (the plugin's record) instead."""
-        st = self.data.plugin_state
-        for grf, sl, height, i, step_fx in self._contact_layout:
-            force = st[sl].copy()
-            if step_friction:
-                force[0] = st[step_fx]
-            out[grf] = force
-            out[height] = float(st[i])
+        st = self._plugin_state
+        for grf, at_state, after_step, height, i in self._contact_layout:
+            out[grf] = st[after_step if step_friction else at_state]     # a new array
+            out[height] = st.item(i)
         return out
 
     # ------------------------------------------------------------------ gym API
@@ -656,37 +669,37 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         v = self._target_speed
         forward = self._forward_reward_weight * (1.0 - ((x_velocity - v) / v) ** 2)
         survive = self._healthy_reward if healthy else 0.0
-        act = self.data.act
+        act = self._act
         p = self._p
         effort = self._effort_weight * float(
             np.dot(act, act) if p == 2.0 else np.sum(np.abs(act) ** p))
         tracking = 0.0
         if self._tracking_weight and self._reference is not None:
-            err = self.data.qpos[1:] - self.reference_state(self.gait_time)[1:NQ]
+            err = self._qpos[1:] - self.reference_state(self.gait_time)[1:NQ]
             tracking = self._tracking_weight * float(np.dot(err, err))
         reward = forward + survive - effort - tracking
         return reward, {"reward_forward": forward, "reward_survive": survive,
                         "reward_effort": -effort, "reward_tracking": -tracking}
 
     def _get_info(self, x_velocity: float, finite: bool) -> dict:
-        d = self.data
-        info = {"x_position": float(d.qpos[0]), "x_velocity": x_velocity,
-                "hip_height": self.hip_height, "trunk_angle": float(d.qpos[2]),
-                "time": float(d.time), "phase": self.phase,
-                "activations": d.act.copy(), "finite": finite}
+        q = self._qpos
+        info = {"x_position": float(q[0]), "x_velocity": x_velocity,
+                "hip_height": self.hip_height, "trunk_angle": float(q[2]),
+                "time": float(self.data.time), "phase": self.phase,
+                "activations": self._act.copy(), "finite": finite}
         # after a step, the friction it applied
         return self._add_contact_outputs(info, step_friction=self._stepped)
 
     def step(self, action):
         ctrl = self.check_action(action)
-        x_before = float(self.data.qpos[0])
+        x_before = float(self._qpos[0])
         self._step_mujoco_simulation(ctrl, self.frame_skip)
         obs = self._obs_parts()
         finite = self._state_is_finite(obs)
         if not finite:
             obs = np.nan_to_num(obs, nan=0.0, posinf=1e10, neginf=-1e10)
         if finite:
-            x_velocity = (float(self.data.qpos[0]) - x_before) / self.dt
+            x_velocity = (float(self._qpos[0]) - x_before) / self.dt
             healthy = self.is_healthy
             reward, terms = self._get_rew(x_velocity, healthy)
         else:
