@@ -354,11 +354,6 @@ static void bdf2_velocities(const mjModel* m, const Bdf2* p, mjtNum g, mjtNum* d
   for (int i = 0; i < nq; i++) dy[i] = p->r[i] + g * dv[i];
 }
 
-// The friction law of site s at velocity v (N), Fy = fy held.
-static mjtNum bdf2_friction(const Bdf2* p, int s, mjtNum fy, mjtNum v) {
-  return -p->mu[s] * fy * mju_tanh(v / p->w0[s]);
-}
-
 // A contact site in the step: at the start its normal force fy (N), x velocity
 // v (m/s), friction f (N), the law's slopes in v (tangent, N s/m) and in Fy
 // (dfdy = -mu tanh(v / 2 v0)) and Fy's slopes in the height above the ground
@@ -430,8 +425,8 @@ static void bdf2_rhs(const mjModel* m, const mjData* d, const mjtNum* start,
 // The contact friction at the step's end (see the header): the tangent step
 // p->dy corrected by a friction force c_s along x at each site in contact,
 // found so that each site's friction at the step's end is the law's at its end
-// velocity and normal force (linear in the step, start Jacobians), sweeping
-// the sites in turn until none moves.
+// velocity and the tangent step's normal force there (linear in the step,
+// start Jacobians), sweeping the sites in turn until none moves.
 static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bdf2* p,
                                      const mjtNum* start, mjtNum g) {
   int nq = m->nq, nv = m->nv, n = p->nsite;
@@ -453,7 +448,7 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
     a->dfy_dyd = fy_slopes[1];
     a->v = mju_dot(jx, start + nq, nv);
     mjtNum th = mju_tanh(a->v / p->w0[s]);
-    a->f = -p->mu[s] * a->fy * th;              // bdf2_friction(p, s, a->fy, a->v)
+    a->f = -p->mu[s] * a->fy * th;              // the law -mu Fy tanh(v / 2 v0)
     a->tangent = -p->mu[s] * a->fy * (1 - th * th) / p->w0[s];
     a->dfdy = -p->mu[s] * th;
     a->vb0 = a->v + mju_dot(jx, dv, nv);
