@@ -33,7 +33,12 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
   CasADi model (:class:`ResidualDerivatives`), two small solves
   (:func:`reduced_increment`), the friction at the step's end solved
   (:func:`chord_increment`) and the Euler step of the activations where the
-  excitations change.
+  excitations change;
+- ``blend 0.5`` / ``blend 0.7, analytic J``: the same with the two-step blend
+  of BDF2 and the trapezoid (:func:`reduced_increment`, ``blend``), whose
+  error constant is smaller (1/3 - gamma/4) and whose parasitic root damps
+  less (``-gamma / (2 - gamma)``): not in the plugin; what a smaller error
+  constant buys at 1 ms.
 
 Both runs of each gait use the same controller; positions compared at the
 100 Hz control steps (mm: root_x, root_z; deg: trunk, hip, shoulder), the
@@ -73,6 +78,8 @@ SCHEMES = {
     "bdf2, 3 Newton iterations": ("bdf2 newton", "all"),
     "bdf2 in MuJoCo's form": ("bdf2 mujoco", "all"),
     "bdf2, analytic J, 5x5 solve": ("bdf2 reduced", "analytic"),
+    "blend 0.5, analytic J": ("bdf2 reduced", "analytic", 0.5),
+    "blend 0.7, analytic J": ("bdf2 reduced", "analytic", 0.7),
 }
 NEWTON_ITERATIONS = 3   # with the step's Jacobian; 2 diverge at the stiff friction
 
@@ -170,7 +177,8 @@ class ResidualDerivatives:
 
 
 def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STEP,
-                      ratio: float = 1.0, kink: bool = False, force=None) -> np.ndarray:
+                      ratio: float = 1.0, kink: bool = False, force=None,
+                      blend: float = 0.0) -> np.ndarray:
     """The linearly implicit BDF2 (first step: Euler) ``dy`` of :func:`increment`,
     solved in two small systems instead of one of size n: with ``qacc =
     M^-1 (tau - c)``, its Jacobian is ``-M^-1 R_y``, and ``dq = r_q + g dv``
@@ -182,10 +190,24 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     excitations changed since the last step (``act_dot`` jumps): the
     activations' rows take the Euler step.  ``force``: a generalized force
     (nv) added at the step's end (``g force`` on the velocities' right-hand
-    side).  The plugin's step (``crutchenv/plugins/bdf2.c``) in NumPy."""
+    side).  The plugin's step (``crutchenv/plugins/bdf2.c``) in NumPy.
+
+    ``blend`` (gamma, fixed steps only): the two-step method ``(1 - gamma)``
+    BDF2 ``+ gamma`` trapezoid, second order with the error constant ``1/3 -
+    gamma/4`` (BDF2 1/3, the trapezoid 1/12) and its parasitic root at
+    infinity ``-gamma / (2 - gamma)`` (BDF2 0); linearly implicit it is ``(I -
+    g J) dy = a0/a2 (y - previous) + h/a2 F`` with ``a2 = 3/2 - gamma/2``, ``a0
+    = (1 - gamma)/2``, ``g = h (1 - gamma/2) / a2``."""
     w = ratio
-    g = h if previous is None else h * (1 + w) / (1 + 2 * w)
-    r = h * f0 if previous is None else w * w / (1 + 2 * w) * (y - previous) + g * f0
+    if blend and previous is not None:
+        if ratio != 1.0:
+            raise ValueError("the BDF2-trapezoid blend is written for fixed steps")
+        a2 = 1.5 - blend / 2
+        g = h * (1 - blend / 2) / a2
+        r = (1 - blend) / 2 / a2 * (y - previous) + h / a2 * f0
+    else:
+        g = h if previous is None else h * (1 + w) / (1 + 2 * w)
+        r = h * f0 if previous is None else w * w / (1 + 2 * w) * (y - previous) + g * f0
     q, v, a = slice(0, nq), slice(nq, nq + nv), slice(nq + nv, len(y))
     ga = h if kink else g
     if kink:
@@ -203,7 +225,7 @@ FORCE_TOL = 1e-3          # x mu Fy, as BDF2_FORCE_TOL in crutchenv/plugins/bdf2
 
 
 def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
-                    ratio: float = 1.0, kink: bool = False) -> np.ndarray:
+                    ratio: float = 1.0, kink: bool = False, blend: float = 0.0) -> np.ndarray:
     """:func:`reduced_increment` with the contact friction at the step's end
     solved as the plugin does (``crutchenv/plugins/bdf2.c``): a force ``c_s``
     along x at each loaded site, added to the tangent step, such that the
@@ -237,7 +259,8 @@ def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
 
     def step(c):
         force = sum(cs * j for cs, j in zip(c, Jx))
-        return reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink, force)
+        return reduced_increment(y, previous, f0, R, M, D, nq, nv, h, ratio, kink, force,
+                                 blend)
 
     dy0 = step(np.zeros(len(sites)))        # the tangent step: its normal force at the end
     fyb = np.array([fy[s] + sl[s][0] * (Jy[s] @ dy0[:nq]) + sl[s][1] * (Jy[s] @ dy0[nq:nq + nv])
@@ -302,7 +325,7 @@ class PrototypeStep(CrutchGaitEnv):
     def _step_mujoco_simulation(self, ctrl, n_frames: int) -> None:
         m, d = self.model, self.data
         d.ctrl[:NA] = ctrl
-        method, part = SCHEMES[self.scheme]
+        method, part, *blend = SCHEMES[self.scheme]
         if part == "analytic" and not hasattr(self, "_derivatives"):
             self._derivatives = ResidualDerivatives(m)
         for _ in range(n_frames):
@@ -313,7 +336,7 @@ class PrototypeStep(CrutchGaitEnv):
                 kink = self._previous is not None and not np.array_equal(
                     self._last_u, d.ctrl[:NA])
                 dy = chord_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D,
-                                     kink=kink)
+                                     kink=kink, blend=blend[0] if blend else 0.0)
                 self._last_u = d.ctrl[:NA].copy()
             else:
                 f0, J = jacobian(m, d, y, part)
