@@ -79,7 +79,7 @@ SCHEMES = {
     "bdf2 in MuJoCo's form": ("bdf2 mujoco", "all"),
     "bdf2, analytic J, 5x5 solve": ("bdf2 reduced", "analytic"),
     "blend 0.5, analytic J": ("bdf2 reduced", "analytic", 0.5),
-    "blend 0.7, analytic J": ("bdf2 reduced", "analytic", 0.7),
+    "blend 0.7 (plugin's step)": ("bdf2 reduced", "analytic", 0.7),
 }
 NEWTON_ITERATIONS = 3   # with the step's Jacobian; 2 diverge at the stiff friction
 
@@ -192,16 +192,15 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
     (nv) added at the step's end (``g force`` on the velocities' right-hand
     side).  The plugin's step (``crutchenv/plugins/bdf2.c``) in NumPy.
 
-    ``blend`` (gamma, fixed steps only): the two-step method ``(1 - gamma)``
+    ``blend`` (gamma, at equal steps; BDF2 where the step changes, as the
+    plugin): the two-step method ``(1 - gamma)``
     BDF2 ``+ gamma`` trapezoid, second order with the error constant ``1/3 -
     gamma/4`` (BDF2 1/3, the trapezoid 1/12) and its parasitic root at
     infinity ``-gamma / (2 - gamma)`` (BDF2 0); linearly implicit it is ``(I -
     g J) dy = a0/a2 (y - previous) + h/a2 F`` with ``a2 = 3/2 - gamma/2``, ``a0
     = (1 - gamma)/2``, ``g = h (1 - gamma/2) / a2``."""
     w = ratio
-    if blend and previous is not None:
-        if ratio != 1.0:
-            raise ValueError("the BDF2-trapezoid blend is written for fixed steps")
+    if blend and previous is not None and ratio == 1.0:     # else BDF2, as the plugin
         a2 = 1.5 - blend / 2
         g = h * (1 - blend / 2) / a2
         r = (1 - blend) / 2 / a2 * (y - previous) + h / a2 * f0

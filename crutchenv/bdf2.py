@@ -1,12 +1,17 @@
-"""The second-order step: linearly implicit BDF2 inside ``mj_step``.
+"""The second-order step: linearly implicit BDF2 inside ``mj_step``, blended
+with the trapezoidal rule at equal steps.
 
 ``crutchenv.load_model(..., second_order=True)`` (and the environment's
 ``integrator="BDF2"``, ``crutchenv.env.SECOND_ORDER_PHYSICS``) adds the
 ``crutchgait.bdf2`` plugin instance (``crutchenv/plugins/bdf2.c``) to the model:
-after MuJoCo's Euler step it replaces ``qpos``, ``qvel`` and ``act`` by a BDF2
-step of the whole ODE, so ``mj_step``, ``mujoco.rollout`` and the viewer all
-take it.  The forces stay the other plugins'; the Jacobian the step needs
-comes from the model's analytic derivatives:
+after MuJoCo's Euler step it replaces ``qpos``, ``qvel`` and ``act`` by a
+linearly implicit two-step step of the whole ODE, so ``mj_step``,
+``mujoco.rollout`` and the viewer all take it.  At a step as long as the last
+it is ``(1 - BLEND)`` BDF2 ``+ BLEND`` trapezoid (second order; its error
+constant, ``1/3 - BLEND/4``, about half of BDF2's at ``BLEND = 0.7``); where the
+step changes, variable-step BDF2 ("BDF2" names the step in the API:
+``integrator="BDF2"``).  The forces stay the other plugins'; the Jacobian the
+step needs comes from the model's analytic derivatives:
 
 - ``R_y = d(M qdd + c - tau) / dy`` at ``qdd = qacc`` (nv x nx; N or N m per
   unit of the state ``y = (qpos, qvel, act)``), and
@@ -42,6 +47,7 @@ PLUGIN = "crutchgait.bdf2"
 INSTANCE = "bdf2_step"
 FUNCTION = "bdf2_derivatives"
 MAX_STEP_RATIO = 2.4         # a step longer than this x the last restarts (BDF2_MAX_RATIO)
+BLEND = 0.7                  # the trapezoid's share of an equal step (BDF2_BLEND)
 
 
 def derivatives_function(model: mujoco.MjModel):
@@ -144,22 +150,29 @@ def add_step(spec: mujoco.MjSpec, library: str | Path, excitations: int) -> None
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
 
 
-def step_friction(fx, steps, max_ratio: float = MAX_STEP_RATIO) -> np.ndarray:
-    """The friction each BDF2 step of a run applied, as the plugin records it
+def step_friction(fx, steps, max_ratio: float = MAX_STEP_RATIO,
+                  blend: float = BLEND) -> np.ndarray:
+    """The friction each step of a run applied, as the plugin records it
     (``crutchenv.contacts.StepFriction``), from the friction at the run's
     states: ``fx`` (M, nsite) N at the M states of a run started afresh,
     ``steps`` (M - 1,) their step lengths (s).  The mean over step n
-    consistent with BDF2's velocity update: ``mean_n = w/(1+2w) mean_{n-1} +
-    (1+w)/(1+2w) fx[n+1]`` (w the ratio of the step to the last; the first
-    step, and one more than ``max_ratio`` times the last, ``fx[n+1]``).
-    Returns (M - 1, nsite)."""
+    consistent with the step's velocity update: at a step as long as the last,
+    the blend's ``mean_n = a0/a2 mean_{n-1} + b2/a2 fx[n+1] + b1/a2 fx[n]``
+    (``a2 = 3/2 - blend/2``, ``a0 = (1 - blend)/2``, ``b2 = 1 - blend/2``, ``b1
+    = blend/2``; blend 0: BDF2's 1/3 and 2/3); where the step changes, BDF2's
+    ``w/(1+2w) mean_{n-1} + (1+w)/(1+2w) fx[n+1]`` (w the ratio of the step to
+    the last); the first step, and one more than ``max_ratio`` times the last,
+    ``fx[n+1]``.  Returns (M - 1, nsite)."""
     fx = np.asarray(fx, dtype=float)
     steps = np.asarray(steps, dtype=float)
     out = np.empty((len(steps), fx.shape[1]))
+    a2, a0, b2, b1 = 1.5 - blend / 2, (1 - blend) / 2, 1 - blend / 2, blend / 2
     for n, h in enumerate(steps):
         w = h / steps[n - 1] if n > 0 else 0.0
         if n == 0 or w > max_ratio:
             out[n] = fx[n + 1]
+        elif w == 1.0:
+            out[n] = (a0 * out[n - 1] + b2 * fx[n + 1] + b1 * fx[n]) / a2
         else:
             out[n] = (w * out[n - 1] + (1 + w) * fx[n + 1]) / (1 + 2 * w)
     return out

@@ -36,12 +36,13 @@ reference is used as it is, whatever the ``body`` (another ``hip_strength``,
 :mod:`crutchenv.controller` has a stabilizing feedback controller for it.
 
 The simulation: MuJoCo at 1 ms, 10 steps per 10 ms control step (100 Hz),
-each a linearly implicit BDF2 step of the whole ODE inside ``mj_step`` (the
+each a linearly implicit second-order step of the whole ODE inside
+``mj_step``, BDF2 blended with the trapezoidal rule ("BDF2" in the API; the
 ``crutchgait.bdf2`` plugin of ``crutchenv.load_model``'s default model,
 :mod:`crutchenv.bdf2`; ``DEFAULT_PHYSICS``, also named
-``SECOND_ORDER_PHYSICS``): over a closed-loop cycle of every shipped gait
-within 3 mm / 0.2 deg of a converged simulation (figures: the README's
-"Physics step").  The contact law's friction, ``mu Fy tanh(v / (2 v0))`` with
+``SECOND_ORDER_PHYSICS``): open loop and over a closed-loop cycle of every
+shipped gait within 3 mm / 0.2 deg and 2% of the peak ground force of a
+converged simulation (figures: the README's "Physics step").  The contact law's friction, ``mu Fy tanh(v / (2 v0))`` with
 ``v0 = 0.01 m/s``, is a very stiff viscous mode (eigenvalues down to about
 -6e4 /s at a loaded crutch tip): explicit integrators resolve it only at about
 0.05 ms steps.  ``IMPLICITFAST_PHYSICS`` is the MJCF's own step (1 ms

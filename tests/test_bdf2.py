@@ -13,7 +13,7 @@ import pytest
 from mujoco import rollout
 
 from crutchenv import load_model, references
-from crutchenv.bdf2 import MAX_STEP_RATIO, add_step, derivatives_library, has_step
+from crutchenv.bdf2 import BLEND, MAX_STEP_RATIO, add_step, derivatives_library, has_step
 from crutchenv.bdf2 import step_friction as bdf2_step_friction
 from crutchenv.contacts import SITES, StepFriction
 from crutchenv.env import SECOND_ORDER_PHYSICS, CrutchGaitEnv
@@ -66,7 +66,8 @@ def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0,
     R, D = derivatives(y, d.qacc, u)
     M = np.zeros((plain.nv, plain.nv))
     mujoco.mj_fullM(plain, d, M)
-    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink)
+    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink,
+                                     blend=BLEND)
 
 
 def test_the_model_steps_under_euler_with_the_plugin(model, gait):
@@ -123,9 +124,9 @@ def test_the_friction_does_not_ring_where_a_slide_ends():
     the BDF2 step overshoot through zero (+62 N for one step where the
     converged run's mean is -54 N, 7.8% of the peak force); with the friction
     solved at the step's end the friction each step applied (``step_forces``:
-    BDF2's mean over the step) stays within the issue's 2% of the peak of the
-    converged run's mean over the step, over 0.3 s (measured 0.5%), and so does
-    the friction at the steps' start states (1.8%)."""
+    the step's mean over the step) stays within the issue's 2% of the peak of the
+    converged run's mean over the step, over 0.3 s (measured 0.4%), and so does
+    the friction at the steps' start states (1.4%)."""
     gait = Solution.load(references.reference_path("high"))
     ref = replay(gait, dt=1e-5, integrator="Euler", stop_on_fall=False)
     rep = replay(gait, dt=1e-3, integrator="BDF2", stop_on_fall=False)
@@ -145,7 +146,7 @@ def test_a_foot_that_stops_under_a_rising_load_does_not_turn_back():
     ended that step at -0.025 m/s (the foot turned back) and the control
     sample recorded +575 N of friction; the converged run's foot sticks, its
     friction -620 N.  Now, at the first loaded sample, the foot has not turned
-    back and the friction opposes its slide (measured +0.010 m/s, -811 N)."""
+    back and the friction opposes its slide (measured +0.006 m/s, -739 N)."""
     from crutchenv.controller import GaitController
 
     gait = Solution.load(references.reference_path("low_fast"))
@@ -167,10 +168,11 @@ def test_a_foot_that_stops_under_a_rising_load_does_not_turn_back():
 
 def test_the_friction_record_is_the_mean_bdf2_applied(model, gait):
     """After each step (and the forward at its end state) the contact's record
-    ``StepFriction`` holds the BDF2 step's mean friction, ``1/3`` of the last
-    step's plus ``2/3`` of the friction at the end state (the first step: the
-    end state's), as ``crutchenv.bdf2.step_friction`` computes it from a run's
-    states; a reset starts it afresh."""
+    ``StepFriction`` holds the step's mean friction (at equal steps the blend's
+    3/23 of the last step's, 13/23 of the friction at the end state and 7/23 of
+    that at the start; the first step: the end state's), as
+    ``crutchenv.bdf2.step_friction`` computes it from a run's states; a reset
+    starts it afresh."""
     d = mujoco.MjData(model)
     reader, layout = StepFriction(model), plugin_state_layout(model)
     for _ in range(2):

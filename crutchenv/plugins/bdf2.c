@@ -1,20 +1,29 @@
-// crutchgait.bdf2: a second-order step inside mj_step (linearly implicit BDF2).
+// crutchgait.bdf2: a second-order step inside mj_step (linearly implicit BDF2,
+// blended with the trapezoidal rule at equal steps).
 //
 // MuJoCo's steps differentiate the forces in velocity only and move the
 // positions with the new velocities; at 1 ms the closed loop of a gait then
 // lies up to 3.6 mm / 1.4 deg from a converged run (README, "Physics step").
 // This plugin replaces the result of MuJoCo's Euler step by a linearly
-// implicit BDF2 step of the whole ODE y' = F(y), y = (qpos, qvel, act),
+// implicit two-step step of the whole ODE y' = F(y), y = (qpos, qvel, act),
 // F = (qvel, qacc, act_dot):
 //
-//   (I - g J) dy = r,  r = w^2 / (1 + 2w) (y_n - y_{n-1}) + g F(y_n),
-//   g = h (1 + w) / (1 + 2w),  w = h / h_prev
+//   (I - g J) dy = r,  r = c (y_n - y_{n-1}) + gf F(y_n)
 //
-// (variable-step BDF2; w = 1: g = 2h/3 and r = (y_n - y_{n-1}) / 3 + g F).  The
-// first step after a start, or after anything wrote the state, is linearly
-// implicit Euler: r = h F(y_n), g = h.  Where the excitations changed since the
-// last step, act_dot jumps, and BDF2 across that kink is first order in h: the
-// activations' rows take the Euler step there, the rest BDF2.
+// (bdf2_coefficients).  At a step as long as the last: the blend (1 - B) BDF2
+// + B trapezoid, B = BDF2_BLEND = 0.7, a2 y_{n+1} + a1 y_n + a0 y_{n-1} =
+// h (b2 F_{n+1} + b1 F_n) with a2 = 3/2 - B/2, a0 = (1 - B)/2, b2 = 1 - B/2,
+// b1 = B/2, linearized at y_n: g = h b2 / a2, c = a0 / a2, gf = h / a2.  It is
+// second order, with the error constant 1/3 - B/4 (BDF2's 1/3: the closed loop
+// of the high-SCI gait 0.78 mm off a converged run with BDF2, 0.51 mm with the
+// blend), and A-stable; its parasitic root at infinity is -B / (2 - B) (-0.54;
+// BDF2's 0), so a stiff mode decays by that factor per step.  Where the step
+// changes (w = h / h_prev != 1): variable-step BDF2, g = gf = h (1 + w) /
+// (1 + 2w), c = w^2 / (1 + 2w).  The first step after a start, or after
+// anything wrote the state, is linearly implicit Euler: r = h F(y_n), g = h.
+// Where the excitations changed since the last step, act_dot jumps, and a
+// two-step method across that kink is first order in h: the activations' rows
+// take the Euler step there, the rest the two-step step.
 //
 // F(y_n) is the step's own forward pass; the Jacobian comes from the model's
 // analytic derivatives, a shared library generated from the CasADi model
@@ -49,15 +58,15 @@
 // and could cycle between two iterates without converging.
 //
 // The friction a step applied (the contact's record, Fxs) is the mean over the
-// step consistent with BDF2's velocity update, written at the forward pass at
-// the step's end state (bdf2_compute).
+// step consistent with the step's velocity update, written at the forward pass
+// at the step's end state (bdf2_compute).
 //
 // plugin_state: the step's start y_n (written by compute, at the forward pass
 // of every step), y_{n-1}, the state the last step wrote, the last step's
 // length h_prev (s; 0 before the first step), its excitations and the friction
-// record's weights and means.  A start other than the state the last step
-// wrote (a reset, a push, a state set from outside) restarts with the Euler
-// step.
+// record's weights, means and the step's start friction.  A start other than
+// the state the last step wrote (a reset, a push, a state set from outside)
+// restarts with the Euler step.
 #include <dlfcn.h>
 #include <stdio.h>
 
@@ -71,6 +80,7 @@ typedef int (*cg_derivatives)(const double** arg, double** res, cg_int* iw, doub
 typedef int (*cg_work)(cg_int* sz_arg, cg_int* sz_res, cg_int* sz_iw, cg_int* sz_w);
 
 #define BDF2_MAXSITES 8
+#define BDF2_BLEND 0.7           // the trapezoid's share of the step at equal steps
 #define BDF2_FORCE_TOL 1e-3      // x mu Fy: a smaller friction correction is left out
 #define BDF2_SOLVE_TOL 1e-9      // x mu Fy: the friction's residual at convergence
 #define BDF2_NEWTON_ITERATIONS 30
@@ -113,10 +123,11 @@ static int bdf2_nu(const mjModel* m, int instance) {
 }
 
 // plugin_state: start, previous, written (nx each), h_prev, the last step's
-// excitations (nu), the friction record's weights (2) and per site the last
-// step's mean friction and the one before (BDF2_MAXSITES each).
+// excitations (nu), the friction record's weights (3) and per site the last
+// step's mean friction, the one before and the step's start friction
+// (BDF2_MAXSITES each).
 static int bdf2_nstate(const mjModel* m, int instance) {
-  return 3 * bdf2_nx(m) + 1 + bdf2_nu(m, instance) + 2 + 2 * BDF2_MAXSITES;
+  return 3 * bdf2_nx(m) + 1 + bdf2_nu(m, instance) + 3 + 3 * BDF2_MAXSITES;
 }
 // Variable-step BDF2 is zero-stable for w < 1 + sqrt(2); a step that grows more
 // than this restarts (Euler).  crutchenv.bdf2.MAX_STEP_RATIO is the same.
@@ -251,12 +262,14 @@ static mjtNum* bdf2_record(const mjModel* m, mjData* d, int instance, const Bdf2
 }
 
 // At the forward pass (of every step, and of mj_forward): keep the state.  At
-// the end state of a BDF2 step, also write the friction that step applied into
-// the contact's record (Fxs): the mean over the step consistent with BDF2's
-// velocity update, v_{n+1} - v_n = h (w_prev mean_{n-1} + w_end a(y_{n+1})), so
-// mean_n = w_prev mean_{n-1} + w_end Fx(y_{n+1}) (w = 1/3, 2/3 at equal steps;
-// 0, 1 after a restart).  The contact's compute, which runs first, has just
-// evaluated Fx at this state; forwards repeated at the state give the same.
+// the end state of a step, also write the friction that step applied into the
+// contact's record (Fxs): the mean over the step consistent with its velocity
+// update, v_{n+1} - v_n = h (w_prev mean_{n-1} + w_end a(y_{n+1}) + w_start
+// a(y_n)), so mean_n = w_prev mean_{n-1} + w_end Fx(y_{n+1}) + w_start Fx(y_n)
+// (the weights of bdf2_coefficients: a0/a2, b2/a2, b1/a2 at equal steps; BDF2's
+// w/(1+2w), (1+w)/(1+2w), 0 where the step changes; 0, 1, 0 after a restart).
+// The contact's compute, which runs first, has just evaluated Fx at this
+// state; forwards repeated at the state give the same.
 static void bdf2_compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
   const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
   int nx = bdf2_nx(m);
@@ -269,9 +282,11 @@ static void bdf2_compute(const mjModel* m, mjData* d, int instance, int capabili
     return;                                 // not the end state of a BDF2 step
   }
   mjtNum* record = bdf2_record(m, d, instance, p);
-  mjtNum *mean = record + 2, *mean_before = mean + BDF2_MAXSITES;
+  mjtNum *mean = record + 3, *mean_before = mean + BDF2_MAXSITES;
+  const mjtNum* start_fx = mean_before + BDF2_MAXSITES;
   for (int s = 0; s < p->nsite; s++) {
-    mean[s] = record[0] * mean_before[s] + record[1] * d->plugin_state[p->fx_adr[s]];
+    mean[s] = record[0] * mean_before[s] + record[1] * d->plugin_state[p->fx_adr[s]] +
+              record[2] * start_fx[s];
     d->plugin_state[p->fxs_adr[s]] = mean[s];
   }
 }
@@ -489,6 +504,33 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
   for (int i = 0; i < nq; i++) p->dy[i] = p->r[i] + g * dvw[i];
 }
 
+// The step's coefficients for a step h after one h / w long (w = 0: a start):
+// (I - g J) dy = c (y_n - y_{n-1}) + gf F(y_n), and the friction record's
+// weights wr (of the last step's mean, of Fx at the step's end and at its
+// start).  A start: linearly implicit Euler.  Equal steps: the blend
+// (1 - B) BDF2 + B trapezoid, B = BDF2_BLEND: a2 y_{n+1} + a1 y_n + a0 y_{n-1}
+// = h (b2 F_{n+1} + b1 F_n), a2 = 3/2 - B/2, a0 = (1 - B)/2, b2 = 1 - B/2,
+// b1 = B/2.  Otherwise variable-step BDF2.
+static void bdf2_coefficients(mjtNum h, mjtNum w, mjtNum* g, mjtNum* c, mjtNum* gf,
+                              mjtNum wr[3]) {
+  if (w <= 0) {
+    *g = *gf = h;
+    *c = 0;
+    wr[0] = 0, wr[1] = 1, wr[2] = 0;
+  } else if (w == 1) {
+    mjtNum a2 = 1.5 - 0.5 * BDF2_BLEND, a0 = 0.5 * (1 - BDF2_BLEND);
+    mjtNum b2 = 1 - 0.5 * BDF2_BLEND, b1 = 0.5 * BDF2_BLEND;
+    *g = h * b2 / a2;
+    *c = a0 / a2;
+    *gf = h / a2;
+    wr[0] = a0 / a2, wr[1] = b2 / a2, wr[2] = b1 / a2;
+  } else {
+    *g = *gf = h * (1 + w) / (1 + 2 * w);
+    *c = w * w / (1 + 2 * w);
+    wr[0] = w / (1 + 2 * w), wr[1] = (1 + w) / (1 + 2 * w), wr[2] = 0;
+  }
+}
+
 // After MuJoCo's Euler step: replace its qpos, qvel and act by the BDF2 step.
 static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   const Bdf2* p = (const Bdf2*)d->plugin_data[instance];
@@ -505,14 +547,16 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
   mjtNum h = m->opt.timestep, w = *h_prev > 0 ? h / *h_prev : 0;
   int restart = w <= 0 || w > BDF2_MAX_RATIO ||
                 memcmp(start, written, nx * sizeof(mjtNum)) != 0;
-  mjtNum g = restart ? h : h * (1 + w) / (1 + 2 * w), c = restart ? 0 : w * w / (1 + 2 * w);
-  // new excitations: act_dot jumps, and BDF2 across the kink is first order in
-  // h; the activations take the Euler step there (the rest stays BDF2)
+  // (I - g J) dy = c (y_n - y_{n-1}) + gf F(y_n), the record's weights wr
+  mjtNum g, c, gf, wr[3];
+  bdf2_coefficients(h, restart ? 0 : w, &g, &c, &gf, wr);
+  // new excitations: act_dot jumps, and the two-step methods across the kink
+  // are first order in h; the activations take the Euler step there
   int kink = !restart && memcmp(u_prev, d->ctrl, p->nu * sizeof(mjtNum)) != 0;
-  mjtNum ga = kink ? h : g, ca = kink ? 0 : c;
+  mjtNum ga = kink ? h : g, ca = kink ? 0 : c, gfa = kink ? h : gf;
 
   mjtNum *r = p->r, *dy = p->dy;
-  bdf2_rhs(m, d, start, previous, c, g, ca, ga, r);
+  bdf2_rhs(m, d, start, previous, c, gf, ca, gfa, r);
   const double* arg[3] = {start, d->qacc, d->ctrl};
   double* res[2] = {p->R, p->D};
   p->derivatives(arg, res, p->iw, p->w, 0);
@@ -524,9 +568,11 @@ static void bdf2_advance(const mjModel* m, mjData* d, int instance) {
 
   if (p->nsite) {                           // the friction record's weights
     mjtNum* record = bdf2_record(m, d, instance, p);
-    record[0] = restart ? 0 : w / (1 + 2 * w);
-    record[1] = restart ? 1 : (1 + w) / (1 + 2 * w);
-    mju_copy(record + 2 + BDF2_MAXSITES, record + 2, BDF2_MAXSITES);
+    mju_copy(record, wr, 3);
+    mju_copy(record + 3 + BDF2_MAXSITES, record + 3, BDF2_MAXSITES);    // mean -> before
+    for (int s = 0; s < p->nsite; s++) {                          // the start's Fx
+      record[3 + 2 * BDF2_MAXSITES + s] = d->plugin_state[p->fx_adr[s]];
+    }
   }
   mju_copy(previous, start, nx);
   for (int i = 0; i < nx; i++) written[i] = start[i] + dy[i];
