@@ -23,8 +23,6 @@ from crutchenv.replay import reference_step_forces, replay, step_forces
 from crutchenv.solution import Solution
 from crutchenv.state import set_state
 
-from test_physics_step import _closed_loop_deviation
-
 
 @pytest.fixture(scope="module")
 def gait() -> Solution:
@@ -46,6 +44,18 @@ def proto(request):
     finally:
         sys.path.pop(0)
     return bench_second_order_step
+
+
+@pytest.fixture(scope="module")
+def physics_bench():
+    """``benchmarks/bench_physics_step.py``: the closed-loop faithfulness measure."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        import bench_physics_step
+    finally:
+        sys.path.pop(0)
+    return bench_physics_step
 
 
 def _state(d) -> np.ndarray:
@@ -354,13 +364,25 @@ def test_replay_with_bdf2_needs_the_step_in_the_model(gait):
 
 
 @pytest.mark.parametrize("name", ["low", "high", "low_fast"])
-def test_the_bdf2_step_meets_the_closed_loop_bound(name):
+def test_the_bdf2_step_meets_the_closed_loop_bound(name, physics_bench):
     """A whole closed-loop cycle at ``SECOND_ORDER_PHYSICS`` lies within the
-    issue's 3 mm / 0.2 deg of the converged run: the gait the default step
-    misses worst (``low``: measured 0.36 mm / 0.14 deg, the default step 3.61 /
-    1.42), the high-SCI gait (0.79 / 0.12; 1.01 / 0.75) and the fast gait,
-    which misses without the activations' Euler step at new excitations
-    (``low_fast``: 0.42 / 0.12; without it 1.43 / 0.49)."""
+    issue's 3 mm / 0.2 deg and 2% of the peak ground force of the converged run
+    (``bench_physics_step``'s measure: positions and the normal force at the
+    control steps, the friction the last step applied against the converged
+    run's mean over that step): the gait the MJCF's step misses worst (``low``:
+    measured 0.16 mm / 0.09 deg, friction 0.1%, normal force 0.2%; implicitfast
+    3.61 / 1.42), the high-SCI gait (0.51 / 0.10, 1.1 / 1.9%; pure BDF2 missed
+    its normal force, 2.7%) and the fast gait (0.25 / 0.08, 1.8 / 1.5%; pure
+    BDF2 2.8 / 2.4%, and 1.43 mm / 0.49 deg without the activations' Euler step
+    at new excitations)."""
+    from crutchenv.controller import GaitController
+
     gait = Solution.load(references.reference_path(name))
-    mm, deg = _closed_loop_deviation(gait, SECOND_ORDER_PHYSICS)
-    assert mm < 3.0 and deg < 0.2
+    controller = GaitController(gait, dt=0.01)
+    converged = physics_bench.closed_loop(gait, controller, {"timestep": 1e-5,
+                                                             "integrator": "Euler"},
+                                          physics_bench._FrictionLog)
+    run = physics_bench.closed_loop(gait, controller, SECOND_ORDER_PHYSICS)
+    mm, deg, fx, fy, fell = physics_bench.closed_loop_errors(run, converged, 1e-3)
+    assert not fell and not converged[2]
+    assert mm < 3.0 and deg < 0.2 and fx < 2.0 and fy < 2.0
