@@ -32,7 +32,7 @@ dF/dy`` by forward differences, ``h`` = 1 ms, one linear solve per step:
   takes it in C (``SECOND_ORDER_PHYSICS``), the derivatives analytic from the
   CasADi model (:class:`ResidualDerivatives`), two small solves
   (:func:`reduced_increment`), the friction at the step's end solved
-  (:func:`chord_increment`) and the Euler step of the activations where the
+  (:func:`friction_increment`) and the Euler step of the activations where the
   excitations change;
 - ``blend 0.5`` / ``blend 0.7, analytic J``: the same with the two-step blend
   of BDF2 and the trapezoid (:func:`reduced_increment`, ``blend``), whose
@@ -223,7 +223,7 @@ def reduced_increment(y, previous, f0, R, M, D, nq: int, nv: int, h: float = STE
 FORCE_TOL = 1e-3          # x mu Fy, as BDF2_FORCE_TOL in crutchenv/plugins/bdf2.c
 
 
-def chord_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
+def friction_increment(m, d, y, previous, f0, R, M, D, h: float = STEP,
                     ratio: float = 1.0, kink: bool = False, blend: float = 0.0) -> np.ndarray:
     """:func:`reduced_increment` with the contact friction at the step's end
     solved as the plugin does (``crutchenv/plugins/bdf2.c``): a force ``c_s``
@@ -334,7 +334,7 @@ class PrototypeStep(CrutchGaitEnv):
                 R, D = self._derivatives(y, d.qacc, d.ctrl[:NA])
                 kink = self._previous is not None and not np.array_equal(
                     self._last_u, d.ctrl[:NA])
-                dy = chord_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D,
+                dy = friction_increment(m, d, y, self._previous, f0, R, _mass_matrix(m, d), D,
                                      kink=kink, blend=blend[0] if blend else 0.0)
                 self._last_u = d.ctrl[:NA].copy()
             else:

@@ -76,7 +76,7 @@ def _numpy_step(proto, plain, derivatives, y, previous, u, h=1e-3, ratio=1.0,
     R, D = derivatives(y, d.qacc, u)
     M = np.zeros((plain.nv, plain.nv))
     mujoco.mj_fullM(plain, d, M)
-    return y + proto.chord_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink,
+    return y + proto.friction_increment(plain, d, y, previous, f0, R, M, D, h, ratio, kink,
                                      blend=BLEND)
 
 

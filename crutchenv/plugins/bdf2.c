@@ -51,9 +51,9 @@
 // matrix, factorized once), so each site's residual is a scalar function of
 // the c's, rising in its own (bdf2_residual): Newton's method per site, kept
 // inside a bracket, the sites swept in turn until none moves (up to
-// BDF2_SWEEPS; a site left unconverged keeps the linear step).  A site whose residual at c = 0 is below BDF2_FORCE_TOL (0.1%)
-// of mu Fy keeps the linear step (the contact's sites, mu and v0 are read from
-// its config).  This replaced a secant iteration (the chord of the law in
+// BDF2_SWEEPS; a site left unconverged keeps the linear step).  A site whose
+// residual at c = 0 is below BDF2_FORCE_TOL (0.1%) of mu Fy keeps the linear
+// step (the contact's sites, mu and v0 are read from its config).  This replaced a secant iteration (the chord of the law in
 // place of the tangent, re-solved up to 10 times), which held the start's Fy
 // and could cycle between two iterates without converging.
 //
@@ -340,8 +340,8 @@ static void bdf2_activations(const mjModel* m, const mjtNum* r, mjtNum ga, const
 }
 
 // The velocities' right-hand side b = M r_v - g R_q r_q - g R_a da (R nv x nx,
-// column-major; M nv x nv).  The friction's chords change R_v only, so b holds
-// through the secant iteration.
+// column-major; M nv x nv), formed once per step (the friction's corrections
+// add to the velocities afterwards).
 static void bdf2_velocity_rhs(const mjModel* m, const mjtNum* r, mjtNum g, const mjtNum* R,
                               const mjtNum* M, const mjtNum* da, mjtNum* b) {
   int nq = m->nq, nv = m->nv, na = m->na;
@@ -370,13 +370,12 @@ static void bdf2_velocities(const mjModel* m, const Bdf2* p, mjtNum g, mjtNum* d
 }
 
 // A contact site in the step: at the start its normal force fy (N), x velocity
-// v (m/s), friction f (N), the law's slopes in v (tangent, N s/m) and in Fy
-// (dfdy = -mu tanh(v / 2 v0)) and Fy's slopes in the height above the ground
-// and its rate (dfy_dy N/m, dfy_dyd N s/m); at the end of the tangent step its x
-// velocity vb0 and normal force fyb0 (linear in the step), and how its x
-// velocity moves with a friction correction c_t at site t (qx[t], m/s per N).
+// v (m/s), friction f (N) and the law's slopes in v (tangent, N s/m) and in Fy
+// (dfdy = -mu tanh(v / 2 v0)); at the end of the tangent step its x velocity
+// vb0 and normal force fyb0 (linear in the step), and how its x velocity moves
+// with a friction correction c_t at site t (qx[t], m/s per N).
 typedef struct {
-  mjtNum fy, v, f, tangent, dfdy, dfy_dy, dfy_dyd;
+  mjtNum fy, v, f, tangent, dfdy;
   mjtNum vb0, fyb0, qx[BDF2_MAXSITES];
 } Bdf2Site;
 
@@ -459,15 +458,13 @@ static void bdf2_friction_correction(const mjModel* m, const mjData* d, const Bd
       jy[i] = p->jacp[2 * nv + i] - fy_slopes[2] * p->jacp[i];
     }
     a->fy = d->plugin_state[p->fy_adr[s]];
-    a->dfy_dy = fy_slopes[0];
-    a->dfy_dyd = fy_slopes[1];
     a->v = mju_dot(jx, start + nq, nv);
     mjtNum th = mju_tanh(a->v / p->w0[s]);
     a->f = -p->mu[s] * a->fy * th;              // the law -mu Fy tanh(v / 2 v0)
     a->tangent = -p->mu[s] * a->fy * (1 - th * th) / p->w0[s];
     a->dfdy = -p->mu[s] * th;
     a->vb0 = a->v + mju_dot(jx, dv, nv);
-    a->fyb0 = a->fy + a->dfy_dy * mju_dot(jy, dq, nv) + a->dfy_dyd * mju_dot(jy, dv, nv);
+    a->fyb0 = a->fy + fy_slopes[0] * mju_dot(jy, dq, nv) + fy_slopes[1] * mju_dot(jy, dv, nv);
     mju_zero(a->qx, BDF2_MAXSITES);
     mjtNum load = mju_max(a->fy, a->fyb0), dx;
     if (load <= 0) continue;                    // off the ground through the step
