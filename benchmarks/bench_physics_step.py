@@ -1,5 +1,6 @@
 """Faithfulness of the physics step: the model's default step (linearly
-implicit BDF2 at 1 ms inside mj_step, the crutchgait.bdf2 plugin), the MJCF's
+implicit BDF2 blended with the trapezoidal rule, 1 ms, inside mj_step, the
+crutchgait.bdf2 plugin), the MJCF's
 own implicitfast step (1 ms, the friction's slope handed to the integrator by
 the contact plugin's helper actuators) and other settings against a converged
 simulation.

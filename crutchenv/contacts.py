@@ -85,10 +85,11 @@ class StepFriction:
     every step (``crutchenv/plugins/contact.c``); ``mj_forward`` leaves it
     alone.  Under Euler it is the start state's friction; under RK4 that of
     its last stage; with the BDF2 step (``load_model(..., second_order=True)``)
-    the step's mean friction consistent with BDF2's velocity update, which the
+    the step's mean friction consistent with its velocity update, which the
     BDF2 plugin writes at the forward pass at the step's end state (the
-    environment's, or the next step's; :func:`crutchenv.bdf2.step_friction`).  (The normal force is well conditioned: at a state it is
-    what the next step applies.)
+    environment's, or the next step's; :func:`crutchenv.bdf2.step_friction`).
+    (The normal force is well conditioned: at a state it is what the next
+    step applies.)
 
     :meth:`read` gives it per contact site (foot, crutch tip), Fx in N on the
     body, forward +.

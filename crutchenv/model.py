@@ -9,7 +9,8 @@ back from a *compiled* model; the CasADi side and the solution files use it.
 Units: SI (m, kg, s, N, N m) and radians unless a name says ``_deg``.
 
 The step.  :func:`load_model` adds, by default, the second-order step
-(linearly implicit BDF2 inside ``mj_step``, :mod:`crutchenv.bdf2`);
+(linearly implicit BDF2 blended with the trapezoidal rule, inside ``mj_step``,
+:mod:`crutchenv.bdf2`);
 ``second_order=False`` keeps the MJCF's own 1 ms implicitfast.
 
 Controls.  The six excitations are ``ctrl[:6]`` (:data:`ACTUATORS`, 0..1).  At
@@ -180,8 +181,8 @@ def load_model(body=None, *, xml_path: str | Path | None = None,
             uses MuJoCo's own contacts at the foot and tip spheres (robustness
             checks), ``"none"`` no ground forces at all.
         xml_path: another MJCF file to start from (default: the packaged one).
-        second_order: True: step with linearly implicit BDF2 inside
-            ``mj_step`` (the ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`;
+        second_order: True: step with linearly implicit BDF2 (blended with
+            the trapezoidal rule at equal steps) inside ``mj_step`` (the ``crutchgait.bdf2`` plugin, :mod:`crutchenv.bdf2`;
             the integrator becomes Euler, whose result it replaces; the
             friction helpers, which it does not use, are removed); its
             derivatives compile once per body (about 0.5 s).  False: the

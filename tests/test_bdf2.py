@@ -1,5 +1,6 @@
 """The second-order step (``crutchenv.bdf2``, ``crutchenv/plugins/bdf2.c``):
-linearly implicit BDF2 of the whole ODE inside ``mj_step``, its derivatives
+linearly implicit BDF2 (blended with the trapezoid at equal steps) of the
+whole ODE inside ``mj_step``, its derivatives
 generated from the CasADi model.  Real MuJoCo with the compiled plugins, real
 generated and compiled derivatives; README, "Physics step"."""
 
