@@ -42,10 +42,10 @@ each a linearly implicit second-order step of the whole ODE inside
 :mod:`crutchenv.bdf2`; ``DEFAULT_PHYSICS``, also named
 ``SECOND_ORDER_PHYSICS``): open loop and over a closed-loop cycle of every
 shipped gait within 3 mm / 0.2 deg and 2% of the peak ground force of a
-converged simulation (figures: the README's "Physics step").  The contact law's friction, ``mu Fy tanh(v / (2 v0))`` with
-``v0 = 0.01 m/s``, is a very stiff viscous mode (eigenvalues down to about
--6e4 /s at a loaded crutch tip): explicit integrators resolve it only at about
-0.05 ms steps.  ``IMPLICITFAST_PHYSICS`` is the MJCF's own step (1 ms
+converged simulation (figures: the README's "Physics step").  The contact
+law's friction, ``mu Fy tanh(v / (2 v0))`` with ``v0 = 0.01 m/s``, is a very
+stiff viscous mode (eigenvalues down to about -6e4 /s at a loaded crutch tip):
+explicit integrators resolve it only at about 0.05 ms steps.  ``IMPLICITFAST_PHYSICS`` is the MJCF's own step (1 ms
 implicitfast, the default before BDF2; the contact plugin hands the
 friction's slope to it through four helper actuators,
 ``crutchenv.model.friction_helpers``): first order in the positions, up to
@@ -575,7 +575,7 @@ class CrutchGaitEnv(MujocoEnv, utils.EzPickle):
         m, d = self.model, self.data
         self._excitations[:] = ctrl
         k0, k1 = self._substep, self._substep + n_frames
-        active = [s for s in self._schedule if s[0] < k1 and s[1] > k0] if self._schedule else ()
+        active = [s for s in self._schedule if s[0] < k1 and s[1] > k0]
         if not active:
             mujoco.mj_step(m, d, nstep=n_frames)
         else:
